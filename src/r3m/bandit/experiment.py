@@ -1,0 +1,240 @@
+"""The rate experiment: error of CE, R^3M and clean-data MLE over a grid of n and s.
+
+For every seed, sample size ``n`` and outlier level ``s`` it draws one instance and data
+set, fits
+
+- ``clean``: the constrained MLE on the clean labels of the same pairs (the target),
+- ``ce``: the constrained MLE on the corrupted labels (``delta = 0``),
+- ``r3m@lam``: R^3M for each per-pair ``lam`` of the grid,
+- ``theorem``: the paper's objective at the Theorem's ``lam_total = 1/n``, solved jointly
+  (:func:`~r3m.bandit.estimators.fit_joint`), which is per-pair ``lam = 1``,
+
+and records ``||R_hat - R*||^2_{Sigma_0}`` and, for R^3M, the precision and recall of
+``{i : delta_hat_i > 0}`` against the true outliers.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from r3m.bandit.estimators import fit_joint, fit_profiled, sigma0_error
+from r3m.bandit.instance import BanditData, make_instance, outlier_count, sample_pairs
+from r3m.losses import check_lam
+
+__all__ = ["BanditConfig", "detection", "run_experiment", "summarize"]
+
+LEVELS = ("0", "n^1/3", "n^1/2", "n^2/3", "n/10")
+
+
+@dataclass(frozen=True)
+class BanditConfig:
+    """The tabular rate experiment (``r3m bandit``)."""
+
+    n_states: int = 5
+    """|S|, number of states."""
+    n_actions: int = 4
+    """|A|, number of actions per state (>= 2)."""
+    reward_norm2: float = 20.0
+    """||R*||^2 of the true reward."""
+    bound: float = 40.0
+    """B of the constraint ||R||^2 <= B (>= reward_norm2)."""
+    magnitude: float = 6.0
+    """C, the size |delta*_i| of each outlier's perturbation."""
+    outlier_mode: Literal["adversarial", "random"] = "random"
+    """Which pairs are perturbed: random ones, or the largest true gaps (adversarial)."""
+    sizes: tuple[int, ...] = (250, 500, 1000, 2000, 4000, 8000)
+    """Sample sizes n."""
+    levels: tuple[str, ...] = LEVELS
+    """Outlier levels s: 0, n^1/3, n^1/2, n^2/3, n/10."""
+    lams: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+    """Per-pair R^3M lambdas."""
+    seeds: int = 5
+    """Repetitions (seed, seed+1, ...)."""
+    seed: int = 0
+    """First seed."""
+    theorem: bool = True
+    """Also solve the joint objective at the Theorem's lam = 1/n (slow for large n)."""
+    theorem_max_n: int = 2000
+    """Largest n at which the Theorem's lam = 1/n is solved jointly."""
+
+    def __post_init__(self) -> None:
+        if self.n_states < 1 or self.n_actions < 2:
+            raise ValueError("n_states must be >= 1 and n_actions >= 2")
+        if not 0 < self.reward_norm2 <= self.bound:
+            raise ValueError(
+                f"need 0 < reward_norm2 <= bound, got {self.reward_norm2} and {self.bound}"
+            )
+        if self.magnitude < 0:
+            raise ValueError(f"magnitude must be >= 0, got {self.magnitude}")
+        if not self.sizes or min(self.sizes) < 2:
+            raise ValueError(f"sizes must be integers >= 2, got {self.sizes}")
+        for level in self.levels:
+            outlier_count(10, level)
+        for lam in self.lams:
+            check_lam(lam)
+        if self.seeds < 1:
+            raise ValueError(f"seeds must be >= 1, got {self.seeds}")
+
+
+def detection(delta: np.ndarray, outliers: np.ndarray) -> tuple[float, float]:
+    """Precision and recall of ``delta > 0`` as an outlier detector (NaN when undefined)."""
+    flagged = delta > 1e-9
+    hits = float(np.sum(flagged & outliers))
+    precision = hits / flagged.sum() if flagged.any() else float("nan")
+    recall = hits / outliers.sum() if outliers.any() else float("nan")
+    return float(precision), float(recall)
+
+
+def _one_cell(config: BanditConfig, n: int, level: str, seed: int) -> list[dict[str, Any]]:
+    rng = np.random.default_rng([seed, n, LEVELS.index(level) if level in LEVELS else 99])
+    instance = make_instance(
+        config.n_states, config.n_actions, config.reward_norm2, config.bound, rng
+    )
+    s = outlier_count(n, level)
+    data = sample_pairs(instance, n, s, config.magnitude, config.outlier_mode, rng)
+    clean = BanditData(
+        data.first,
+        data.second,
+        data.clean_labels,
+        data.clean_labels,
+        np.zeros(n, bool),
+        np.zeros(n),
+    )
+    base = {"seed": seed, "n": n, "level": level, "s": s}
+    rows: list[dict[str, Any]] = []
+
+    def record(
+        method: str, lam: float | None, reward: np.ndarray, delta: np.ndarray, converged: bool
+    ) -> None:
+        precision, recall = detection(delta, data.outliers)
+        rows.append(
+            {
+                **base,
+                "method": method,
+                "lam": lam,
+                "converged": converged,
+                "error": sigma0_error(reward, instance.reward, data),
+                "sparsity": float(np.mean(delta > 1e-9)),
+                "precision": precision,
+                "recall": recall,
+                "max_delta": float(np.max(np.abs(delta))) if delta.size else 0.0,
+            }
+        )
+
+    fit = fit_profiled(clean, instance.dim, config.bound, None)
+    record("clean", None, fit.reward, fit.delta, fit.converged)
+    fit = fit_profiled(data, instance.dim, config.bound, None)
+    record("ce", None, fit.reward, fit.delta, fit.converged)
+    ce_reward = fit.reward
+    for lam in config.lams:
+        fit = fit_profiled(data, instance.dim, config.bound, lam)
+        record("r3m", lam, fit.reward, fit.delta, fit.converged)
+    if config.theorem and n <= config.theorem_max_n:
+        fit = fit_joint(data, instance.dim, config.bound, 1.0 / n)
+        record("theorem", 1.0, fit.reward, fit.delta, fit.converged)
+        rows[-1]["diff_from_ce"] = float(np.max(np.abs(fit.reward - ce_reward)))
+    return rows
+
+
+def run_experiment(
+    config: BanditConfig,
+    on_rows: Callable[[list[dict[str, Any]]], None] | None = None,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Run every (seed, n, level) cell; ``on_rows`` receives each cell's rows as they come.
+
+    Returns:
+        One row per (seed, n, level, method, lam) with ``error``, ``sparsity``,
+        ``precision``, ``recall``, ``max_delta`` and ``converged``.
+    """
+    cells = [
+        (n, level, config.seed + k)
+        for k in range(config.seeds)
+        for n in config.sizes
+        for level in config.levels
+    ]
+    rows: list[dict[str, Any]] = []
+    for n, level, seed in tqdm(cells, desc="bandit", disable=not progress):
+        cell = _one_cell(config, n, level, seed)
+        rows.extend(cell)
+        if on_rows is not None:
+            on_rows(cell)
+    return rows
+
+
+def _mean_se(values: list[float]) -> tuple[float, float]:
+    finite = [v for v in values if v is not None and math.isfinite(v)]
+    if not finite:
+        return float("nan"), float("nan")
+    mean = statistics.fmean(finite)
+    se = statistics.stdev(finite) / math.sqrt(len(finite)) if len(finite) > 1 else 0.0
+    return mean, se
+
+
+def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Aggregate over seeds.
+
+    The R^3M column uses ONE lambda for the whole grid, the one with the lowest mean
+    log-error over all cells (``r3m_lam``; log so that every n weighs alike);
+    ``r3m_best_of_grid`` picks per cell, which is optimistic.
+
+    Returns:
+        ``{"r3m_lam": float, "cells": [ {n, level, s, clean, ce, r3m, r3m_best_of_grid,
+        precision, recall, theorem...} ]}`` with ``(mean, se)`` pairs.
+    """
+    r3m_rows = [r for r in rows if r["method"] == "r3m"]
+    lams = sorted({r["lam"] for r in r3m_rows})
+    lam_score = {
+        lam: statistics.fmean(
+            math.log(max(r["error"], 1e-300)) for r in r3m_rows if r["lam"] == lam
+        )
+        for lam in lams
+    }
+    chosen = min(lam_score, key=lambda k: lam_score[k]) if lam_score else float("nan")
+    keys = sorted({(r["n"], r["level"]) for r in rows}, key=lambda k: (k[0], LEVELS.index(k[1])))
+    cells = []
+    for n, level in keys:
+        here = [r for r in rows if r["n"] == n and r["level"] == level]
+
+        def pick(
+            method: str,
+            lam: float | None = None,
+            field: str = "error",
+            rows_here: list[dict[str, Any]] = here,
+        ) -> tuple[float, float]:
+            return _mean_se(
+                [
+                    r[field]
+                    for r in rows_here
+                    if r["method"] == method and (lam is None or r["lam"] == lam)
+                ]
+            )
+
+        best_lam = min(lams, key=lambda lam: pick("r3m", lam)[0]) if lams else None
+        cell = {
+            "n": n,
+            "level": level,
+            "s": here[0]["s"],
+            "clean": pick("clean"),
+            "ce": pick("ce"),
+            "r3m": pick("r3m", chosen),
+            "r3m_best_of_grid": pick("r3m", best_lam),
+            "best_lam": best_lam,
+            "precision": pick("r3m", chosen, "precision"),
+            "recall": pick("r3m", chosen, "recall"),
+            "sparsity": pick("r3m", chosen, "sparsity"),
+        }
+        theorem = [r for r in here if r["method"] == "theorem"]
+        if theorem:
+            cell["theorem"] = pick("theorem")
+            cell["theorem_max_delta"] = max(r["max_delta"] for r in theorem)
+            cell["theorem_diff_from_ce"] = max(r["diff_from_ce"] for r in theorem)
+        cells.append(cell)
+    return {"r3m_lam": chosen, "lam_mean_log_error": lam_score, "cells": cells}

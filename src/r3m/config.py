@@ -1,0 +1,113 @@
+"""Frozen dataclass configs and the CLI built from them.
+
+A config is a frozen dataclass whose fields each carry a docstring (the string literal right
+below the field, as Sphinx reads it) and whose ``__post_init__`` validates values with a
+``ValueError`` naming the field. :func:`add_config_arguments` turns such a class into
+``argparse`` options (``--field-name``, help text from the docstring), and
+:func:`config_from_args` builds the config back, so the CLI and the library share one
+definition.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import dataclasses
+import functools
+import inspect
+import textwrap
+import types
+import typing
+from typing import Any, TypeVar
+
+__all__ = ["add_config_arguments", "config_from_args", "field_docs"]
+
+C = TypeVar("C")
+
+
+@functools.cache
+def field_docs(cls: type) -> dict[str, str]:
+    """Attribute docstrings of a dataclass: ``{field: first paragraph of its docstring}``."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(klass):
+            continue
+        try:
+            source = textwrap.dedent(inspect.getsource(klass))
+        except (OSError, TypeError):
+            continue
+        body = ast.parse(source).body[0]
+        assert isinstance(body, ast.ClassDef)
+        for node, following in zip(body.body, body.body[1:], strict=False):
+            if (
+                isinstance(node, ast.AnnAssign)
+                and isinstance(node.target, ast.Name)
+                and isinstance(following, ast.Expr)
+                and isinstance(following.value, ast.Constant)
+                and isinstance(following.value.value, str)
+            ):
+                text = inspect.cleandoc(following.value.value).split("\n\n")[0]
+                docs[node.target.id] = " ".join(text.split())
+    return docs
+
+
+def _scalar_type(annotation: Any) -> tuple[Any, bool]:
+    """The argparse type of an annotation and whether None is allowed."""
+    origin = typing.get_origin(annotation)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(annotation) if a is not type(None)]
+        return _scalar_type(args[0])[0], True
+    return annotation, False
+
+
+def add_config_arguments(
+    parser: argparse.ArgumentParser, cls: type, skip: tuple[str, ...] = ()
+) -> None:
+    """Add one ``--option`` per field of the dataclass ``cls`` (defaults from the class).
+
+    Booleans become ``--flag/--no-flag``; tuples take several values; ``Literal`` fields
+    list their choices.
+    """
+    hints = typing.get_type_hints(cls)
+    docs = field_docs(cls)
+    for field in dataclasses.fields(cls):
+        if field.name in skip or not field.init:
+            continue
+        flag = "--" + field.name.replace("_", "-")
+        default = (
+            field.default
+            if field.default is not dataclasses.MISSING
+            else field.default_factory()
+            if field.default_factory is not dataclasses.MISSING
+            else None
+        )
+        kind, optional = _scalar_type(hints[field.name])
+        help_text = docs.get(field.name, "")
+        help_text += " (default: %(default)s)"
+        kwargs: dict[str, Any] = {"default": default, "help": help_text, "dest": field.name}
+        if kind is bool:
+            kwargs["action"] = argparse.BooleanOptionalAction
+        elif typing.get_origin(kind) is typing.Literal:
+            kwargs["choices"] = list(typing.get_args(kind))
+        elif typing.get_origin(kind) is tuple:
+            element = typing.get_args(kind)[0]
+            kwargs.update(nargs="+", type=element)
+        elif kind in (int, float, str):
+            kwargs["type"] = kind
+        if optional and "type" in kwargs:
+            base = kwargs["type"]
+            kwargs["type"] = lambda text, base=base: None if text.lower() == "none" else base(text)
+        parser.add_argument(flag, **kwargs)
+
+
+def config_from_args(cls: type[C], namespace: argparse.Namespace, **overrides: Any) -> C:
+    """Build ``cls`` from parsed arguments (tuples restored), then apply ``overrides``."""
+    values: dict[str, Any] = {}
+    for field in dataclasses.fields(cls):  # type: ignore[arg-type]
+        if not field.init:
+            continue
+        if hasattr(namespace, field.name):
+            value = getattr(namespace, field.name)
+            values[field.name] = tuple(value) if isinstance(value, list) else value
+    values.update(overrides)
+    return cls(**values)

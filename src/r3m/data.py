@@ -1,0 +1,353 @@
+"""Preference data: a pair store with stable ids, and loaders for text preference files.
+
+Two shapes of data flow through r3m:
+
+- :class:`PairStore` holds numeric pairs (segments of features for the control pipeline, or
+  feature vectors for text rewards): both sides, the label, optionally the ground-truth
+  ``corrupted`` flag, and the last learned ``delta`` of every pair, all keyed by a stable
+  integer id that is never reused.
+- :class:`TextPair` records come from files: JSONL (optionally gzip) in TRL's preference
+  format (``prompt``/``chosen``/``rejected``), HH-RLHF transcripts (``chosen``/``rejected``
+  full dialogues), or any iterable of such mappings (a Hugging Face ``datasets.Dataset``).
+
+Bad input raises :class:`DataError` whose message starts with ``file:line:``.
+"""
+
+from __future__ import annotations
+
+import gzip
+import io
+import json
+import os
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "DataError",
+    "PairStore",
+    "TextPair",
+    "load_pairs",
+    "pairs_from_records",
+    "read_jsonl",
+    "split_hh_transcripts",
+]
+
+ASSISTANT_TAG = "\n\nAssistant:"
+Format = Literal["auto", "trl", "hh"]
+
+
+class DataError(ValueError):
+    """Bad preference data; the message names the file and line and what is wrong."""
+
+
+@dataclass(frozen=True)
+class TextPair:
+    """One text preference: ``chosen`` was preferred to ``rejected`` after ``prompt``.
+
+    Attributes:
+        id: stable integer id (the file's ``id`` field, else the 0-based record index).
+        prompt: the shared context (for HH-RLHF, the dialogue up to the final
+            ``"\\n\\nAssistant:"`` inclusive).
+        chosen: the preferred response.
+        rejected: the other response.
+        line: 1-based line in the source file (record index + 1 for in-memory data).
+    """
+
+    id: int
+    prompt: str
+    chosen: str
+    rejected: str
+    line: int
+
+
+def _open_text(path: Path) -> io.TextIOBase:
+    with open(path, "rb") as raw:
+        magic = raw.read(2)
+    if magic == b"\x1f\x8b":
+        return io.TextIOWrapper(gzip.open(path, "rb"), encoding="utf-8")
+    return open(path, encoding="utf-8")
+
+
+def read_jsonl(path: str | os.PathLike[str]) -> Iterator[tuple[int, dict[str, Any]]]:
+    """Yield ``(line_number, object)`` for each non-blank line of a JSONL file (gzip or not).
+
+    Raises:
+        DataError: ``file: cannot read`` for a missing/unreadable file, ``file:line: not
+            valid JSON`` or ``file:line: expected a JSON object``.
+    """
+    path = Path(path)
+    try:
+        handle = _open_text(path)
+    except OSError as err:
+        raise DataError(f"{path}: cannot read ({err.strerror or err})") from None
+    with handle:
+        try:
+            for number, line in enumerate(handle, start=1):
+                if not line.strip():
+                    continue
+                try:
+                    record = json.loads(line)
+                except json.JSONDecodeError as err:
+                    raise DataError(f"{path}:{number}: not valid JSON ({err.msg})") from None
+                if not isinstance(record, dict):
+                    kind = type(record).__name__
+                    raise DataError(f"{path}:{number}: expected a JSON object, got {kind}")
+                yield number, record
+        except (UnicodeDecodeError, EOFError, gzip.BadGzipFile) as err:
+            raise DataError(f"{path}: cannot decode ({err})") from None
+
+
+def split_hh_transcripts(chosen: str, rejected: str) -> tuple[str, str, str]:
+    """Split two HH-RLHF transcripts into the shared prompt and the two final responses.
+
+    The prompt runs up to and including the last ``"\\n\\nAssistant:"`` tag that both
+    transcripts share as a common prefix; normally that is the final assistant turn. In the
+    few transcripts (5 of 2,312 in harmless-base test) that diverge earlier, the responses
+    are the diverging remainders, which may span several turns.
+
+    A final response may be empty: the fields are not (that is checked), but in HH-RLHF
+    an annotator sometimes preferred the assistant saying nothing (4 responses of the
+    harmless-base test file), which is real data and kept.
+
+    Returns:
+        ``(prompt, chosen_response, rejected_response)``, responses stripped of the single
+        space after the tag.
+
+    Raises:
+        ValueError: if the transcripts share no assistant tag.
+    """
+    common = os.path.commonprefix([chosen, rejected])  # noqa: RUF071 - strings, not paths
+    cut = common.rfind(ASSISTANT_TAG)
+    if cut < 0:
+        raise ValueError(f"no shared {ASSISTANT_TAG.strip()!r} turn in chosen and rejected")
+    cut += len(ASSISTANT_TAG)
+    return chosen[:cut], chosen[cut:].removeprefix(" "), rejected[cut:].removeprefix(" ")
+
+
+def _render_messages(value: Any) -> str | None:
+    """TRL's conversational format: a list of ``{"role", "content"}`` messages as text."""
+    if not isinstance(value, list) or not all(
+        isinstance(m, Mapping) and isinstance(m.get("content"), str) for m in value
+    ):
+        return None
+    names = {"user": "Human", "assistant": "Assistant"}
+    return "".join(
+        f"\n\n{names.get(str(m.get('role')), str(m.get('role')).title())}: {m['content']}"
+        for m in value
+    )
+
+
+def _text_field(record: Mapping[str, Any], key: str, where: str) -> str:
+    if key not in record:
+        present = ", ".join(sorted(record)) or "none"
+        raise DataError(f"{where}: missing field {key!r} (fields present: {present})")
+    value = record[key]
+    text = value if isinstance(value, str) else _render_messages(value)
+    if text is None:
+        raise DataError(f"{where}: field {key!r} must be a string or a list of messages")
+    if not text.strip():
+        raise DataError(f"{where}: field {key!r} is empty")
+    return text
+
+
+def _record_id(record: Mapping[str, Any], index: int, where: str) -> int:
+    if "id" not in record:
+        return index
+    value = record["id"]
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise DataError(f"{where}: field 'id' must be an integer, got {value!r}")
+    return value
+
+
+def _detect(record: Mapping[str, Any]) -> Format:
+    return "trl" if "prompt" in record else "hh"
+
+
+def pairs_from_records(
+    records: Iterable[tuple[int, Mapping[str, Any]]] | Iterable[Mapping[str, Any]],
+    source: str = "<records>",
+    fmt: Format = "auto",
+) -> list[TextPair]:
+    """Turn preference records into :class:`TextPair` s, validating every field.
+
+    Args:
+        records: mappings (e.g. rows of a Hugging Face ``Dataset``) or ``(line, mapping)``
+            pairs as :func:`read_jsonl` yields.
+        source: the name used in error messages.
+        fmt: ``"trl"`` (``prompt``/``chosen``/``rejected``), ``"hh"`` (full transcripts in
+            ``chosen``/``rejected``), or ``"auto"`` (TRL if the first record has a
+            ``prompt``).
+
+    Raises:
+        DataError: ``source:line: what is wrong`` for a missing field, empty text, bad or
+            duplicate id, or ``source: no preference pairs`` when there are none.
+    """
+    pairs: list[TextPair] = []
+    seen: dict[int, int] = {}
+    for index, item in enumerate(records):
+        if isinstance(item, tuple):
+            line, record = item
+        else:
+            line, record = index + 1, item
+        where = f"{source}:{line}"
+        if fmt == "auto":
+            fmt = _detect(record)
+        chosen = _text_field(record, "chosen", where)
+        rejected = _text_field(record, "rejected", where)
+        if fmt == "trl":
+            prompt = _text_field(record, "prompt", where)
+        else:
+            try:
+                prompt, chosen, rejected = split_hh_transcripts(chosen, rejected)
+            except ValueError as err:
+                raise DataError(f"{where}: {err}") from None
+        pair_id = _record_id(record, index, where)
+        if pair_id in seen:
+            raise DataError(f"{where}: duplicate id {pair_id} (first on line {seen[pair_id]})")
+        seen[pair_id] = line
+        pairs.append(TextPair(pair_id, prompt, chosen, rejected, line))
+    if not pairs:
+        raise DataError(f"{source}: no preference pairs (empty input)")
+    return pairs
+
+
+def load_pairs(path: str | os.PathLike[str], fmt: Format = "auto") -> list[TextPair]:
+    """Load a preference file: JSONL or JSONL.gz in TRL or HH-RLHF format.
+
+    Raises:
+        DataError: see :func:`read_jsonl` and :func:`pairs_from_records`.
+    """
+    return pairs_from_records(read_jsonl(path), source=str(path), fmt=fmt)
+
+
+FloatArray = NDArray[np.float64]
+
+
+class PairStore:
+    """Numeric preference pairs keyed by stable integer ids.
+
+    Each pair has two sides of equal shape ``feature_shape`` (for segments
+    ``(segment_len, obs_dim + act_dim)``), a label (P(first preferred), in [0, 1]), an
+    optional ground-truth ``corrupted`` flag, and the last ``delta`` a reward trainer
+    learned for it (NaN until one did). Ids are assigned in order of addition and never
+    reused, so a delta stays attached to its pair through every stage and report.
+    """
+
+    def __init__(self, feature_shape: tuple[int, ...]) -> None:
+        """Create an empty store for sides of shape ``feature_shape``."""
+        self.feature_shape = tuple(int(d) for d in feature_shape)
+        self.ids = np.zeros(0, dtype=np.int64)
+        self.first = np.zeros((0, *self.feature_shape), dtype=np.float32)
+        self.second = np.zeros((0, *self.feature_shape), dtype=np.float32)
+        self.labels = np.zeros(0, dtype=np.float64)
+        self.corrupted = np.zeros(0, dtype=bool)
+        self.delta = np.zeros(0, dtype=np.float64)
+        self.next_id = 0
+
+    def __len__(self) -> int:
+        return int(self.ids.size)
+
+    def add(
+        self,
+        first: NDArray[np.floating],
+        second: NDArray[np.floating],
+        labels: NDArray[np.floating],
+        corrupted: NDArray[np.bool_] | None = None,
+    ) -> NDArray[np.int64]:
+        """Append pairs and return their new ids.
+
+        Args:
+            first: ``(k, *feature_shape)`` first sides.
+            second: ``(k, *feature_shape)`` second sides.
+            labels: ``(k,)`` P(first preferred) in [0, 1], no NaN (drop skipped pairs first).
+            corrupted: ``(k,)`` ground-truth flags, False where unknown.
+
+        Raises:
+            ValueError: on shape mismatch or labels outside [0, 1].
+        """
+        first = np.asarray(first, dtype=np.float32)
+        second = np.asarray(second, dtype=np.float32)
+        labels = np.asarray(labels, dtype=np.float64).reshape(-1)
+        k = labels.size
+        for name, side in (("first", first), ("second", second)):
+            if side.shape != (k, *self.feature_shape):
+                expected = (k, *self.feature_shape)
+                raise ValueError(f"{name} has shape {side.shape}, expected {expected}")
+        if not np.all((labels >= 0) & (labels <= 1)):
+            raise ValueError("labels must lie in [0, 1] (drop skipped, NaN-labelled pairs)")
+        flags = np.zeros(k, bool) if corrupted is None else np.asarray(corrupted, bool)
+        if flags.shape != (k,):
+            raise ValueError(f"corrupted has shape {flags.shape}, expected {(k,)}")
+        new_ids = np.arange(self.next_id, self.next_id + k, dtype=np.int64)
+        self.next_id += k
+        self.ids = np.concatenate([self.ids, new_ids])
+        self.first = np.concatenate([self.first, first])
+        self.second = np.concatenate([self.second, second])
+        self.labels = np.concatenate([self.labels, labels])
+        self.corrupted = np.concatenate([self.corrupted, flags])
+        self.delta = np.concatenate([self.delta, np.full(k, np.nan)])
+        return new_ids
+
+    def positions(self, ids: NDArray[np.integer]) -> NDArray[np.int64]:
+        """Row positions of ``ids`` (ids are increasing, so a binary search finds them).
+
+        Raises:
+            KeyError: for an id not in the store.
+        """
+        ids = np.asarray(ids, dtype=np.int64)
+        rows = np.minimum(np.searchsorted(self.ids, ids), max(len(self) - 1, 0))
+        found = self.ids[rows] == ids if len(self) else np.zeros(ids.shape, bool)
+        if not np.all(found):
+            raise KeyError(f"pair ids not in store: {ids[~found][:5].tolist()}")
+        return rows.astype(np.int64)
+
+    def set_delta(self, ids: NDArray[np.integer], delta: NDArray[np.floating]) -> None:
+        """Record the learned ``delta`` of the given pair ids."""
+        self.delta[self.positions(ids)] = np.asarray(delta, dtype=np.float64)
+
+    def sparsity(self) -> float:
+        """The paper's sparsity rate: share of pairs with a learned ``delta > 0``."""
+        known = ~np.isnan(self.delta)
+        return float(np.mean(self.delta[known] > 0)) if known.any() else float("nan")
+
+    def outlier_ratios(self) -> dict[str, float]:
+        """Share of truly corrupted labels among pairs with ``delta > 0`` and ``delta = 0``
+        (the paper's outlier-ratio figure); NaN for an empty group."""
+        known = ~np.isnan(self.delta)
+        flagged = known & (self.delta > 0)
+        unflagged = known & (self.delta <= 0)
+
+        def share(mask: NDArray[np.bool_]) -> float:
+            return float(self.corrupted[mask].mean()) if mask.any() else float("nan")
+
+        return {
+            "corrupted_among_delta_pos": share(flagged),
+            "corrupted_among_delta_zero": share(unflagged),
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to restore the store exactly (ids, sides, labels, delta)."""
+        return {
+            "feature_shape": list(self.feature_shape),
+            "ids": self.ids,
+            "first": self.first,
+            "second": self.second,
+            "labels": self.labels,
+            "corrupted": self.corrupted,
+            "delta": self.delta,
+            "next_id": self.next_id,
+        }
+
+    @classmethod
+    def from_state_dict(cls, state: Mapping[str, Any]) -> PairStore:
+        """Inverse of :meth:`state_dict`."""
+        store = cls(tuple(state["feature_shape"]))
+        for key in ("ids", "first", "second", "labels", "corrupted", "delta"):
+            setattr(store, key, np.array(state[key]))
+        store.next_id = int(state["next_id"])
+        return store

@@ -1,0 +1,266 @@
+"""Reward networks and the generic reward trainer (``loss="ce"`` or ``loss="r3m"``).
+
+The trainer fits any torch module that maps per-step features ``(..., feature_dim)`` to
+per-step rewards ``(..., 1)`` or ``(...)`` on the pairs of a :class:`~r3m.data.PairStore`,
+with the per-pair losses of :mod:`r3m.losses`. After training it records, by pair id, the
+final ``delta`` of every pair (computed with the final reward), and reports the paper's
+sparsity rate, the share of pairs with ``delta > 0``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch import Tensor, nn
+from tqdm.auto import tqdm
+
+from r3m.data import PairStore
+from r3m.losses import PreferenceLoss, check_lam, make_loss, segment_return
+
+__all__ = [
+    "RewardMLP",
+    "RewardTrainer",
+    "RewardTrainerConfig",
+    "TrainReport",
+    "pair_margins",
+    "preference_accuracy",
+    "soft_label_loss",
+]
+
+
+class RewardMLP(nn.Module):
+    """The paper's reward network: an MLP with two hidden layers of 64 units.
+
+    Maps ``(..., in_dim)`` features of a state-action step to ``(...)`` rewards.
+    """
+
+    def __init__(
+        self,
+        in_dim: int,
+        hidden: tuple[int, ...] = (64, 64),
+        activation: Literal["relu", "tanh", "leaky_relu"] = "leaky_relu",
+    ) -> None:
+        """Build the network.
+
+        Args:
+            in_dim: feature size of one step (observation + action).
+            hidden: hidden layer widths.
+            activation: non-linearity between layers.
+        """
+        super().__init__()
+        act: type[nn.Module] = {"relu": nn.ReLU, "tanh": nn.Tanh, "leaky_relu": nn.LeakyReLU}[
+            activation
+        ]
+        layers: list[nn.Module] = []
+        width = in_dim
+        for size in hidden:
+            layers += [nn.Linear(width, size), act()]
+            width = size
+        layers.append(nn.Linear(width, 1))
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, features: Tensor) -> Tensor:
+        """Per-step reward, shape ``features.shape[:-1]``."""
+        out: Tensor = self.net(features).squeeze(-1)
+        return out
+
+
+@dataclass(frozen=True)
+class RewardTrainerConfig:
+    """How to fit a reward on preference pairs."""
+
+    loss: Literal["ce", "r3m"] = "r3m"
+    """Per-pair loss: 'ce' (Bradley-Terry cross-entropy) or 'r3m' (robust, l1-perturbed)."""
+    lam: float = 0.5
+    """R^3M l1 weight in (0, 1); pairs with margin below log(1/lam - 1) get delta > 0."""
+    epochs: int = 5
+    """Passes over all pairs per call of train()."""
+    batch_size: int = 64
+    """Pairs per Adam step."""
+    lr: float = 5e-3
+    """Adam learning rate."""
+    weight_decay: float = 0.0
+    """Adam (L2) weight decay."""
+    gamma: float = 1.0
+    """Discount inside a segment's return, in (0, 1]."""
+    progress: bool = False
+    """Show a progress bar."""
+
+    def __post_init__(self) -> None:
+        if self.loss not in ("ce", "r3m"):
+            raise ValueError(f"loss must be 'ce' or 'r3m', got {self.loss!r}")
+        if self.loss == "r3m":
+            check_lam(self.lam)
+        for name in ("epochs", "batch_size"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if not (self.lr > 0 and math.isfinite(self.lr)):
+            raise ValueError(f"lr must be > 0, got {self.lr!r}")
+        if self.weight_decay < 0:
+            raise ValueError(f"weight_decay must be >= 0, got {self.weight_decay!r}")
+        if not 0.0 < self.gamma <= 1.0:
+            raise ValueError(f"gamma must lie in (0, 1], got {self.gamma!r}")
+
+    def make_loss(self) -> PreferenceLoss:
+        """The per-pair loss this config names."""
+        return make_loss("r3m", lam=self.lam) if self.loss == "r3m" else make_loss("ce")
+
+
+def soft_label_loss(
+    loss_fn: PreferenceLoss, margin: Tensor, labels: Tensor
+) -> tuple[Tensor, Tensor]:
+    """Per-pair loss for labels ``y = P(first preferred)`` in [0, 1].
+
+    ``loss = y * L(m) + (1 - y) * L(-m)`` with ``m = r(first) - r(second)``: for a hard
+    label this is ``L`` of the margin of the preferred side; ``y = 0.5`` (B-Pref's equal
+    teacher) averages both orientations. ``delta`` is combined with the same weights.
+
+    Args:
+        loss_fn: a per-pair loss ``(loss, delta) = loss_fn(margin)``.
+        margin: ``(n,)`` first-minus-second reward.
+        labels: ``(n,)`` soft labels.
+
+    Returns:
+        ``(loss, delta)`` of shape ``(n,)``.
+    """
+    hard = (labels == 0) | (labels == 1)
+    if bool(hard.all()):
+        sign = labels * 2 - 1
+        return loss_fn(margin * sign)
+    loss_first, delta_first = loss_fn(margin)
+    loss_second, delta_second = loss_fn(-margin)
+    return (
+        labels * loss_first + (1 - labels) * loss_second,
+        labels * delta_first + (1 - labels) * delta_second,
+    )
+
+
+def pair_margins(model: nn.Module, first: Tensor, second: Tensor, gamma: float = 1.0) -> Tensor:
+    """``r(first) - r(second)`` for segments ``(n, m, d)`` (or single steps ``(n, d)``)."""
+    if first.ndim == 2:
+        first, second = first.unsqueeze(1), second.unsqueeze(1)
+    both = model(torch.cat([first, second], dim=0))
+    returns = segment_return(both, gamma)
+    n = first.shape[0]
+    return returns[:n] - returns[n:]
+
+
+@torch.no_grad()
+def _all_margins(model: nn.Module, store: PairStore, gamma: float, chunk: int = 8192) -> Tensor:
+    parts = []
+    for start in range(0, len(store), chunk):
+        first = torch.from_numpy(store.first[start : start + chunk])
+        second = torch.from_numpy(store.second[start : start + chunk])
+        parts.append(pair_margins(model, first, second, gamma))
+    return torch.cat(parts) if parts else torch.zeros(0)
+
+
+def preference_accuracy(model: nn.Module, store: PairStore, gamma: float = 1.0) -> float:
+    """Share of hard-labelled pairs whose label the model's returns agree with."""
+    hard = (store.labels == 0) | (store.labels == 1)
+    if not hard.any():
+        return float("nan")
+    margins = _all_margins(model, store, gamma).numpy()
+    predicted = margins > 0
+    return float(np.mean(predicted[hard] == (store.labels[hard] == 1)))
+
+
+@dataclass
+class TrainReport:
+    """What one call of :meth:`RewardTrainer.train` measured."""
+
+    epoch_losses: list[float] = field(default_factory=list)
+    """Mean training loss of each epoch."""
+    sparsity: float = float("nan")
+    """Share of pairs with final delta > 0 (0 for CE)."""
+    delta_mean: float = float("nan")
+    """Mean final delta over all pairs."""
+    n_pairs: int = 0
+    """Pairs trained on."""
+
+
+class RewardTrainer:
+    """Fits a reward module on a :class:`PairStore` with CE or R^3M and Adam.
+
+    The optimizer persists across calls of :meth:`train` (the control loop trains the same
+    reward after every stage); :meth:`state_dict` saves it for resuming.
+    """
+
+    def __init__(self, model: nn.Module, config: RewardTrainerConfig) -> None:
+        """Wrap ``model`` (per-step features -> per-step rewards) with ``config``."""
+        self.model = model
+        self.config = config
+        self.loss_fn = config.make_loss()
+        self.optimizer = torch.optim.Adam(
+            model.parameters(), lr=config.lr, weight_decay=config.weight_decay
+        )
+
+    def train(self, store: PairStore, rng: np.random.Generator) -> TrainReport:
+        """Run ``config.epochs`` epochs over ``store``, then record final delta by id.
+
+        Args:
+            store: pairs to fit; their ``delta`` is overwritten with the final values.
+            rng: shuffles the pairs; the only randomness used.
+
+        Returns:
+            Epoch losses, sparsity rate and mean delta.
+        """
+        cfg = self.config
+        n = len(store)
+        report = TrainReport(n_pairs=n)
+        if n == 0:
+            return report
+        first = torch.from_numpy(store.first)
+        second = torch.from_numpy(store.second)
+        labels = torch.from_numpy(store.labels).to(first.dtype)
+        steps = cfg.epochs * math.ceil(n / cfg.batch_size)
+        bar = tqdm(total=steps, desc=f"reward[{cfg.loss}]", disable=not cfg.progress, leave=False)
+        self.model.train()
+        for _ in range(cfg.epochs):
+            order = torch.from_numpy(rng.permutation(n))
+            total = 0.0
+            for start in range(0, n, cfg.batch_size):
+                batch = order[start : start + cfg.batch_size]
+                margin = pair_margins(self.model, first[batch], second[batch], cfg.gamma)
+                loss, _ = soft_label_loss(self.loss_fn, margin, labels[batch])
+                mean_loss = loss.mean()
+                self.optimizer.zero_grad(set_to_none=True)
+                mean_loss.backward()  # type: ignore[no-untyped-call]
+                self.optimizer.step()
+                total += mean_loss.item() * batch.numel()
+                bar.update(1)
+            report.epoch_losses.append(total / n)
+        bar.close()
+        delta = self.final_delta(store)
+        store.set_delta(store.ids, delta)
+        report.sparsity = float(np.mean(delta > 0))
+        report.delta_mean = float(delta.mean())
+        return report
+
+    @torch.no_grad()
+    def final_delta(self, store: PairStore) -> NDArray[np.float64]:
+        """Delta of every pair in ``store`` under the current reward, in store order."""
+        self.model.eval()
+        margin = _all_margins(self.model, store, self.config.gamma)
+        labels = torch.from_numpy(store.labels).to(margin.dtype)
+        _, delta = soft_label_loss(self.loss_fn, margin, labels)
+        return delta.double().numpy()
+
+    def state_dict(self) -> dict[str, object]:
+        """Model and optimizer state, for checkpoints (a deep copy: torch's optimizer
+        ``load_state_dict`` would otherwise share moment tensors with this trainer)."""
+        return copy.deepcopy(
+            {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict()}
+        )
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        """Restore :meth:`state_dict`."""
+        self.model.load_state_dict(state["model"])  # type: ignore[arg-type]
+        self.optimizer.load_state_dict(state["optimizer"])  # type: ignore[arg-type]

@@ -1,0 +1,139 @@
+"""The CLI in-process, config <-> argparse, run folders and atomic writes."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from r3m.bandit.experiment import BanditConfig
+from r3m.cli import main
+from r3m.config import add_config_arguments, config_from_args, field_docs
+from r3m.runs import RunDir, atomic_write_text, read_metrics
+
+
+def test_help_is_instant_and_lists_commands() -> None:
+    start = time.perf_counter()
+    result = subprocess.run(
+        [sys.executable, "-m", "r3m.cli", "--help"], capture_output=True, text=True, check=True
+    )
+    assert time.perf_counter() - start < 5
+    assert "bandit" in result.stdout and "data" in result.stdout
+    # --help must not import torch
+    probe = subprocess.run(
+        [sys.executable, "-c", "import sys, r3m.cli; print('torch' in sys.modules)"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert probe.stdout.strip() == "False"
+
+
+def test_bandit_cli_writes_run_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run"
+    code = main(
+        [
+            "bandit",
+            "--sizes",
+            "100",
+            "200",
+            "--seeds",
+            "1",
+            "--lams",
+            "0.5",
+            "0.9",
+            "--theorem-max-n",
+            "100",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "| n | s | clean MLE | CE |" in printed
+    config = json.loads((out / "config.json").read_text())
+    assert config["_type"] == "BanditConfig" and config["sizes"] == [100, 200]
+    results = json.loads((out / "results.json").read_text())
+    assert len(results["summary"]["cells"]) == 10
+    assert (out / "results.csv").read_text().startswith("n,s_level,s,")
+    assert (out / "rates.png").stat().st_size > 1000
+    assert len(read_metrics(out / "metrics.jsonl")) == len(results["rows"])
+    assert not list(out.glob(".*tmp"))
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["bandit", "--lams", "0.5", "1.5"], "lam must lie in the open interval (0, 1)"),
+        (["bandit", "--levels", "n^3"], "unknown outlier level 'n^3'"),
+        (["data", "check", "/nonexistent/file.jsonl"], "cannot read"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(
+    argv: list[str], message: str, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    assert main([*argv, *(["--out", str(tmp_path / "x")] if argv[0] == "bandit" else [])]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and message in err and err.startswith("r3m: error:")
+    assert not (tmp_path / "x").exists()  # nothing written before validation
+
+
+def test_data_check_reports_file_and_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text('{"prompt": "a", "chosen": "b", "rejected": "c"}\n{"prompt": "a"}\n')
+    assert main(["data", "check", str(bad)]) == 2
+    assert f"{bad}:2: missing field 'chosen'" in capsys.readouterr().err
+    good = tmp_path / "good.jsonl"
+    good.write_text('{"prompt": "a", "chosen": "b", "rejected": "c"}\n')
+    assert main(["data", "check", str(good)]) == 0
+    assert "1 preference pairs" in capsys.readouterr().out
+
+
+def test_argparse_errors_exit_2() -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["bandit", "--seeds", "many"])
+    assert info.value.code == 2
+
+
+def test_config_cli_round_trip_uses_field_docstrings() -> None:
+    docs = field_docs(BanditConfig)
+    assert docs["magnitude"].startswith("C, the size")
+    parser = argparse.ArgumentParser()
+    add_config_arguments(parser, BanditConfig)
+    assert "C, the size" in parser.format_help()
+    args = parser.parse_args(
+        ["--sizes", "10", "20", "--outlier-mode", "adversarial", "--no-theorem"]
+    )
+    config = config_from_args(BanditConfig, args)
+    assert config.sizes == (10, 20) and config.outlier_mode == "adversarial"
+    assert config.theorem is False
+    assert config_from_args(BanditConfig, parser.parse_args([])) == BanditConfig()
+
+
+def test_plot_loss_shape(tmp_path: Path) -> None:
+    assert main(["plot", "loss-shape", "--out", str(tmp_path / "loss.png")]) == 0
+    assert (tmp_path / "loss.png").stat().st_size > 1000
+
+
+def test_run_dir_and_atomic_writes(tmp_path: Path) -> None:
+    run = RunDir(tmp_path / "r")
+    run.save_config(BanditConfig(seeds=1))
+    run.log({"step": 1, "value": float("nan")})
+    run.log({"step": 2, "value": 0.5})
+    with open(run.metrics_path, "a") as handle:
+        handle.write('{"step": 3, "val')  # torn line of a killed writer
+    assert [r["step"] for r in run.metrics()] == [1, 2]
+    assert run.metrics()[0]["value"] is None
+    target = tmp_path / "a.txt"
+    atomic_write_text(target, "one")
+    atomic_write_text(target, "two")
+    assert target.read_text() == "two"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "r"]

@@ -37,9 +37,16 @@ QUICK_BANDIT = {"sizes": (250, 1000, 4000), "seeds": 2, "theorem_max_n": 1000}
 
 def _cmd_bandit(args: argparse.Namespace) -> int:
     from r3m.bandit.experiment import BanditConfig, run_experiment, summarize
-    from r3m.bandit.report import format_table, write_results
+    from r3m.bandit.report import format_table, read_results, write_results
     from r3m.runs import RunDir
 
+    if args.from_results is not None:
+        config, rows = read_results(args.from_results)
+        summary = summarize(rows)
+        print(format_table(summary))
+        written = write_results(args.from_results, config, rows, summary)
+        print("\nwrote " + ", ".join(str(p) for p in written))
+        return 0
     overrides = dict(QUICK_BANDIT) if args.quick else {}
     config = config_from_args(BanditConfig, args, **overrides)
 
@@ -105,6 +112,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         default=None,
         help="run folder for config.json, metrics.jsonl, results.json, results.csv and rates.png",
+    )
+    bandit.add_argument(
+        "--from-results",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="recompute the summary, table, CSV and figure from DIR/results.json (no fitting)",
     )
     bandit.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     bandit.set_defaults(handler=_cmd_bandit)

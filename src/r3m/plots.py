@@ -8,6 +8,7 @@ from __future__ import annotations
 import io
 import math
 import os
+import statistics
 from pathlib import Path
 from typing import Any
 
@@ -74,8 +75,9 @@ def plot_loss_shape(
 
 def plot_bandit_rates(summary: dict[str, Any], path: str | os.PathLike[str], dim: int) -> Path:
     """Log-log error ``||R_hat - R*||^2_Sigma0`` against n: one panel per outlier level,
-    CE, R^3M (one lambda) and clean-data MLE, with the Theorem's rate ``(d + 4 s) / n``
-    scaled to the clean MLE at the smallest n."""
+    CE, R^3M (one lambda and best of grid) and clean-data MLE, with the Theorem's rate
+    ``(d + 4 s) / n`` scaled by the median of ``clean_error * n / d`` (the constants are
+    unknown)."""
     plt = _figure()
     cells = summary["cells"]
     levels = list(dict.fromkeys(c["level"] for c in cells))
@@ -90,11 +92,12 @@ def plot_bandit_rates(summary: dict[str, Any], path: str | os.PathLike[str], dim
             ("clean", "clean-data MLE", "k--"),
             ("ce", "CE", "C3-o"),
             ("r3m", f"R^3M lam={lam}", "C0-s"),
+            ("r3m_best_of_grid", "R^3M best-of-grid", "C2-^"),
         ):
             means = [c[key][0] for c in here]
             errs = [c[key][1] for c in here]
             ax.errorbar(ns, means, yerr=errs, fmt=style, ms=4, capsize=2, label=label)
-        anchor = here[0]["clean"][0] * ns[0] / dim
+        anchor = statistics.median(c["clean"][0] * c["n"] / dim for c in here)
         rate = [anchor * (dim + 4 * c["s"]) / c["n"] for c in here]
         if all(math.isfinite(v) and v > 0 for v in rate):
             ax.plot(ns, rate, ":", color="gray", label="rate (d + 4s)/n")

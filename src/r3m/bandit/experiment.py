@@ -230,6 +230,8 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "precision": pick("r3m", chosen, "precision"),
             "recall": pick("r3m", chosen, "recall"),
             "sparsity": pick("r3m", chosen, "sparsity"),
+            "precision_best": pick("r3m", best_lam, "precision"),
+            "recall_best": pick("r3m", best_lam, "recall"),
         }
         theorem = [r for r in here if r["method"] == "theorem"]
         if theorem:

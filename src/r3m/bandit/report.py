@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -11,7 +12,7 @@ from typing import Any
 from r3m.bandit.experiment import BanditConfig
 from r3m.runs import atomic_write_json, atomic_write_text, config_to_dict
 
-__all__ = ["format_table", "summary_rows", "write_results"]
+__all__ = ["format_table", "read_results", "summary_rows", "write_results"]
 
 
 def _fmt(pair: tuple[float, float] | None, digits: int = 3) -> str:
@@ -21,12 +22,25 @@ def _fmt(pair: tuple[float, float] | None, digits: int = 3) -> str:
     return f"{mean:.{digits}f} ± {se:.{digits}f}"
 
 
+SUMMARY_KEYS = (
+    "clean",
+    "ce",
+    "r3m",
+    "r3m_best_of_grid",
+    "precision",
+    "recall",
+    "sparsity",
+    "precision_best",
+    "recall_best",
+)
+
+
 def summary_rows(summary: dict[str, Any]) -> list[dict[str, Any]]:
     """Flat rows (one per n and outlier level) for the CSV and the printed table."""
     rows = []
     for cell in summary["cells"]:
         row = {"n": cell["n"], "s_level": cell["level"], "s": cell["s"]}
-        for key in ("clean", "ce", "r3m", "r3m_best_of_grid", "precision", "recall", "sparsity"):
+        for key in SUMMARY_KEYS:
             row[f"{key}_mean"], row[f"{key}_se"] = cell[key]
         row["best_lam"] = cell["best_lam"]
         if "theorem" in cell:
@@ -45,8 +59,9 @@ def format_table(summary: dict[str, Any]) -> str:
         "precision | recall | lam=1/n (Theorem) |"
     )
     lines = [
-        "||R_hat - R*||^2_Sigma0, mean ± s.e. over seeds; precision/recall of delta > 0 "
-        f"as outlier detector at lam={lam}.",
+        "||R_hat - R*||^2_Sigma0, mean ± s.e. over seeds. R^3M uses one lambda for the whole "
+        "grid (lowest mean log-error); best-of-grid picks per row (optimistic). Precision and "
+        "recall of delta > 0 as an outlier detector are at the best-of-grid lambda.",
         "",
         head,
         "|" + "|".join(["---"] * 9) + "|",
@@ -59,15 +74,41 @@ def format_table(summary: dict[str, Any]) -> str:
             f"| {cell['n']} | {cell['s']} ({cell['level']}) | {_fmt(cell['clean'])} | "
             f"{_fmt(cell['ce'])} | {_fmt(cell['r3m'])} | "
             f"{_fmt(cell['r3m_best_of_grid'])} ({cell['best_lam']}) | "
-            f"{_fmt(cell['precision'], 2)} | {_fmt(cell['recall'], 2)} | {theorem} |"
+            f"{_fmt(cell['precision_best'], 2)} | {_fmt(cell['recall_best'], 2)} | {theorem} |"
         )
     return "\n".join(lines)
+
+
+def read_results(folder: Path) -> tuple[BanditConfig, list[dict[str, Any]]]:
+    """The config and rows of a finished run's ``results.json``.
+
+    Raises:
+        ValueError: if the file is missing or not a bandit results file.
+    """
+    path = folder / "results.json"
+    try:
+        stored = json.loads(path.read_text(encoding="utf-8"))
+        fields = {k: v for k, v in stored["config"].items() if k != "_type"}
+        values: dict[str, Any] = {
+            k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()
+        }
+        config = BanditConfig(**values)
+        rows: list[dict[str, Any]] = stored["rows"]
+    except (OSError, json.JSONDecodeError, KeyError, TypeError) as err:
+        raise ValueError(f"{path}: not a readable bandit results file ({err})") from None
+    # strict JSON stored NaN as null; the summary expects floats
+    for row in rows:
+        for key in ("precision", "recall"):
+            if row.get(key) is None:
+                row[key] = float("nan")
+    return config, rows
 
 
 def write_results(
     folder: Path, config: BanditConfig, rows: list[dict[str, Any]], summary: dict[str, Any]
 ) -> list[Path]:
-    """Write results.json (config, every row, summary), results.csv and rates.png."""
+    """Write results.json (config, every row, summary), table.md, results.csv and
+    rates.png."""
     from r3m.plots import plot_bandit_rates
 
     flat = summary_rows(summary)
@@ -80,6 +121,7 @@ def write_results(
             folder / "results.json",
             {"config": config_to_dict(config), "summary": summary, "rows": rows},
         ),
+        atomic_write_text(folder / "table.md", format_table(summary) + "\n"),
         atomic_write_text(folder / "results.csv", buffer.getvalue()),
         plot_bandit_rates(summary, folder / "rates.png", config.n_states * config.n_actions),
     ]

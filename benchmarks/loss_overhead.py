@@ -23,8 +23,10 @@ from r3m.losses import bt_loss, r3m_loss
 from r3m.reward import RewardMLP, pair_margins
 
 CASES = (
-    {"name": "batch 64, segment 16", "batch": 64, "segment": 16},
-    {"name": "batch 4096, segment 1", "batch": 4096, "segment": 1},
+    {"name": "batch 64, segment 16", "batch": 64, "segment": 16, "adam": False},
+    {"name": "batch 4096, segment 1", "batch": 4096, "segment": 1, "adam": False},
+    # context, not the goal: the whole training step the reward trainer takes
+    {"name": "batch 64, segment 16, + Adam step", "batch": 64, "segment": 16, "adam": True},
 )
 FEATURES = 23  # HalfCheetah: 17 observation + 6 action dimensions
 
@@ -35,12 +37,15 @@ def _step_time(
     second: torch.Tensor,
     loss: Callable[[torch.Tensor], torch.Tensor],
     inner: int,
+    optimizer: torch.optim.Optimizer | None = None,
 ) -> float:
     start = time.perf_counter()
     for _ in range(inner):
         model.zero_grad(set_to_none=True)
         margin = pair_margins(model, first, second)
         loss(margin).mean().backward()  # type: ignore[no-untyped-call]
+        if optimizer is not None:
+            optimizer.step()
     return (time.perf_counter() - start) / inner
 
 
@@ -54,14 +59,15 @@ def run(repeats: int, inner: int) -> list[dict[str, object]]:
         second = torch.randn(shape, generator=gen)
         torch.manual_seed(0)
         model = RewardMLP(FEATURES)
+        adam = torch.optim.Adam(model.parameters(), lr=1e-3) if case["adam"] else None
         losses = {"bt": bt_loss, "r3m": lambda m: r3m_loss(m, 0.5)[0]}
         for fn in losses.values():  # warm-up
-            _step_time(model, first, second, fn, inner)
+            _step_time(model, first, second, fn, inner, adam)
         ratios, times = [], {"bt": [], "r3m": []}
         for k in range(repeats):
             order = ("bt", "r3m") if k % 2 == 0 else ("r3m", "bt")
             measured = {
-                name: _step_time(model, first, second, losses[name], inner) for name in order
+                name: _step_time(model, first, second, losses[name], inner, adam) for name in order
             }
             for name, value in measured.items():
                 times[name].append(value)

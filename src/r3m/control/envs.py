@@ -1,0 +1,66 @@
+"""Environments: any gymnasium id with a Box action space, PyBullet ids registered on demand.
+
+PyBullet's HalfCheetahBulletEnv-v0, AntBulletEnv-v0 and HopperBulletEnv-v0 (the paper's
+tasks) come from ``pybullet-envs-gymnasium``, whose import registers them; MuJoCo's
+HalfCheetah-v5, Ant-v5 and Hopper-v5 come with ``gymnasium[mujoco]``.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+
+__all__ = ["PAPER_ENVS", "check_env_id", "make_vec_env"]
+
+PAPER_ENVS = ("HalfCheetahBulletEnv-v0", "AntBulletEnv-v0", "HopperBulletEnv-v0")
+"""The paper's PyBullet tasks."""
+
+_EXAMPLES = "HalfCheetah-v5, Ant-v5, Hopper-v5, " + ", ".join(PAPER_ENVS)
+
+
+def _register_pybullet(env_id: str) -> None:
+    if "Bullet" in env_id:
+        try:
+            import pybullet_envs_gymnasium  # noqa: F401  (import registers the ids)
+        except ImportError as err:  # pragma: no cover - the control extra has it
+            raise ValueError(
+                f"environment {env_id!r} needs pybullet-envs-gymnasium ({err})"
+            ) from None
+
+
+def check_env_id(env_id: str) -> None:
+    """Validate that ``env_id`` is a registered gymnasium id with a Box action space.
+
+    Raises:
+        ValueError: ``unknown environment 'X'`` (with examples) or ``... has a Discrete
+            action space; r3m control needs a Box (continuous) action space``.
+    """
+    _register_pybullet(env_id)
+    try:
+        gym.spec(env_id)
+    except gym.error.Error:
+        raise ValueError(f"unknown environment {env_id!r}; e.g. {_EXAMPLES}") from None
+    env = gym.make(env_id)
+    try:
+        space = env.action_space
+        if not isinstance(space, gym.spaces.Box):
+            raise ValueError(
+                f"environment {env_id!r} has a {type(space).__name__} action space; "
+                "r3m control needs a Box (continuous) action space"
+            )
+    finally:
+        env.close()
+
+
+def make_vec_env(env_id: str, n_envs: int, seed: int) -> VecEnv:
+    """A seeded ``DummyVecEnv`` of ``n_envs`` copies of ``env_id`` (validated first).
+
+    DummyVecEnv, not SubprocVecEnv: on 2 cores the processes cost more than they save.
+    """
+    if n_envs < 1:
+        raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+    check_env_id(env_id)
+    venv = DummyVecEnv([lambda: gym.make(env_id) for _ in range(n_envs)])
+    venv.seed(seed)
+    venv.action_space.seed(seed)
+    return venv

@@ -23,7 +23,7 @@ the LM experiments: random flips; of B-Pref (Lee et al. 2021): mistake, skip, eq
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from dataclasses import dataclass, fields
 from fractions import Fraction
 from typing import ClassVar, Protocol
@@ -423,7 +423,7 @@ def parse_noise(spec: str) -> NoiseModel:
     Raises:
         NoiseSpecError: naming the bad part and what is allowed.
     """
-    parts: Sequence[str] = [p for p in spec.split("+")]
+    parts = spec.split("+")
     if not spec.strip() or any(not p.strip() for p in parts):
         raise NoiseSpecError(
             f"empty noise model in spec {spec!r}; valid: " + ", ".join(available_noise_models())

@@ -93,7 +93,7 @@ def detection(delta: np.ndarray, outliers: np.ndarray) -> tuple[float, float]:
 
 
 def _one_cell(config: BanditConfig, n: int, level: str, seed: int) -> list[dict[str, Any]]:
-    rng = np.random.default_rng([seed, n, LEVELS.index(level) if level in LEVELS else 99])
+    rng = np.random.default_rng([seed, n, LEVELS.index(level)])
     instance = make_instance(
         config.n_states, config.n_actions, config.reward_norm2, config.bound, rng
     )

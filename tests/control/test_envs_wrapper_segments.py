@@ -22,6 +22,10 @@ def test_env_validation() -> None:
         check_env_id("NoSuchEnv-v0")
     with pytest.raises(ValueError, match="Discrete action space; r3m control needs a Box"):
         check_env_id("CartPole-v1")
+    with pytest.raises(ValueError, match="Discrete action space; r3m control needs a Box"):
+        make_vec_env("CartPole-v1", n_envs=2, seed=0)
+    with pytest.raises(ValueError, match="unknown environment 'NoSuchEnv-v0'"):
+        make_vec_env("NoSuchEnv-v0", n_envs=2, seed=0)
 
 
 def test_wrapper_replaces_reward_and_keeps_true_one() -> None:

@@ -7,6 +7,8 @@ HalfCheetah-v5, Ant-v5 and Hopper-v5 come with ``gymnasium[mujoco]``.
 
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium as gym
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
@@ -28,6 +30,22 @@ def _register_pybullet(env_id: str) -> None:
             ) from None
 
 
+def _check_registered(env_id: str) -> None:
+    _register_pybullet(env_id)
+    try:
+        gym.spec(env_id)
+    except gym.error.Error:
+        raise ValueError(f"unknown environment {env_id!r}; e.g. {_EXAMPLES}") from None
+
+
+def _check_action_space(env_id: str, space: gym.Space[Any]) -> None:
+    if not isinstance(space, gym.spaces.Box):
+        raise ValueError(
+            f"environment {env_id!r} has a {type(space).__name__} action space; "
+            "r3m control needs a Box (continuous) action space"
+        )
+
+
 def check_env_id(env_id: str) -> None:
     """Validate that ``env_id`` is a registered gymnasium id with a Box action space.
 
@@ -35,32 +53,29 @@ def check_env_id(env_id: str) -> None:
         ValueError: ``unknown environment 'X'`` (with examples) or ``... has a Discrete
             action space; r3m control needs a Box (continuous) action space``.
     """
-    _register_pybullet(env_id)
-    try:
-        gym.spec(env_id)
-    except gym.error.Error:
-        raise ValueError(f"unknown environment {env_id!r}; e.g. {_EXAMPLES}") from None
+    _check_registered(env_id)
     env = gym.make(env_id)
     try:
-        space = env.action_space
-        if not isinstance(space, gym.spaces.Box):
-            raise ValueError(
-                f"environment {env_id!r} has a {type(space).__name__} action space; "
-                "r3m control needs a Box (continuous) action space"
-            )
+        _check_action_space(env_id, env.action_space)
     finally:
         env.close()
 
 
 def make_vec_env(env_id: str, n_envs: int, seed: int) -> VecEnv:
-    """A seeded ``DummyVecEnv`` of ``n_envs`` copies of ``env_id`` (validated first).
+    """A seeded ``DummyVecEnv`` of ``n_envs`` copies of ``env_id``, validated as in
+    :func:`check_env_id` on the environments it builds (no extra instance).
 
     DummyVecEnv, not SubprocVecEnv: on 2 cores the processes cost more than they save.
     """
     if n_envs < 1:
         raise ValueError(f"n_envs must be >= 1, got {n_envs}")
-    check_env_id(env_id)
+    _check_registered(env_id)
     venv = DummyVecEnv([lambda: gym.make(env_id) for _ in range(n_envs)])
+    try:
+        _check_action_space(env_id, venv.action_space)
+    except ValueError:
+        venv.close()
+        raise
     venv.seed(seed)
     venv.action_space.seed(seed)
     return venv

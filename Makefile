@@ -21,7 +21,7 @@ $(STAMP): $(BIN)/python pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/r3m bandit --quick --out runs/demo
+	$(BIN)/r3m control demo --out runs/demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
@@ -36,6 +36,7 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/loss_overhead.py
+	$(BIN)/python benchmarks/control_overhead.py
 
 clean:
 	rm -rf $(VENV) runs build *.egg-info src/*.egg-info

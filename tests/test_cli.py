@@ -119,7 +119,7 @@ def test_config_cli_round_trip_uses_field_docstrings() -> None:
 
 
 def test_plot_loss_shape(tmp_path: Path) -> None:
-    assert main(["plot", "loss-shape", "--out", str(tmp_path / "loss.png")]) == 0
+    assert main(["plot", "--loss-shape", str(tmp_path / "loss.png")]) == 0
     assert (tmp_path / "loss.png").stat().st_size > 1000
 
 

@@ -47,7 +47,7 @@ def _cmd_bandit(args: argparse.Namespace) -> int:
         written = write_results(args.from_results, config, rows, summary)
         print("\nwrote " + ", ".join(str(p) for p in written))
         return 0
-    overrides = dict(QUICK_BANDIT) if args.quick else {}
+    overrides: dict[str, Any] = dict(QUICK_BANDIT) if args.quick else {}
     config = config_from_args(BanditConfig, args, **overrides)
 
     run = RunDir(args.out) if args.out else None
@@ -80,10 +80,57 @@ def _cmd_data_check(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_plot_loss(args: argparse.Namespace) -> int:
+def _control_config_classes() -> tuple[type, type]:
+    from r3m.control.config import ControlConfig, PPOConfig
+
+    return ControlConfig, PPOConfig
+
+
+def _cmd_control(args: argparse.Namespace) -> int:
+    from r3m.control.config import ControlConfig, PPOConfig
+    from r3m.control.loop import train_control
+
+    ppo = config_from_args(PPOConfig, args, prefix="ppo")
+    config = config_from_args(ControlConfig, args, ppo=ppo, oracle=args.oracle_run)
+    summary = train_control(config, args.out, resume=args.resume)
+    width = max(len(k) for k in summary)
+    for key, value in summary.items():
+        shown = f"{value:.4g}" if isinstance(value, float) else value
+        print(f"{key:<{width}}  {shown}")
+    print(f"\nrun folder: {args.out}")
+    return 0
+
+
+def _cmd_control_demo(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from r3m.control.demo import DEMO, run_demo
+
+    base = dataclasses.replace(DEMO, timesteps=args.timesteps, seed=args.seed)
+    written = run_demo(args.out, base, workers=args.workers, resume=args.resume)
+    print("\nwrote " + ", ".join(str(p) for p in written))
+    return 0
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
     from r3m.plots import plot_loss_shape
 
-    print(f"wrote {plot_loss_shape(args.out)}")
+    if args.loss_shape is not None:
+        print(f"wrote {plot_loss_shape(args.loss_shape)}")
+    if not args.runs:
+        if args.loss_shape is None:
+            raise UsageError("give run folders to plot, or --loss-shape FILE")
+        return 0
+    from r3m.control.report import format_table, load_runs, summarize_groups
+    from r3m.plots import plot_control
+    from r3m.runs import atomic_write_text
+
+    runs = load_runs(list(args.runs))
+    out = args.out if args.out is not None else args.runs[0] / "figures"
+    table = format_table(summarize_groups(runs))
+    print(table)
+    written = [*plot_control(runs, out), atomic_write_text(out / "table.md", table + "\n")]
+    print("\nwrote " + ", ".join(str(p) for p in written))
     return 0
 
 
@@ -135,11 +182,55 @@ def build_parser() -> argparse.ArgumentParser:
     )
     check.set_defaults(handler=_cmd_data_check)
 
-    plot = sub.add_parser("plot", help="figures (never train)")
-    plot_sub = plot.add_subparsers(dest="plot_command", required=True, metavar="FIGURE")
-    loss = plot_sub.add_parser("loss-shape", help="R^3M loss and pair weight vs margin")
-    loss.add_argument("--out", type=Path, required=True, help="image file (.png, .svg)")
-    loss.set_defaults(handler=_cmd_plot_loss)
+    control = sub.add_parser(
+        "control",
+        help="preference-based RL for control: PPO on a learned CE/R^3M reward, or the oracle",
+    )
+    control_sub = control.add_subparsers(dest="control_command", required=True, metavar="ACTION")
+    control_config, ppo_config = _control_config_classes()
+    for name, oracle, text in (
+        ("train", False, "PPO on a reward learned from noisy preferences (CE or R^3M)"),
+        ("oracle", True, "PPO on the true reward, same protocol: the normalizing baseline"),
+    ):
+        action = control_sub.add_parser(name, help=text, description=text)
+        add_config_arguments(action, control_config, skip=("ppo", "oracle"))
+        add_config_arguments(action.add_argument_group("PPO"), ppo_config, prefix="ppo")
+        action.add_argument("--out", type=Path, required=True, help="run folder")
+        action.add_argument(
+            "--resume",
+            action="store_true",
+            help="continue the run in --out from its last checkpoint (same options)",
+        )
+        action.set_defaults(handler=_cmd_control, oracle_run=oracle)
+    demo = control_sub.add_parser(
+        "demo",
+        help="oracle vs CE vs R^3M on HalfCheetah-v5, stochastic teacher (what make demo runs)",
+    )
+    demo.add_argument("--out", type=Path, default=Path("runs/demo"), help="demo folder")
+    demo.add_argument("--timesteps", type=int, default=200_000, help="per run")
+    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
+    demo.add_argument("--resume", action="store_true", help="continue the runs in --out")
+    demo.set_defaults(handler=_cmd_control_demo)
+
+    plot = sub.add_parser(
+        "plot",
+        help="figures and a table from run folders (never train)",
+        description="Learning curves (EMA 0.2), percentile plots and outlier-ratio bars of "
+        "control runs, CE vs R^3M vs oracle, plus table.md with normalized returns.",
+    )
+    plot.add_argument("runs", type=Path, nargs="*", metavar="RUN_DIR", help="run folders")
+    plot.add_argument(
+        "--out", type=Path, default=None, help="figure folder (default: RUN_DIR/figures)"
+    )
+    plot.add_argument(
+        "--loss-shape",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="also draw the R^3M loss and pair weight vs margin to FILE (.png, .svg)",
+    )
+    plot.set_defaults(handler=_cmd_plot)
     return parser
 
 

@@ -61,19 +61,24 @@ def _scalar_type(annotation: Any) -> tuple[Any, bool]:
 
 
 def add_config_arguments(
-    parser: argparse.ArgumentParser, cls: type, skip: tuple[str, ...] = ()
+    parser: argparse.ArgumentParser | argparse._ArgumentGroup,
+    cls: type,
+    skip: tuple[str, ...] = (),
+    prefix: str = "",
 ) -> None:
     """Add one ``--option`` per field of the dataclass ``cls`` (defaults from the class).
 
     Booleans become ``--flag/--no-flag``; tuples take several values; ``Literal`` fields
-    list their choices.
+    list their choices. With ``prefix="ppo"`` a field ``n_steps`` becomes ``--ppo-n-steps``
+    (for a nested config; read it back with the same prefix).
     """
     hints = typing.get_type_hints(cls)
     docs = field_docs(cls)
     for field in dataclasses.fields(cls):
         if field.name in skip or not field.init:
             continue
-        flag = "--" + field.name.replace("_", "-")
+        dest = f"{prefix}_{field.name}" if prefix else field.name
+        flag = "--" + dest.replace("_", "-")
         default = (
             field.default
             if field.default is not dataclasses.MISSING
@@ -84,7 +89,7 @@ def add_config_arguments(
         kind, optional = _scalar_type(hints[field.name])
         help_text = docs.get(field.name, "")
         help_text += " (default: %(default)s)"
-        kwargs: dict[str, Any] = {"default": default, "help": help_text, "dest": field.name}
+        kwargs: dict[str, Any] = {"default": default, "help": help_text, "dest": dest}
         if kind is bool:
             kwargs["action"] = argparse.BooleanOptionalAction
         elif typing.get_origin(kind) is typing.Literal:
@@ -100,14 +105,17 @@ def add_config_arguments(
         parser.add_argument(flag, **kwargs)
 
 
-def config_from_args(cls: type[C], namespace: argparse.Namespace, **overrides: Any) -> C:
+def config_from_args(
+    cls: type[C], namespace: argparse.Namespace, prefix: str = "", **overrides: Any
+) -> C:
     """Build ``cls`` from parsed arguments (tuples restored), then apply ``overrides``."""
     values: dict[str, Any] = {}
     for field in dataclasses.fields(cls):  # type: ignore[arg-type]
         if not field.init:
             continue
-        if hasattr(namespace, field.name):
-            value = getattr(namespace, field.name)
+        dest = f"{prefix}_{field.name}" if prefix else field.name
+        if hasattr(namespace, dest):
+            value = getattr(namespace, dest)
             values[field.name] = tuple(value) if isinstance(value, list) else value
     values.update(overrides)
     return cls(**values)

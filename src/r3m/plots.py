@@ -14,7 +14,7 @@ from typing import Any
 
 from r3m.runs import atomic_write_bytes
 
-__all__ = ["plot_bandit_rates", "plot_loss_shape"]
+__all__ = ["ema", "plot_bandit_rates", "plot_control", "plot_loss_shape"]
 
 
 def _figure() -> Any:
@@ -106,3 +106,67 @@ def plot_bandit_rates(summary: dict[str, Any], path: str | os.PathLike[str], dim
     axes[0][0].set_ylabel("||R_hat - R*||^2_Sigma0")
     axes[0][-1].legend(fontsize=7)
     return _save(fig, path)
+
+
+def ema(values: list[float], alpha: float = 0.2) -> list[float]:
+    """Exponential moving average ``y_t = alpha * x_t + (1 - alpha) * y_{t-1}``, ``y_0 = x_0``
+    (the paper smooths its learning curves with alpha = 0.2)."""
+    out: list[float] = []
+    for value in values:
+        out.append(value if not out else alpha * value + (1 - alpha) * out[-1])
+    return out
+
+
+_COLORS = {"oracle": "black", "ce": "tab:blue", "r3m": "tab:red"}
+_LABELS = {"oracle": "oracle (true reward)", "ce": "CE", "r3m": "R$^3$M"}
+
+
+def plot_control(runs: list[Any], out_dir: str | os.PathLike[str]) -> list[Path]:
+    """One figure per (env, noise): learning curves (mean over seeds, EMA alpha = 0.2),
+    percentile plot (per-seed average returns, sorted) and outlier-ratio bars (share of
+    corrupted labels among pairs with delta > 0 and delta = 0), CE vs R^3M vs oracle.
+
+    Args:
+        runs: :class:`r3m.control.report.ControlRunData` of the runs to draw; the oracle runs
+            of an env appear on every noise's figure of that env.
+        out_dir: folder for ``<env>__<noise>.png``.
+    """
+    import numpy as np
+
+    plt = _figure()
+    written: list[Path] = []
+    settings = sorted({(r.env_id, r.noise) for r in runs if r.method != "oracle"})
+    if not settings:
+        settings = sorted({(r.env_id, "") for r in runs})
+    for env_id, noise in settings:
+        chosen = [
+            r for r in runs if r.env_id == env_id and (r.noise == noise or r.method == "oracle")
+        ]
+        fig, (curves, percentile, bars) = plt.subplots(1, 3, figsize=(15, 4))
+        methods = [m for m in ("oracle", "ce", "r3m") if any(r.method == m for r in chosen)]
+        for method in methods:
+            group = [r for r in chosen if r.method == method]
+            length = min(len(r.returns) for r in group)
+            mean = np.mean([r.returns[:length] for r in group], axis=0)
+            color, label = _COLORS[method], f"{_LABELS[method]} ({len(group)} seeds)"
+            curves.plot(group[0].timesteps[:length], ema(mean.tolist()), color=color, label=label)
+            per_seed = sorted(float(r.returns.mean()) for r in group)
+            share = np.linspace(0, 100, len(per_seed)) if len(per_seed) > 1 else [50.0]
+            percentile.plot(share, per_seed, "o-", color=color, label=label)
+        curves.set(xlabel="timesteps", ylabel="true return (EMA 0.2)", title="learning curves")
+        percentile.set(
+            xlabel="percentile of seeds", ylabel="average true return", title="percentile plot"
+        )
+        robust = [r for r in chosen if r.method == "r3m" and r.stages]
+        if robust:
+            pos = [r.stages[-1].get("corrupted_among_delta_pos") for r in robust]
+            zero = [r.stages[-1].get("corrupted_among_delta_zero") for r in robust]
+            pos_mean = float(np.nanmean([np.nan if v is None else v for v in pos]))
+            zero_mean = float(np.nanmean([np.nan if v is None else v for v in zero]))
+            bars.bar(["delta > 0", "delta = 0"], [pos_mean, zero_mean], color=["tab:red", "grey"])
+        bars.set(ylabel="share of corrupted labels", title="R$^3$M outlier ratio (last stage)")
+        curves.legend(fontsize=8)
+        fig.suptitle(f"{env_id} {noise}".strip())
+        safe = f"{env_id}__{noise or 'oracle'}".replace(":", "_").replace("/", "-").replace("=", "")
+        written.append(_save(fig, Path(out_dir) / f"{safe}.png"))
+    return written

@@ -54,6 +54,11 @@ class RewardMLP(nn.Module):
             activation: non-linearity between layers.
         """
         super().__init__()
+        # Inputs are standardized by fixed statistics (identity until fit_input_scale):
+        # raw observations mix scales (angles vs velocities of 10+), which measurably slows
+        # and biases reward learning from few noisy labels.
+        self.register_buffer("input_mean", torch.zeros(in_dim))
+        self.register_buffer("input_std", torch.ones(in_dim))
         act: type[nn.Module] = {"relu": nn.ReLU, "tanh": nn.Tanh, "leaky_relu": nn.LeakyReLU}[
             activation
         ]
@@ -65,9 +70,20 @@ class RewardMLP(nn.Module):
         layers.append(nn.Linear(width, 1))
         self.net = nn.Sequential(*layers)
 
+    input_mean: Tensor
+    input_std: Tensor
+
+    @torch.no_grad()
+    def fit_input_scale(self, features: Tensor) -> None:
+        """Standardize inputs from now on by the mean and std of ``features`` ``(..., d)``."""
+        flat = features.reshape(-1, features.shape[-1]).to(self.input_mean.dtype)
+        self.input_mean.copy_(flat.mean(dim=0))
+        if len(flat) > 1:
+            self.input_std.copy_(flat.std(dim=0).clamp_min(1e-6))
+
     def forward(self, features: Tensor) -> Tensor:
         """Per-step reward, shape ``features.shape[:-1]``."""
-        out: Tensor = self.net(features).squeeze(-1)
+        out: Tensor = self.net((features - self.input_mean) / self.input_std).squeeze(-1)
         return out
 
 

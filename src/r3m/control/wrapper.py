@@ -83,9 +83,13 @@ class LearnedRewardVecEnv(VecEnvWrapper):
     """Replace the reward with ``reward_fn(features)`` and keep the true one in ``info``."""
 
     def __init__(
-        self, venv: VecEnv, reward_fn: RewardFn, buffer: TransitionBuffer | None = None
+        self, venv: VecEnv, reward_fn: RewardFn | None, buffer: TransitionBuffer | None = None
     ) -> None:
-        """Wrap ``venv``; transitions go to ``buffer`` (a new one if None)."""
+        """Wrap ``venv``; transitions go to ``buffer`` (a new one if None).
+
+        ``reward_fn=None`` passes the true reward through (the oracle run), still recording
+        it in ``info`` and the buffer, so both runs share one code path.
+        """
         super().__init__(venv)
         self.reward_fn = reward_fn
         self.buffer = buffer if buffer is not None else TransitionBuffer(venv.num_envs)
@@ -109,7 +113,10 @@ class LearnedRewardVecEnv(VecEnvWrapper):
         if self._last_obs is None or self._actions is None:
             raise RuntimeError("step_wait called before reset/step_async")
         features = step_features(self._last_obs, self._actions)
-        learned = np.asarray(self.reward_fn(features), dtype=np.float32).reshape(-1)
+        if self.reward_fn is None:
+            learned = np.asarray(true_rewards, dtype=np.float32)
+        else:
+            learned = np.asarray(self.reward_fn(features), dtype=np.float32).reshape(-1)
         for info, true_reward in zip(infos, true_rewards, strict=True):
             info["true_reward"] = float(true_reward)
         self.buffer.add(features, true_rewards, dones)

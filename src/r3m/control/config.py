@@ -1,0 +1,224 @@
+"""Configs of the control pipeline: PPO (the paper's table) and the RLHF loop around it.
+
+Both are frozen dataclasses with a docstring per field (the CLI is built from them) and
+validation in ``__post_init__``; a run saves the resolved :class:`ControlConfig` as JSON.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+from r3m.losses import check_lam
+from r3m.noise import parse_noise
+from r3m.reward import RewardTrainerConfig
+
+__all__ = ["ControlConfig", "PPOConfig", "noise_name_and_rate", "resolve_preset"]
+
+
+def _positive_ints(obj: object, names: tuple[str, ...]) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+
+
+def _positive_floats(obj: object, names: tuple[str, ...]) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO settings; defaults are the paper's table "Chosen hyperparameters for PPO"."""
+
+    n_envs: int = 4
+    """Environments stepped together in one DummyVecEnv."""
+    n_steps: int = 512
+    """Steps per environment per rollout (n_envs * n_steps = 2048 per rollout, as the paper)."""
+    learning_rate: float = 3e-4
+    """Adam learning rate, constant."""
+    n_epochs: int = 10
+    """PPO epochs per rollout."""
+    batch_size: int = 64
+    """PPO minibatch size."""
+    gamma: float = 0.99
+    """Discount factor."""
+    gae_lambda: float = 0.95
+    """GAE lambda."""
+    clip_range: float = 0.2
+    """Policy clip range (no value-function clipping)."""
+    ent_coef: float = 0.0
+    """Entropy bonus (none)."""
+    vf_coef: float = 0.5
+    """Value-function loss coefficient."""
+    max_grad_norm: float = 0.5
+    """Gradient clipping norm."""
+    log_std_init: float = 0.0
+    """Initial log standard deviation of the Gaussian policy."""
+    hidden: tuple[int, ...] = (64, 64)
+    """Hidden widths of the separate policy and value networks (Tanh, orthogonal init)."""
+    normalize_advantage: bool = True
+    """Normalize advantages per minibatch."""
+
+    def __post_init__(self) -> None:
+        _positive_ints(self, ("n_envs", "n_steps", "n_epochs", "batch_size"))
+        _positive_floats(self, ("learning_rate", "clip_range", "max_grad_norm"))
+        for name in ("gamma", "gae_lambda"):
+            value = getattr(self, name)
+            if not 0.0 < value <= 1.0:
+                raise ValueError(f"{name} must lie in (0, 1], got {value!r}")
+        for name in ("ent_coef", "vf_coef"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise ValueError(f"hidden must be positive widths, got {self.hidden!r}")
+
+    @property
+    def rollout_steps(self) -> int:
+        """Timesteps per rollout, all environments together."""
+        return self.n_envs * self.n_steps
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """One preference-based RL run (or, with ``oracle=True``, PPO on the true reward)."""
+
+    env_id: str = "HalfCheetah-v5"
+    """Gymnasium id with a Box action space (PyBullet ids such as HalfCheetahBulletEnv-v0 too)."""
+    timesteps: int = 2_000_000
+    """PPO timesteps (the paper's budget is 2M)."""
+    seed: int = 0
+    """Seeds everything: PPO, environments, segments, pairs, labels, reward training."""
+    oracle: bool = False
+    """PPO on the true reward with the same protocol (no reward learning): the baseline."""
+    noise: str = "stochastic:tau=1.0"
+    """Label-noise spec, e.g. stochastic:tau=2.0, myopic:gamma=0.5, irrational:p=1/2."""
+    loss: Literal["ce", "r3m"] = "r3m"
+    """Reward loss: ce (Bradley-Terry cross-entropy) or r3m (robust)."""
+    lam: float = 0.7
+    """R^3M l1 weight in (0, 1) (ignored by ce)."""
+    reward_epochs: int = 5
+    """Reward-training epochs over all pairs after each stage."""
+    reward_batch_size: int = 64
+    """Pairs per reward Adam step."""
+    reward_lr: float = 5e-3
+    """Reward Adam learning rate."""
+    preset: Literal["none", "paper"] = "none"
+    """paper: take reward_epochs, reward_batch_size, reward_lr and lam from the paper's
+    table for this task, noise model and rate (overriding those options)."""
+    segment_length: int | None = None
+    """Steps per segment; None: 16 for myopic noise, else 1 (as the paper)."""
+    initial_pairs: int = 200
+    """Pairs labelled from one rollout of the untrained policy, before PPO starts (those
+    steps are not counted in timesteps)."""
+    pairs_per_stage: int = 100
+    """New labelled pairs after each stage."""
+    rollouts_per_stage: int = 5
+    """PPO rollouts per stage (5 x 2048 = 10,240 timesteps by default)."""
+    test_fraction: float = 0.2
+    """Share of each stage's segments held out to measure the reward (never labelled)."""
+    normalize_reward: bool = True
+    """Standardize r_hat by its mean and std on the latest stage's steps before PPO sees it."""
+    eval_every: int = 10_000
+    """Evaluate the policy every this many timesteps (and at 0)."""
+    eval_episodes: int = 20
+    """Test episodes per evaluation, true reward, deterministic actions."""
+    eval_envs: int = 5
+    """Environments stepped together during evaluation."""
+    torch_threads: int = 1
+    """torch CPU threads (1 is fastest for these small MLPs on few cores)."""
+    tensorboard: bool = True
+    """Also write TensorBoard scalars to tb/ (needs the tensorboard package)."""
+    progress: bool = True
+    """Show a progress bar."""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """PPO settings."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.env_id, str) or not self.env_id:
+            raise ValueError(f"env_id must be a gymnasium id, got {self.env_id!r}")
+        _positive_ints(
+            self,
+            (
+                "timesteps",
+                "reward_epochs",
+                "reward_batch_size",
+                "pairs_per_stage",
+                "rollouts_per_stage",
+                "eval_every",
+                "eval_episodes",
+                "eval_envs",
+                "torch_threads",
+            ),
+        )
+        if not isinstance(self.initial_pairs, int) or self.initial_pairs < 0:
+            raise ValueError(f"initial_pairs must be >= 0, got {self.initial_pairs!r}")
+        if self.segment_length is not None:
+            _positive_ints(self, ("segment_length",))
+        if self.loss not in ("ce", "r3m"):
+            raise ValueError(f"loss must be 'ce' or 'r3m', got {self.loss!r}")
+        check_lam(self.lam)
+        _positive_floats(self, ("reward_lr",))
+        if not 0.0 < self.test_fraction < 1.0:
+            raise ValueError(f"test_fraction must lie in (0, 1), got {self.test_fraction!r}")
+        if self.preset not in ("none", "paper"):
+            raise ValueError(f"preset must be 'none' or 'paper', got {self.preset!r}")
+        parse_noise(self.noise)  # raises NoiseSpecError (a ValueError) naming the bad part
+
+    @property
+    def segment_steps(self) -> int:
+        """The segment length in use: as given, else 16 for myopic noise and 1 otherwise."""
+        if self.segment_length is not None:
+            return self.segment_length
+        return 16 if noise_name_and_rate(self.noise)[0] == "myopic" else 1
+
+    @property
+    def stage_timesteps(self) -> int:
+        """Timesteps per stage."""
+        return self.rollouts_per_stage * self.ppo.rollout_steps
+
+    def reward_config(self) -> RewardTrainerConfig:
+        """The reward trainer's config (segment returns undiscounted, as the teachers see)."""
+        return RewardTrainerConfig(
+            loss=self.loss,
+            lam=self.lam,
+            epochs=self.reward_epochs,
+            batch_size=self.reward_batch_size,
+            lr=self.reward_lr,
+        )
+
+
+def noise_name_and_rate(spec: str) -> tuple[str, float]:
+    """``"stochastic:tau=2.0"`` gives ``("stochastic", 2.0)``: the first model of a spec and
+    its first parameter (the paper's noise rate)."""
+    model = parse_noise(spec.split("+")[0])
+    name = spec.split("+")[0].split(":")[0].strip().lower()
+    values = [getattr(model, f.name) for f in dataclasses.fields(model)]  # type: ignore[arg-type]
+    return name, float(values[0]) if values else float("nan")
+
+
+def resolve_preset(config: ControlConfig) -> ControlConfig:
+    """Apply ``preset="paper"``: the paper's reward-learning row for this task, noise model
+    and rate replaces reward_epochs, reward_batch_size, reward_lr and lam.
+
+    Raises:
+        ValueError: when the table has no such row (the message lists what it has).
+    """
+    if config.preset != "paper" or config.oracle:
+        return config
+    from r3m.presets import paper_reward_config
+
+    name, rate = noise_name_and_rate(config.noise)
+    row = paper_reward_config(config.env_id, name, rate, config.loss)
+    return dataclasses.replace(
+        config,
+        reward_epochs=row.epochs,
+        reward_batch_size=row.batch_size,
+        reward_lr=row.lr,
+        lam=row.lam,
+    )

@@ -1,0 +1,417 @@
+"""The preference-based RL loop (Christiano et al. 2017, as the paper follows it).
+
+Read top to bottom, :meth:`ControlRun.run` is the whole method:
+
+0. evaluate the untrained policy; label ``initial_pairs`` from one rollout of it and fit
+   r_hat, so PPO never optimizes an untrained reward;
+1. each stage: reset the environments (seeds from the run's generator), let PPO collect
+   ``rollouts_per_stage`` rollouts with r_hat replacing the reward and update the policy,
+   evaluating on the true reward every ``eval_every`` timesteps;
+2. cut the stage's trajectories into segments, hold ``test_fraction`` of them out, label
+   ``pairs_per_stage`` pairs of the rest from the TRUE rewards through the noise model and
+   add them to D0 (stable ids);
+3. fit r_hat on all of D0 with CE or R^3M, record each pair's delta, log the stage;
+4. checkpoint everything, so ``resume=True`` continues a killed run exactly.
+
+The oracle (``oracle=True``) runs the same loop with the true reward and no steps 0, 2, 3.
+Resetting the environments at stage boundaries (a truncation PPO bootstraps through) is what
+makes a checkpoint complete: simulator states need not be saved.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import random
+import shutil
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from stable_baselines3 import PPO
+from stable_baselines3.common.utils import set_random_seed
+from tqdm.auto import tqdm
+
+from r3m.control.config import ControlConfig, resolve_preset
+from r3m.control.envs import check_env_id, make_vec_env
+from r3m.control.evaluation import EvalCallback, evaluate_policy
+from r3m.control.segments import Segments, cut_segments, label_pairs, sample_pair_indices
+from r3m.control.wrapper import LearnedRewardVecEnv, TransitionBuffer
+from r3m.data import PairStore
+from r3m.noise import parse_noise, rational_labels
+from r3m.reward import RewardMLP, RewardTrainer
+from r3m.runs import RunDir, atomic_write_json, atomic_write_text, read_metrics
+
+__all__ = ["ControlRun", "LearnedReward", "train_control"]
+
+CHECKPOINTS = "checkpoints"
+LATEST = "latest.json"
+
+
+class LearnedReward:
+    """r_hat as PPO sees it: the reward network, standardized by the mean and std of its
+    values on the latest stage's steps (an affine map, so preferences are unchanged)."""
+
+    def __init__(self, model: RewardMLP) -> None:
+        """Wrap ``model``; the scale starts at identity."""
+        self.model = model
+        self.shift = 0.0
+        self.scale = 1.0
+
+    @torch.no_grad()
+    def raw(self, features: NDArray[np.float32]) -> NDArray[np.float32]:
+        """Unnormalized r_hat of ``(batch, d)`` step features (batched, one forward)."""
+        self.model.eval()
+        out: NDArray[np.float32] = self.model(torch.from_numpy(features)).numpy()
+        return out
+
+    def __call__(self, features: NDArray[np.float32]) -> NDArray[np.float32]:
+        """Standardized r_hat, shape ``(batch,)``."""
+        return (self.raw(features) - self.shift) / self.scale
+
+    def fit_scale(self, features: NDArray[np.float32]) -> None:
+        """Set shift and scale to the mean and std of r_hat on ``features``."""
+        values = self.raw(features)
+        self.shift = float(values.mean())
+        self.scale = float(max(values.std(), 1e-8))
+
+
+def _rng_states(rng: np.random.Generator) -> dict[str, Any]:
+    return {
+        "generator": rng.bit_generator.state,
+        "numpy": np.random.get_state(),
+        "python": random.getstate(),
+        "torch": torch.get_rng_state(),
+    }
+
+
+def _restore_rng_states(rng: np.random.Generator, states: dict[str, Any]) -> None:
+    rng.bit_generator.state = states["generator"]
+    np.random.set_state(states["numpy"])
+    random.setstate(states["python"])
+    torch.set_rng_state(states["torch"])
+
+
+def _pearson(x: NDArray[np.floating], y: NDArray[np.floating]) -> float:
+    if len(x) < 2 or np.std(x) == 0 or np.std(y) == 0:
+        return float("nan")
+    return float(np.corrcoef(x, y)[0, 1])
+
+
+class ControlRun:
+    """One run folder: config.json, metrics.jsonl, checkpoints/, eval.csv, stages.csv, tb/."""
+
+    def __init__(self, config: ControlConfig, out: str | Path, resume: bool = False) -> None:
+        """Set up (or, with ``resume``, restore) a run of ``config`` in folder ``out``.
+
+        Raises:
+            ValueError: for a bad environment, a folder that already holds a run (without
+                ``resume``), or a resume whose config differs from the saved one.
+        """
+        config = resolve_preset(config)
+        check_env_id(config.env_id)
+        self.config = config
+        self.run_dir = RunDir(out)
+        latest = self.run_dir.path / CHECKPOINTS / LATEST
+        if not resume and (latest.exists() or self.run_dir.metrics_path.exists()):
+            raise ValueError(
+                f"{self.run_dir.path} already holds a run; pass --resume to continue it "
+                "or choose another --out"
+            )
+        torch.set_num_threads(config.torch_threads)
+        set_random_seed(config.seed)  # torch, numpy and random: r_hat's init, PPO's sampling
+        self.rng = np.random.default_rng(config.seed)
+        self.noise = parse_noise(config.noise)
+        ppo = config.ppo
+        self.buffer = TransitionBuffer(ppo.n_envs)
+        self.venv = make_vec_env(config.env_id, ppo.n_envs, config.seed)
+        self.eval_venv = make_vec_env(config.env_id, config.eval_envs, config.seed + 10_000)
+        self.eval_seed_base = 1_000_000 + 1000 * (config.seed % 1_000_000)
+        obs_shape = self.venv.observation_space.shape or ()
+        act_shape = self.venv.action_space.shape or ()
+        feature_dim = int(np.prod(obs_shape) + np.prod(act_shape))
+        self.reward = LearnedReward(RewardMLP(feature_dim))
+        self.trainer = RewardTrainer(self.reward.model, config.reward_config())
+        self.store = PairStore((config.segment_steps, feature_dim))
+        self.wrapped = LearnedRewardVecEnv(
+            self.venv, None if config.oracle else self.reward, self.buffer
+        )
+        self.stage = 0
+        self.callback = EvalCallback(self._evaluate, config.eval_every, self._log_eval)
+        if resume and latest.exists():
+            self._restore(json.loads(latest.read_text(encoding="utf-8")))
+        else:
+            if self.run_dir.metrics_path.exists():  # killed before its first checkpoint
+                self.run_dir.metrics_path.unlink()
+            self.model = self._new_ppo()
+            self.run_dir.save_config(config)
+        self.bar: Any = None
+        self.writer: Any = self._tensorboard()
+
+    # -- building blocks ------------------------------------------------------------------
+    def _new_ppo(self) -> PPO:
+        ppo = self.config.ppo
+        policy_kwargs = {
+            "net_arch": {"pi": list(ppo.hidden), "vf": list(ppo.hidden)},
+            "activation_fn": torch.nn.Tanh,
+            "ortho_init": True,
+            "log_std_init": ppo.log_std_init,
+        }
+        return PPO(
+            "MlpPolicy",
+            self.wrapped,
+            learning_rate=ppo.learning_rate,
+            n_steps=ppo.n_steps,
+            batch_size=ppo.batch_size,
+            n_epochs=ppo.n_epochs,
+            gamma=ppo.gamma,
+            gae_lambda=ppo.gae_lambda,
+            clip_range=ppo.clip_range,
+            ent_coef=ppo.ent_coef,
+            vf_coef=ppo.vf_coef,
+            max_grad_norm=ppo.max_grad_norm,
+            normalize_advantage=ppo.normalize_advantage,
+            policy_kwargs=policy_kwargs,
+            seed=self.config.seed,
+            device="cpu",
+            verbose=0,
+        )
+
+    def _tensorboard(self) -> Any:
+        if not self.config.tensorboard:
+            return None
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError:
+            print("r3m: tensorboard is not installed; writing JSONL/CSV only", file=sys.stderr)
+            return None
+        return SummaryWriter(str(self.run_dir.path / "tb"))
+
+    def _log(self, row: dict[str, Any]) -> None:
+        self.run_dir.log(row)
+        if self.writer is not None:
+            step = int(row["timesteps"])
+            for key, value in row.items():
+                if key not in ("kind", "timesteps") and isinstance(value, (int, float)):
+                    self.writer.add_scalar(f"{row['kind']}/{key}", value, step)
+
+    def _evaluate(self) -> NDArray[np.float64]:
+        return evaluate_policy(
+            self.model, self.eval_venv, self.config.eval_episodes, self.eval_seed_base
+        )
+
+    def _log_eval(self, timesteps: int, returns: NDArray[np.float64]) -> None:
+        self._log(
+            {
+                "kind": "eval",
+                "timesteps": timesteps,
+                "return_mean": float(returns.mean()),
+                "return_std": float(returns.std()),
+                "returns": returns.round(4).tolist(),
+            }
+        )
+        if self.bar is not None:
+            self.bar.set_postfix(true_return=f"{returns.mean():.0f}")
+
+    def _reset_envs(self) -> None:
+        self.venv.seed(int(self.rng.integers(2**31 - 1)))
+        self.model._last_obs = self.wrapped.reset()  # type: ignore[assignment]
+        self.model._last_episode_starts = np.ones(self.config.ppo.n_envs, dtype=bool)
+
+    # -- the loop ------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        """Train to ``config.timesteps``; returns the summary (also summary.json)."""
+        cfg = self.config
+        self.bar = tqdm(
+            total=cfg.timesteps,
+            initial=min(self.model.num_timesteps, cfg.timesteps),
+            desc=("oracle" if cfg.oracle else cfg.loss) + f" {cfg.env_id} s{cfg.seed}",
+            unit="step",
+            disable=not cfg.progress,
+        )
+        self.callback.on_steps = lambda n: self.bar.update(n)
+        if self.stage == 0 and self.model.num_timesteps == 0 and not self._checkpointed():
+            self._log_eval(0, self._evaluate())
+            if not cfg.oracle:
+                self._initial_stage()
+            self._checkpoint()
+        while self.model.num_timesteps < cfg.timesteps:
+            self.stage += 1
+            self._reset_envs()
+            steps = min(cfg.stage_timesteps, cfg.timesteps - self.model.num_timesteps)
+            self.model.learn(steps, callback=self.callback, reset_num_timesteps=False)
+            runs = self.buffer.drain()
+            row: dict[str, Any] = {
+                "kind": "stage",
+                "stage": self.stage,
+                "timesteps": self.model.num_timesteps,
+            }
+            if not cfg.oracle:
+                row.update(self._reward_stage(runs, cfg.pairs_per_stage))
+            self._log(row)
+            self._checkpoint()
+        self.bar.close()
+        if self.writer is not None:
+            self.writer.close()
+        return self._finish()
+
+    def _initial_stage(self) -> None:
+        """Label pairs from one rollout of the untrained policy and fit r_hat on them."""
+        self._reset_envs()
+        obs = self.model._last_obs
+        for _ in range(self.config.ppo.n_steps):
+            actions, _ = self.model.predict(obs, deterministic=False)  # type: ignore[arg-type]
+            obs = self.wrapped.step(actions)[0]  # type: ignore[assignment]
+        row: dict[str, Any] = {"kind": "stage", "stage": 0, "timesteps": 0}
+        row.update(self._reward_stage(self.buffer.drain(), self.config.initial_pairs))
+        self._log(row)
+
+    def _reward_stage(
+        self, runs: list[tuple[NDArray[np.float32], NDArray[np.float64]]], n_pairs: int
+    ) -> dict[str, Any]:
+        """Steps (ii) and (iii): segments, labels into D0, reward fit, measurements."""
+        segments = cut_segments(runs, self.config.segment_steps, self.rng)
+        order = self.rng.permutation(len(segments))
+        n_test = max(2, round(self.config.test_fraction * len(segments)))
+        test, train = segments.take(order[:n_test]), segments.take(order[n_test:])
+        new_ids = label_pairs(train, n_pairs, self.noise, self.store, self.rng)
+        self.reward.model.fit_input_scale(
+            torch.from_numpy(np.concatenate([self.store.first, self.store.second]))
+        )
+        report = self.trainer.train(self.store, self.rng)
+        self.reward.fit_scale(np.concatenate([steps for steps, _ in runs]))
+        new = self.store.positions(new_ids)
+        row: dict[str, Any] = {
+            "pairs": len(self.store),
+            "new_pairs": int(new_ids.size),
+            "new_corrupted": float(self.store.corrupted[new].mean()) if new.size else None,
+            "reward_loss": report.epoch_losses[-1] if report.epoch_losses else None,
+            "sparsity": report.sparsity,
+            "delta_mean": report.delta_mean,
+            **self.store.outlier_ratios(),
+        }
+        row.update(self._test_metrics(test, n_pairs))
+        return row
+
+    def _test_metrics(self, test: Segments, n_pairs: int) -> dict[str, float]:
+        """Accuracy of r_hat on clean (rationally labelled) pairs of held-out segments, and
+        the correlation of its segment returns with the true ones."""
+        learned = self.reward.raw(test.features.reshape(-1, test.features.shape[-1]))
+        learned_returns = learned.reshape(len(test), -1).sum(axis=1)
+        true_returns = test.true_rewards.sum(axis=1)
+        index = sample_pair_indices(len(test), max(n_pairs, 100), self.rng)
+        rational = rational_labels(test.true_rewards[index[:, 0]], test.true_rewards[index[:, 1]])
+        decided = rational != 0.5
+        predicted = learned_returns[index[:, 0]] > learned_returns[index[:, 1]]
+        accuracy = float(np.mean(predicted[decided] == (rational[decided] == 1)))
+        return {
+            "test_accuracy": accuracy if decided.any() else float("nan"),
+            "test_correlation": _pearson(learned_returns, true_returns),
+        }
+
+    # -- checkpoints ---------------------------------------------------------------------
+    def _checkpointed(self) -> bool:
+        return (self.run_dir.path / CHECKPOINTS / LATEST).exists()
+
+    def _checkpoint(self) -> None:
+        """Save everything for an exact resume, then point latest.json at it atomically."""
+        root = self.run_dir.path / CHECKPOINTS
+        name = f"stage-{self.stage:06d}"
+        folder = root / name
+        if folder.exists():
+            shutil.rmtree(folder)
+        folder.mkdir(parents=True)
+        self.model.save(folder / "ppo.zip")
+        state = {
+            "stage": self.stage,
+            "callback": self.callback.state(),
+            "reward": self.trainer.state_dict(),
+            "reward_scale": (self.reward.shift, self.reward.scale),
+            "store": self.store.state_dict(),
+            "rng": _rng_states(self.rng),
+            "metrics_rows": len(self.run_dir.metrics()),
+        }
+        torch.save(state, folder / "state.pt")
+        previous = root / LATEST
+        old = json.loads(previous.read_text("utf-8"))["folder"] if previous.exists() else None
+        atomic_write_json(previous, {"folder": name, "stage": self.stage})
+        if old is not None and old != name:
+            shutil.rmtree(root / old, ignore_errors=True)
+        self._write_tables()
+
+    def _restore(self, latest: dict[str, Any]) -> None:
+        saved = json.loads((self.run_dir.path / "config.json").read_text("utf-8"))
+        saved.pop("_type", None)
+        mine = json.loads(json.dumps(dataclasses.asdict(self.config)))
+        for key in ("progress", "tensorboard", "timesteps"):  # a resume may extend the budget
+            saved.pop(key, None)
+            mine.pop(key, None)
+        if saved != mine:
+            diff = sorted(k for k in mine if saved.get(k) != mine[k])
+            raise ValueError(
+                f"{self.run_dir.path}/config.json differs from this command in {diff}; "
+                "resume with the same options"
+            )
+        self.run_dir.save_config(self.config)
+        folder = self.run_dir.path / CHECKPOINTS / latest["folder"]
+        state = torch.load(folder / "state.pt", weights_only=False)
+        self.model = PPO.load(folder / "ppo.zip", env=self.wrapped, device="cpu")
+        self.stage = int(state["stage"])
+        self.callback.next_at = int(state["callback"]["next_at"])
+        self.trainer.load_state_dict(state["reward"])
+        self.reward.shift, self.reward.scale = state["reward_scale"]
+        self.store = PairStore.from_state_dict(state["store"])
+        _restore_rng_states(self.rng, state["rng"])
+        rows = self.run_dir.metrics()[: int(state["metrics_rows"])]
+        atomic_write_text(self.run_dir.metrics_path, "".join(json.dumps(r) + "\n" for r in rows))
+
+    # -- outputs -------------------------------------------------------------------------
+    def _write_tables(self) -> None:
+        rows = read_metrics(self.run_dir.metrics_path)
+        for kind in ("eval", "stage"):
+            selected = [r for r in rows if r.get("kind") == kind]
+            if not selected:
+                continue
+            keys = [k for k in selected[0] if k not in ("kind", "returns")]
+            lines = [",".join(keys)]
+            lines += [
+                ",".join("" if r.get(k) is None else str(r.get(k)) for k in keys) for r in selected
+            ]
+            atomic_write_text(self.run_dir.path / f"{kind}s.csv", "\n".join(lines) + "\n")
+
+    def _finish(self) -> dict[str, Any]:
+        rows = self.run_dir.metrics()
+        evals = [r for r in rows if r["kind"] == "eval"]
+        stages = [r for r in rows if r["kind"] == "stage"]
+        summary: dict[str, Any] = {
+            "env_id": self.config.env_id,
+            "method": "oracle" if self.config.oracle else self.config.loss,
+            "noise": None if self.config.oracle else self.config.noise,
+            "seed": self.config.seed,
+            "timesteps": self.model.num_timesteps,
+            "return_mean_over_evals": float(np.mean([r["return_mean"] for r in evals])),
+            "final_return": evals[-1]["return_mean"],
+            "pairs": len(self.store),
+        }
+        if stages and not self.config.oracle:
+            last = stages[-1]
+            for key in (
+                "sparsity",
+                "corrupted_among_delta_pos",
+                "corrupted_among_delta_zero",
+                "test_accuracy",
+                "test_correlation",
+            ):
+                summary[key] = last.get(key)
+            summary["label_corruption"] = float(self.store.corrupted.mean())
+        atomic_write_json(self.run_dir.path / "summary.json", summary)
+        self._write_tables()
+        return summary
+
+
+def train_control(config: ControlConfig, out: str | Path, resume: bool = False) -> dict[str, Any]:
+    """Run (or resume) one control run in folder ``out``; returns its summary."""
+    return ControlRun(config, out, resume=resume).run()

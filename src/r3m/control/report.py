@@ -1,0 +1,189 @@
+"""Read control run folders, group them, and compute the paper's normalized return.
+
+Normalized return (the paper, after B-Pref): the average true return of the RLHF policy
+over all evaluation points divided by the same average for the oracle (PPO on the true
+reward, same env, protocol and budget). Exactly:
+
+- per RLHF seed ``s``: ``NR_s = mean_t R_s(t) / mean_{s', t} R_oracle,s'(t)``, the
+  denominator averaged over all oracle seeds and evaluation points;
+- a group reports ``mean_s NR_s`` (equal to the ratio of the two grand averages) and the
+  std over seeds;
+- the final-policy variant uses only the last evaluation point of each run:
+  ``R_s(T) / mean_{s'} R_oracle,s'(T)``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from r3m.runs import read_metrics
+
+__all__ = ["ControlRunData", "GroupSummary", "format_table", "load_runs", "summarize_groups"]
+
+
+@dataclass(frozen=True)
+class ControlRunData:
+    """What a finished (or running) control run folder holds."""
+
+    path: Path
+    """The run folder."""
+    config: dict[str, Any]
+    """Its config.json."""
+    timesteps: NDArray[np.int64]
+    """Evaluation timesteps."""
+    returns: NDArray[np.float64]
+    """Mean true return at each evaluation."""
+    stages: list[dict[str, Any]]
+    """Stage rows of metrics.jsonl."""
+
+    @property
+    def method(self) -> str:
+        """``oracle``, ``ce`` or ``r3m``."""
+        return "oracle" if self.config.get("oracle") else str(self.config["loss"])
+
+    @property
+    def env_id(self) -> str:
+        """The environment id."""
+        return str(self.config["env_id"])
+
+    @property
+    def noise(self) -> str:
+        """The noise spec ('' for the oracle)."""
+        return "" if self.config.get("oracle") else str(self.config["noise"])
+
+    @property
+    def seed(self) -> int:
+        """The run's seed."""
+        return int(self.config["seed"])
+
+
+def load_runs(paths: list[Path]) -> list[ControlRunData]:
+    """Load run folders; a folder that holds run folders (a sweep or results folder) is
+    searched one and two levels down.
+
+    Raises:
+        ValueError: for a path with no run folder (config.json + metrics.jsonl) in it.
+    """
+    found: list[ControlRunData] = []
+    for path in paths:
+        candidates = [path, *sorted(path.glob("*")), *sorted(path.glob("*/*"))]
+        folders = [p for p in candidates if (p / "config.json").is_file()]
+        if not folders:
+            raise ValueError(f"{path}: no run folder (config.json) in it or below it")
+        for folder in folders:
+            config = json.loads((folder / "config.json").read_text("utf-8"))
+            if config.get("_type") != "ControlConfig":
+                continue
+            rows = read_metrics(folder / "metrics.jsonl")
+            evals = [r for r in rows if r.get("kind") == "eval"]
+            if not evals:
+                continue
+            found.append(
+                ControlRunData(
+                    path=folder,
+                    config=config,
+                    timesteps=np.array([r["timesteps"] for r in evals], dtype=np.int64),
+                    returns=np.array([r["return_mean"] for r in evals], dtype=np.float64),
+                    stages=[r for r in rows if r.get("kind") == "stage"],
+                )
+            )
+    if not found:
+        raise ValueError(f"no control runs with evaluations under {', '.join(map(str, paths))}")
+    return found
+
+
+@dataclass
+class GroupSummary:
+    """One (env, noise, method) group of runs, over seeds."""
+
+    env_id: str
+    noise: str
+    method: str
+    seeds: list[int] = field(default_factory=list)
+    mean_return: list[float] = field(default_factory=list)
+    """Per seed: average return over evaluation points."""
+    final_return: list[float] = field(default_factory=list)
+    """Per seed: return at the last evaluation."""
+    normalized: list[float] = field(default_factory=list)
+    """Per seed: NR_s (see module doc); empty without an oracle."""
+    normalized_final: list[float] = field(default_factory=list)
+    """Per seed: final-policy normalized return."""
+    sparsity: list[float] = field(default_factory=list)
+    """Per seed: last stage's share of pairs with delta > 0."""
+    corrupted_pos: list[float] = field(default_factory=list)
+    """Per seed: share of corrupted labels among pairs with delta > 0 (last stage)."""
+    corrupted_zero: list[float] = field(default_factory=list)
+    """Per seed: share of corrupted labels among pairs with delta = 0 (last stage)."""
+    timesteps: int = 0
+    """Budget of the runs (last evaluation timestep)."""
+
+
+def _last(stages: list[dict[str, Any]], key: str) -> float:
+    for row in reversed(stages):
+        if row.get(key) is not None:
+            return float(row[key])
+    return float("nan")
+
+
+def summarize_groups(runs: list[ControlRunData]) -> list[GroupSummary]:
+    """Group runs by (env, noise, method) and normalize by the env's oracle runs."""
+    groups: dict[tuple[str, str, str], GroupSummary] = {}
+    oracle_mean: dict[str, list[float]] = defaultdict(list)
+    oracle_final: dict[str, list[float]] = defaultdict(list)
+    for run in sorted(runs, key=lambda r: (r.env_id, r.noise, r.method, r.seed)):
+        key = (run.env_id, run.noise, run.method)
+        group = groups.setdefault(key, GroupSummary(*key))
+        group.seeds.append(run.seed)
+        group.mean_return.append(float(run.returns.mean()))
+        group.final_return.append(float(run.returns[-1]))
+        group.timesteps = max(group.timesteps, int(run.timesteps[-1]))
+        group.sparsity.append(_last(run.stages, "sparsity"))
+        group.corrupted_pos.append(_last(run.stages, "corrupted_among_delta_pos"))
+        group.corrupted_zero.append(_last(run.stages, "corrupted_among_delta_zero"))
+        if run.method == "oracle":
+            oracle_mean[run.env_id].append(float(run.returns.mean()))
+            oracle_final[run.env_id].append(float(run.returns[-1]))
+    for group in groups.values():
+        if group.env_id in oracle_mean:
+            denominator = float(np.mean(oracle_mean[group.env_id]))
+            final_denominator = float(np.mean(oracle_final[group.env_id]))
+            group.normalized = [m / denominator for m in group.mean_return]
+            group.normalized_final = [f / final_denominator for f in group.final_return]
+    order = {"oracle": 0, "ce": 1, "r3m": 2}
+    return sorted(groups.values(), key=lambda g: (g.env_id, g.noise, order.get(g.method, 3)))
+
+
+def _stat(values: list[float], digits: int = 2) -> str:
+    finite = [v for v in values if np.isfinite(v)]
+    if not finite:
+        return "-"
+    if len(finite) == 1:
+        return f"{finite[0]:.{digits}f}"
+    return f"{np.mean(finite):.{digits}f} ± {np.std(finite):.{digits}f}"
+
+
+def format_table(groups: list[GroupSummary]) -> str:
+    """A Markdown table: normalized return (average over evaluations, and final policy),
+    raw returns, sparsity and outlier ratios, mean ± std over seeds."""
+    header = (
+        "| env | noise | method | seeds | timesteps | normalized return | normalized (final) "
+        "| mean return | sparsity | corrupted: delta>0 | corrupted: delta=0 |"
+    )
+    lines = [header, "|" + "---|" * 11]
+    for g in groups:
+        is_r3m = g.method == "r3m"
+        lines.append(
+            f"| {g.env_id} | {g.noise or '-'} | {g.method} | {len(g.seeds)} | {g.timesteps} "
+            f"| {_stat(g.normalized)} | {_stat(g.normalized_final)} "
+            f"| {_stat(g.mean_return, 0)} | {_stat(g.sparsity) if is_r3m else '-'} "
+            f"| {_stat(g.corrupted_pos) if is_r3m else '-'} "
+            f"| {_stat(g.corrupted_zero) if g.method != 'oracle' else '-'} |"
+        )
+    return "\n".join(lines)

@@ -1,0 +1,229 @@
+"""The control loop end to end on Pendulum-v1 with a tiny budget: determinism, resume after
+kill -9, the oracle, reward quality, the CLI, normalized returns and figures."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from r3m.cli import main
+from r3m.control.config import ControlConfig, PPOConfig, noise_name_and_rate, resolve_preset
+from r3m.control.loop import ControlRun, train_control
+from r3m.control.report import ControlRunData, format_table, load_runs, summarize_groups
+from r3m.runs import read_metrics
+
+TINY = {
+    "env_id": "Pendulum-v1",
+    "timesteps": 4096,
+    "rollouts_per_stage": 2,
+    "eval_every": 1024,
+    "eval_episodes": 2,
+    "eval_envs": 2,
+    "initial_pairs": 50,
+    "pairs_per_stage": 50,
+    "progress": False,
+    "tensorboard": False,
+}
+TINY_PPO = PPOConfig(n_envs=2, n_steps=256)
+TINY_ARGS = [
+    "--env-id", "Pendulum-v1", "--timesteps", "4096", "--rollouts-per-stage", "2",
+    "--eval-every", "1024", "--eval-episodes", "2", "--eval-envs", "2",
+    "--initial-pairs", "50", "--pairs-per-stage", "50", "--ppo-n-envs", "2",
+    "--ppo-n-steps", "256", "--no-progress", "--no-tensorboard",
+]  # fmt: skip
+
+
+def tiny(**overrides: object) -> ControlConfig:
+    return ControlConfig(**{**TINY, "ppo": TINY_PPO, **overrides})  # type: ignore[arg-type]
+
+
+def test_same_seed_same_metrics(tmp_path: Path) -> None:
+    train_control(tiny(), tmp_path / "a")
+    train_control(tiny(), tmp_path / "b")
+    a = (tmp_path / "a" / "metrics.jsonl").read_text()
+    assert a == (tmp_path / "b" / "metrics.jsonl").read_text()
+    train_control(tiny(seed=1), tmp_path / "c")
+    assert a != (tmp_path / "c" / "metrics.jsonl").read_text()
+
+
+def test_run_folder_contents_and_protocol(tmp_path: Path) -> None:
+    summary = train_control(tiny(), tmp_path)
+    rows = read_metrics(tmp_path / "metrics.jsonl")
+    evals = [r for r in rows if r["kind"] == "eval"]
+    stages = [r for r in rows if r["kind"] == "stage"]
+    assert [r["timesteps"] for r in evals] == [0, 1024, 2048, 3072, 4096]
+    assert all(len(r["returns"]) == 2 for r in evals)
+    assert [r["stage"] for r in stages] == [0, 1, 2, 3, 4]
+    assert [r["pairs"] for r in stages] == [50, 100, 150, 200, 250]
+    for row in stages:
+        assert 0 <= row["sparsity"] <= 1
+        assert {"corrupted_among_delta_pos", "corrupted_among_delta_zero"} <= set(row)
+    config = json.loads((tmp_path / "config.json").read_text())
+    assert config["_type"] == "ControlConfig" and config["ppo"]["n_steps"] == 256
+    assert (tmp_path / "evals.csv").read_text().startswith("timesteps,return_mean")
+    assert (tmp_path / "checkpoints" / "latest.json").exists()
+    assert summary["pairs"] == 250 and summary["method"] == "r3m"
+
+
+def test_learned_reward_tracks_true_reward(tmp_path: Path) -> None:
+    """After the loop, r_hat correlates with the true reward on fresh random-policy steps
+    far better than the same network did at initialization."""
+    import gymnasium as gym
+
+    from r3m.control.wrapper import step_features
+
+    env = gym.make("Pendulum-v1")
+    rng = np.random.default_rng(0)
+    obs, _ = env.reset(seed=0)
+    steps, true = [], []
+    for _ in range(1000):
+        action = rng.uniform(-2, 2, size=(1,)).astype(np.float32)
+        steps.append(step_features(obs[None], action[None])[0])
+        obs, reward, terminated, truncated, _ = env.step(action)
+        true.append(reward)
+        if terminated or truncated:
+            obs, _ = env.reset()
+    features = np.stack(steps)
+    run = ControlRun(
+        tiny(timesteps=2048, noise="rational", initial_pairs=300, pairs_per_stage=300),
+        tmp_path,
+    )
+    before = abs(np.corrcoef(run.reward.raw(features), true)[0, 1])
+    run.run()
+    after = np.corrcoef(run.reward.raw(features), true)[0, 1]
+    assert after > 0.8 and after > before + 0.3, (before, after)
+    last = [r for r in read_metrics(tmp_path / "metrics.jsonl") if r["kind"] == "stage"][-1]
+    assert last["test_correlation"] > 0.7 and last["test_accuracy"] > 0.8
+
+
+def test_oracle_trains_on_true_reward(tmp_path: Path) -> None:
+    run = ControlRun(tiny(oracle=True), tmp_path)
+    assert run.wrapped.reward_fn is None
+    obs = run.wrapped.reset()
+    _, reward, _, infos = run.wrapped.step(np.zeros((2, 1), dtype=np.float32))
+    assert obs.shape == (2, 3)
+    np.testing.assert_allclose(reward, [i["true_reward"] for i in infos], rtol=1e-6)
+    summary = run.run()
+    assert summary["method"] == "oracle" and summary["pairs"] == 0
+    stages = [r for r in read_metrics(tmp_path / "metrics.jsonl") if r["kind"] == "stage"]
+    assert "sparsity" not in stages[0]
+
+
+def test_resume_after_kill_9_equals_uninterrupted(tmp_path: Path) -> None:
+    """kill -9 a CLI run after its second checkpoint, resume it, compare every metric."""
+    assert main(["control", "train", *TINY_ARGS, "--out", str(tmp_path / "whole")]) == 0
+    killed = tmp_path / "killed"
+    command = [sys.executable, "-m", "r3m.cli", "control", "train", *TINY_ARGS]
+    process = subprocess.Popen([*command, "--out", str(killed)], stderr=subprocess.DEVNULL)
+    latest = killed / "checkpoints" / "latest.json"
+    deadline = time.time() + 120
+    while time.time() < deadline and process.poll() is None:
+        if latest.exists() and json.loads(latest.read_text())["stage"] >= 1:
+            break
+        time.sleep(0.02)
+    time.sleep(0.3)  # let it run on past the checkpoint, into the next stage
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    assert process.returncode == -signal.SIGKILL, "run finished before it could be killed"
+    assert main(["control", "train", *TINY_ARGS, "--out", str(killed), "--resume"]) == 0
+    whole = (tmp_path / "whole" / "metrics.jsonl").read_text()
+    assert whole == (killed / "metrics.jsonl").read_text()
+    assert (tmp_path / "whole" / "summary.json").read_text() == (
+        killed / "summary.json"
+    ).read_text()
+
+
+def test_resume_extends_budget_and_refuses_other_options(tmp_path: Path) -> None:
+    train_control(tiny(timesteps=2048), tmp_path / "short")
+    train_control(tiny(timesteps=4096), tmp_path / "short", resume=True)
+    train_control(tiny(timesteps=4096), tmp_path / "long")
+    assert (tmp_path / "short" / "metrics.jsonl").read_text() == (
+        tmp_path / "long" / "metrics.jsonl"
+    ).read_text()
+    with pytest.raises(ValueError, match="differs from this command in"):
+        ControlRun(tiny(lam=0.3), tmp_path / "short", resume=True)
+    with pytest.raises(ValueError, match="already holds a run"):
+        ControlRun(tiny(), tmp_path / "short")
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--env-id", "CartPole-v1"], "Discrete action space"),
+        (["--env-id", "NoSuchEnv-v0"], "unknown environment"),
+        (["--noise", "stochastic:beta=1"], "unknown parameter"),
+        (["--timesteps", "0"], "timesteps must be a positive integer"),
+        (["--lam", "1.0"], "lam must lie in the open interval"),
+        (["--preset", "paper", "--noise", "stochastic:tau=5"], "no paper preset"),
+    ],
+)
+def test_cli_bad_input_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], message: str
+) -> None:
+    assert main(["control", "train", *TINY_ARGS, *args, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("r3m: error:") and message in err[0]
+    assert not (tmp_path / "metrics.jsonl").exists()
+
+
+def test_paper_preset_resolves_the_table_row() -> None:
+    config = resolve_preset(
+        ControlConfig(env_id="HalfCheetahBulletEnv-v0", noise="myopic:gamma=0.5", preset="paper")
+    )
+    assert (config.reward_epochs, config.reward_batch_size, config.reward_lr, config.lam) == (
+        3,
+        32,
+        0.01,
+        0.5,
+    )
+    assert config.segment_steps == 16
+    assert ControlConfig(noise="irrational:p=1/2").segment_steps == 1
+    assert noise_name_and_rate("irrational:p=1/3") == pytest.approx(("irrational", 1 / 3))
+
+
+def _fake_run(method: str, seed: int, returns: list[float], noise: str = "n") -> ControlRunData:
+    config = {"env_id": "E", "oracle": method == "oracle", "loss": method, "noise": noise}
+    stage = {"sparsity": 0.1, "corrupted_among_delta_pos": 0.8, "corrupted_among_delta_zero": 0.2}
+    return ControlRunData(
+        path=Path("."),
+        config={**config, "seed": seed},
+        timesteps=np.arange(len(returns)) * 10,
+        returns=np.asarray(returns, float),
+        stages=[stage],
+    )
+
+
+def test_normalized_return_hand_computed() -> None:
+    runs = [
+        _fake_run("oracle", 0, [0.0, 100.0, 200.0]),  # mean 100, final 200
+        _fake_run("oracle", 1, [0.0, 200.0, 400.0]),  # mean 200, final 400
+        _fake_run("r3m", 0, [0.0, 150.0, 300.0]),  # mean 150 -> 150/150 = 1.0; final 300/300
+        _fake_run("r3m", 1, [0.0, 75.0, 150.0]),  # mean 75 -> 0.5; final 150/300 = 0.5
+    ]
+    groups = {g.method: g for g in summarize_groups(runs)}
+    assert groups["r3m"].normalized == pytest.approx([1.0, 0.5])
+    assert groups["r3m"].normalized_final == pytest.approx([1.0, 0.5])
+    assert groups["oracle"].normalized == pytest.approx([100 / 150, 200 / 150])
+    table = format_table(list(groups.values()))
+    assert "| E | n | r3m | 2 | 20 | 0.75 ± 0.25 | 0.75 ± 0.25 |" in table
+
+
+def test_plot_reads_run_folders(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    train_control(tiny(timesteps=1024, loss="ce"), tmp_path / "runs" / "ce")
+    train_control(tiny(timesteps=1024), tmp_path / "runs" / "r3m")
+    train_control(tiny(timesteps=1024, oracle=True), tmp_path / "runs" / "oracle")
+    assert len(load_runs([tmp_path / "runs"])) == 3
+    assert main(["plot", str(tmp_path / "runs"), "--out", str(tmp_path / "fig")]) == 0
+    out = capsys.readouterr().out
+    assert "| Pendulum-v1 | stochastic:tau=1.0 | r3m | 1 | 1024 |" in out
+    assert (tmp_path / "fig" / "table.md").exists()
+    assert len(list((tmp_path / "fig").glob("*.png"))) == 1
+    assert main(["plot", str(tmp_path / "nothing")]) == 2

@@ -135,8 +135,12 @@ def r3m_loss(margin: Tensor, lam: float) -> tuple[Tensor, Tensor]:
         ``(loss, delta)``, both of the margin's shape, no reduction; ``delta`` is detached.
     """
     delta = r3m_delta(margin, lam)
-    # softplus(-x) is the overflow-free form of -log sigmoid(x) (see bt_loss).
-    return F.softplus(-(margin + delta)) + lam * delta, delta
+    neg_delta = delta.neg()
+    # The graph holds three ops (sub, softplus, add with alpha) instead of five: on small
+    # batches every op is dispatch overhead (BENCHMARKS.md). softplus(-x) is the
+    # overflow-free form of -log sigmoid(x) (see bt_loss).
+    loss = torch.add(F.softplus(neg_delta - margin), neg_delta, alpha=-lam)
+    return loss, delta
 
 
 def segment_return(rewards: Tensor, gamma: float = 1.0) -> Tensor:

@@ -227,3 +227,23 @@ def test_plot_reads_run_folders(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert (tmp_path / "fig" / "table.md").exists()
     assert len(list((tmp_path / "fig").glob("*.png"))) == 1
     assert main(["plot", str(tmp_path / "nothing")]) == 2
+
+
+def test_demo_runs_three_methods_and_prints_table(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from r3m.control.demo import DEMO, demo_configs, run_demo
+
+    assert DEMO.env_id == "HalfCheetah-v5" and DEMO.timesteps == 200_000
+    assert set(demo_configs()) == {"oracle", "ce", "r3m"}
+    written = run_demo(tmp_path, base=tiny(timesteps=1024), workers=1)
+    out = capsys.readouterr().out
+    for method in ("oracle", "ce", "r3m"):
+        assert f"| {method} | 1 | 1024 |" in out
+    assert any(p.suffix == ".png" for p in written)
+
+
+def test_tensorboard_scalars_written(tmp_path: Path) -> None:
+    pytest.importorskip("tensorboard")
+    train_control(tiny(timesteps=1024, tensorboard=True), tmp_path)
+    assert list((tmp_path / "tb").glob("events.out.tfevents.*"))

@@ -15,7 +15,7 @@ $(BIN)/python:
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q "$(TORCH_SPEC)"
-	$(BIN)/pip install -q -e ".[dev,control]"
+	$(BIN)/pip install -q -e ".[dev,control,sweep]"
 	touch $(STAMP)
 
 install: $(STAMP)

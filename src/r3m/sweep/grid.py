@@ -1,0 +1,190 @@
+"""Sweep specs: YAML grids over control configs, expanded to runs keyed by config hash.
+
+A spec file::
+
+    name: reduced
+    retries: 2                 # a failing run is retried this many times, then reported
+    base:                      # ControlConfig fields shared by every run (ppo: {...} too)
+      timesteps: 50000
+    grids:                     # each grid is a product of its lists; the sweep is the union
+      - {loss: [ce], reward_lr: [0.005, 0.001], seed: [0, 1]}
+      - {loss: [r3m], lam: [0.5, 0.7], seed: [0, 1]}
+      - {oracle: [true], seed: [0, 1]}
+
+A scalar is a one-value list. Each run's folder is ``runs/<key>`` where ``key`` hashes the
+resolved config (display-only fields such as ``progress`` excluded), so the same run in two
+grids is one run, a CE run does not multiply over ``lam``, and an oracle run over any
+reward setting, and a restarted sweep finds its runs again.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from r3m.control.config import ControlConfig, PPOConfig, resolve_preset
+
+__all__ = ["SweepRun", "SweepSpec", "expand", "load_spec", "run_key"]
+
+DISPLAY_ONLY = ("progress", "tensorboard")
+"""Fields that do not change a run's results (excluded from its key)."""
+REWARD_FIELDS = (
+    "noise",
+    "loss",
+    "lam",
+    "reward_epochs",
+    "reward_batch_size",
+    "reward_lr",
+    "preset",
+    "segment_length",
+    "initial_pairs",
+    "pairs_per_stage",
+    "test_fraction",
+    "normalize_reward",
+)
+"""Fields an oracle run ignores (set to their defaults so oracle runs deduplicate)."""
+
+
+class SweepSpecError(ValueError):
+    """A bad sweep file; the message names the file, the place and what is allowed."""
+
+
+@dataclass(frozen=True)
+class SweepRun:
+    """One run of a sweep."""
+
+    key: str
+    """Hash of the resolved config; the run's folder name."""
+    config: ControlConfig
+    """The resolved config (preset applied)."""
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A parsed sweep file."""
+
+    name: str
+    """The sweep's name."""
+    runs: tuple[SweepRun, ...]
+    """The expanded, deduplicated runs, in grid order."""
+    retries: int = 2
+    """Extra attempts of a failing run before it is reported as failed."""
+
+
+def _canonical(config: ControlConfig) -> dict[str, Any]:
+    data = json.loads(json.dumps(dataclasses.asdict(config)))
+    for name in DISPLAY_ONLY:
+        data.pop(name, None)
+    return dict(data)
+
+
+def run_key(config: ControlConfig) -> str:
+    """12 hex digits of the SHA-256 of the config's canonical JSON (display fields left out)."""
+    text = json.dumps(_canonical(config), sort_keys=True)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:12]
+
+
+def _normalize(config: ControlConfig) -> ControlConfig:
+    """Apply the preset; reset what the run ignores so equal runs hash equal."""
+    config = resolve_preset(config)
+    defaults = ControlConfig()
+    if config.oracle:
+        config = dataclasses.replace(
+            config, **{name: getattr(defaults, name) for name in REWARD_FIELDS}
+        )
+    elif config.loss == "ce":
+        config = dataclasses.replace(config, lam=defaults.lam)
+    return dataclasses.replace(config, progress=False)
+
+
+def _build(values: dict[str, Any], where: str) -> ControlConfig:
+    names = {f.name for f in dataclasses.fields(ControlConfig)}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise SweepSpecError(
+            f"{where}: unknown field(s) {', '.join(unknown)}; valid: {', '.join(sorted(names))}"
+        )
+    values = dict(values)
+    ppo = values.pop("ppo", None) or {}
+    try:
+        if not isinstance(ppo, dict):
+            raise ValueError(f"ppo must be a mapping of PPOConfig fields, got {ppo!r}")
+        if "hidden" in ppo:
+            ppo["hidden"] = tuple(ppo["hidden"])
+        return ControlConfig(**values, ppo=PPOConfig(**ppo))
+    except (TypeError, ValueError) as err:
+        raise SweepSpecError(f"{where}: {err}") from None
+
+
+def expand(spec: dict[str, Any], where: str = "sweep") -> SweepSpec:
+    """Expand a parsed spec into runs (see the module doc).
+
+    Raises:
+        SweepSpecError: naming the grid and field for any bad value.
+    """
+    if not isinstance(spec, dict) or "grids" not in spec:
+        raise SweepSpecError(f"{where}: a sweep file needs 'grids' (a list of field: values)")
+    allowed = {"name", "retries", "base", "grids"}
+    extra = sorted(set(spec) - allowed)
+    if extra:
+        raise SweepSpecError(
+            f"{where}: unknown key(s) {', '.join(extra)}; valid: {sorted(allowed)}"
+        )
+    base = spec.get("base") or {}
+    retries = spec.get("retries", 2)
+    if not isinstance(retries, int) or retries < 0:
+        raise SweepSpecError(f"{where}: retries must be an integer >= 0, got {retries!r}")
+    runs: dict[str, SweepRun] = {}
+    for index, grid in enumerate(spec["grids"]):
+        place = f"{where}: grids[{index}]"
+        if not isinstance(grid, dict) or not grid:
+            raise SweepSpecError(f"{place}: must be a mapping of field: [values]")
+        axes = {k: v if isinstance(v, list) else [v] for k, v in grid.items()}
+        for name, options in axes.items():
+            if not options:
+                raise SweepSpecError(f"{place}: field {name!r} has no values")
+        for combination in itertools.product(*axes.values()):
+            values: dict[str, Any] = {**base, **dict(zip(axes, combination, strict=True))}
+            if isinstance(base.get("ppo"), dict) and isinstance(values.get("ppo"), dict):
+                values["ppo"] = {**base["ppo"], **values["ppo"]}
+            try:
+                config = _normalize(_build(values, place))
+            except SweepSpecError:
+                raise
+            except ValueError as err:
+                raise SweepSpecError(f"{place}: {err}") from None
+            key = run_key(config)
+            runs.setdefault(key, SweepRun(key, config))
+    return SweepSpec(str(spec.get("name", "sweep")), tuple(runs.values()), retries)
+
+
+def load_spec(path: str | os.PathLike[str]) -> SweepSpec:
+    """Read and expand a sweep YAML file (a bare name finds a shipped preset,
+    e.g. ``paper-robotics`` or ``reduced``).
+
+    Raises:
+        SweepSpecError: for a missing file or a bad spec, naming the file.
+    """
+    path = Path(path)
+    if not path.exists():
+        from importlib import resources
+
+        shipped = resources.files("r3m.presets").joinpath(f"{path.stem}.yaml")
+        if (path.parent == Path(".") or path.parent.name == "presets") and shipped.is_file():
+            return expand(yaml.safe_load(shipped.read_text("utf-8")), f"presets/{path.stem}")
+        raise SweepSpecError(
+            f"{path}: no such sweep file (shipped presets: paper-robotics, paper-chosen, reduced)"
+        )
+    try:
+        data = yaml.safe_load(path.read_text("utf-8"))
+    except yaml.YAMLError as err:
+        raise SweepSpecError(f"{path}: not valid YAML ({err})") from None
+    return expand(data, str(path))

@@ -1,0 +1,169 @@
+"""``r3m report SWEEP_DIR``: the paper's selection rule and its table layout.
+
+Selection (the paper, section "Robotic control"): for each (task, noise model, rate,
+method), among its hyperparameter settings pick the one whose policy is best, i.e. with the
+highest average true return over evaluation points (averaged over the setting's seeds); then
+report the mean ± std over seeds of its normalized return (see :mod:`r3m.control.report`:
+average over evaluation points, divided by the oracle's average over evaluation points and
+seeds). Ties go to the first setting in sorted order.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from r3m.control.config import noise_name_and_rate
+from r3m.control.report import ControlRunData, GroupSummary, load_runs, summarize_groups
+from r3m.runs import atomic_write_text
+
+__all__ = ["Selection", "select", "write_report"]
+
+HYPERPARAMETERS = ("lam", "reward_lr", "reward_epochs", "reward_batch_size")
+"""The fields the paper tunes; the rest of a group's config is fixed."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Selection:
+    """The chosen setting of one (task, noise, method)."""
+
+    env_id: str
+    noise: str
+    method: str
+    hyperparameters: dict[str, Any]
+    """The winning values (lam only for R^3M)."""
+    score: float
+    """Its average return over evaluation points and seeds."""
+    candidates: int
+    """How many settings competed."""
+    runs: list[ControlRunData]
+    """The winning setting's runs (one per seed)."""
+
+
+def _setting(run: ControlRunData) -> tuple[tuple[str, Any], ...]:
+    """The run's config without its seed: what the seeds of one setting share."""
+    config = {k: v for k, v in run.config.items() if k not in ("seed", "progress", "tensorboard")}
+    return tuple(sorted((k, json.dumps(v, sort_keys=True)) for k, v in config.items()))
+
+
+def select(runs: list[ControlRunData]) -> tuple[list[Selection], list[ControlRunData]]:
+    """Apply the selection rule; returns the selections and the oracle runs."""
+    oracles = [r for r in runs if r.method == "oracle"]
+    settings: dict[tuple[str, str, str], dict[Any, list[ControlRunData]]] = defaultdict(
+        lambda: defaultdict(list)
+    )
+    for run in runs:
+        if run.method != "oracle":
+            settings[(run.env_id, run.noise, run.method)][_setting(run)].append(run)
+    selections = []
+    for (env_id, noise, method), candidates in sorted(settings.items()):
+        scored = sorted(
+            candidates.items(),
+            key=lambda item: (-float(np.mean([r.returns.mean() for r in item[1]])), item[0]),
+        )
+        best_runs = sorted(scored[0][1], key=lambda r: r.seed)
+        config = best_runs[0].config
+        names = [h for h in HYPERPARAMETERS if method == "r3m" or h != "lam"]
+        selections.append(
+            Selection(
+                env_id=env_id,
+                noise=noise,
+                method=method,
+                hyperparameters={h: config.get(h) for h in names},
+                score=float(np.mean([r.returns.mean() for r in best_runs])),
+                candidates=len(candidates),
+                runs=best_runs,
+            )
+        )
+    return selections, oracles
+
+
+def _cell(group: GroupSummary | None) -> str:
+    if group is None or not group.normalized:
+        return "-"
+    values = np.asarray(group.normalized)
+    return f"{values.mean():.2f} ± {values.std():.2f}"
+
+
+def write_report(sweep_dir: Path, out: Path | None = None) -> tuple[str, list[Path]]:
+    """Select, tabulate (Markdown in the paper's layout, CSV long form) and draw the figures
+    of the selected settings; every file is written atomically. Returns the Markdown and
+    the written paths.
+
+    Raises:
+        ValueError: for a folder without control runs.
+    """
+    from r3m.plots import plot_control
+
+    out = out or sweep_dir / "report"
+    runs = load_runs([sweep_dir / "runs" if (sweep_dir / "runs").is_dir() else sweep_dir])
+    selections, oracles = select(runs)
+    chosen = [r for s in selections for r in s.runs]
+    groups = {(g.env_id, g.noise, g.method): g for g in summarize_groups(chosen + oracles)}
+    envs = sorted({s.env_id for s in selections})
+    noises = sorted({s.noise for s in selections}, key=lambda n: noise_name_and_rate(n))
+    methods = [m for m in ("ce", "r3m") if any(s.method == m for s in selections)]
+    label = {"ce": "CE", "r3m": "R^3M"}
+    lines = [
+        "Normalized return, mean ± std over seeds, of the setting selected by the paper's "
+        "rule (highest average return over evaluation points).",
+        "",
+        "| task | method | " + " | ".join(noises) + " |",
+        "|---|---|" + "---|" * len(noises),
+    ]
+    for env_id in envs:
+        for method in methods:
+            cells = [_cell(groups.get((env_id, n, method))) for n in noises]
+            lines.append(f"| {env_id} | {label[method]} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "Selected hyperparameters (the paper's table of chosen hyperparameters):",
+        "",
+        "| task | noise | method | settings tried | seeds | " + " | ".join(HYPERPARAMETERS) + " |",
+        "|---|---|---|---|---|" + "---|" * len(HYPERPARAMETERS),
+    ]
+    csv = [
+        "task,noise,rate,method,seeds,normalized_mean,normalized_std,normalized_final_mean,"
+        + ",".join(HYPERPARAMETERS)
+    ]
+    for s in selections:
+        values = [str(s.hyperparameters.get(h, "-")) for h in HYPERPARAMETERS]
+        lines.append(
+            f"| {s.env_id} | {s.noise} | {label[s.method]} | {s.candidates} | {len(s.runs)} | "
+            + " | ".join(values)
+            + " |"
+        )
+        group = groups.get((s.env_id, s.noise, s.method))
+        normalized = np.asarray(group.normalized if group else [], dtype=float)
+        final = np.asarray(group.normalized_final if group else [], dtype=float)
+        name, rate = noise_name_and_rate(s.noise)
+        stats = (
+            [f"{normalized.mean():.6g}", f"{normalized.std():.6g}", f"{final.mean():.6g}"]
+            if normalized.size
+            else ["", "", ""]
+        )
+        csv.append(
+            ",".join(
+                [
+                    s.env_id,
+                    name,
+                    f"{rate:g}",
+                    s.method,
+                    str(len(s.runs)),
+                    *stats,
+                    *("" if v == "-" else v for v in values),
+                ]
+            )
+        )
+    markdown = "\n".join(lines) + "\n"
+    written = [
+        atomic_write_text(out / "table.md", markdown),
+        atomic_write_text(out / "table.csv", "\n".join(csv) + "\n"),
+        *plot_control(chosen + oracles, out / "figures"),
+    ]
+    return markdown, written

@@ -1,0 +1,206 @@
+"""Run a sweep on local worker processes or on a Ray cluster: one task function, two engines.
+
+:func:`execute` is the whole life of one run and is what either engine calls: skip a run
+whose ``summary.json`` exists, otherwise start it or resume it from its last checkpoint
+(``ControlRun`` with ``resume=True`` does both), and retry a failure up to ``retries`` times,
+each retry resuming from the last checkpoint. It never raises: a failed run is reported in
+``sweep.json`` and the sweep goes on. r3m does not schedule; the engine does (a
+``ProcessPoolExecutor`` locally, Ray tasks with ``num_cpus=1`` on a cluster, where the sweep
+folder must be on a file system every node sees).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import time
+import traceback
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+from tqdm.auto import tqdm
+
+from r3m.control.config import ControlConfig
+from r3m.runs import atomic_write_json, config_to_dict
+from r3m.sweep.grid import SweepSpec
+
+__all__ = ["estimate_cost", "execute", "run_sweep", "sweep_status"]
+
+RUNS = "runs"
+STATUS = "sweep.json"
+
+
+def execute(config: ControlConfig, folder: str, retries: int) -> dict[str, Any]:
+    """Finish one run in ``folder``; returns ``{"status", "attempts", "error"}``."""
+    from r3m.control.loop import train_control
+
+    path = Path(folder)
+    if (path / "summary.json").exists():
+        return {"status": "finished", "attempts": 0, "error": None}
+    error = None
+    for attempt in range(1, retries + 2):
+        try:
+            train_control(config, path, resume=True)
+            return {"status": "finished", "attempts": attempt, "error": None}
+        except Exception as err:  # a failing run must never stop the sweep
+            error = f"{type(err).__name__}: {err}"
+            (path / "errors.log").parent.mkdir(parents=True, exist_ok=True)
+            with open(path / "errors.log", "a", encoding="utf-8") as handle:
+                handle.write(f"attempt {attempt}:\n{traceback.format_exc()}\n")
+    return {"status": "failed", "attempts": retries + 1, "error": error}
+
+
+def sweep_status(spec: SweepSpec, out: Path) -> list[dict[str, Any]]:
+    """One row per run: key, config, and status from the run folder."""
+    rows = []
+    for run in spec.runs:
+        folder = out / RUNS / run.key
+        status = (
+            "finished"
+            if (folder / "summary.json").exists()
+            else "interrupted"
+            if (folder / "checkpoints").exists()
+            else "pending"
+        )
+        rows.append({"key": run.key, "status": status, "config": config_to_dict(run.config)})
+    return rows
+
+
+def _local(
+    tasks: list[tuple[str, ControlConfig, str]], workers: int, retries: int
+) -> Iterator[tuple[str, dict[str, Any]]]:
+    context = multiprocessing.get_context("spawn")  # no fork after torch is loaded
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        futures = {pool.submit(execute, c, f, retries): key for key, c, f in tasks}
+        for future in as_completed(futures):
+            yield futures[future], future.result()
+
+
+def _ray(
+    tasks: list[tuple[str, ControlConfig, str]],
+    workers: int,
+    retries: int,
+    address: str | None,
+) -> Iterator[tuple[str, dict[str, Any]]]:
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("--ray needs Ray: pip install 'r3m-rlhf[sweep]'") from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        if address is None:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=address, log_to_driver=False)
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=0)(execute)
+        pending = {remote.remote(c, f, retries): key for key, c, f in tasks}
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            for ref in done:
+                yield pending.pop(ref), ray.get(ref)
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def run_sweep(
+    spec: SweepSpec,
+    out: Path,
+    workers: int | None = None,
+    use_ray: bool = False,
+    ray_address: str | None = None,
+    progress: bool = True,
+    on_result: Callable[[str, dict[str, Any]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Run every unfinished run of ``spec`` under ``out/runs/<key>``; returns the status rows
+    (also ``out/sweep.json``, rewritten atomically after every run)."""
+    workers = workers or os.cpu_count() or 1
+    rows = {row["key"]: row for row in sweep_status(spec, out)}
+
+    def save() -> None:
+        atomic_write_json(out / STATUS, {"name": spec.name, "runs": list(rows.values())})
+
+    save()
+    tasks = [
+        (run.key, run.config, str(out / RUNS / run.key))
+        for run in spec.runs
+        if rows[run.key]["status"] != "finished"
+    ]
+    results = (
+        _ray(tasks, workers, spec.retries, ray_address)
+        if use_ray
+        else _local(tasks, workers, spec.retries)
+    )
+    bar = tqdm(
+        total=len(spec.runs),
+        initial=len(spec.runs) - len(tasks),
+        desc=spec.name,
+        unit="run",
+        disable=not progress,
+    )
+    for key, result in results:
+        rows[key].update(result)
+        save()
+        bar.update(1)
+        if on_result is not None:
+            on_result(key, result)
+    bar.close()
+    return list(rows.values())
+
+
+def _measure(env_id: str) -> tuple[float, float, int]:
+    """(PPO timesteps/s, evaluation steps/s, max episode steps) of ``env_id``, one thread."""
+    import gymnasium as gym
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from r3m.control.envs import make_vec_env
+
+    torch.set_num_threads(1)
+    venv = make_vec_env(env_id, 4, 0)
+    model = PPO("MlpPolicy", venv, n_steps=512, batch_size=64, device="cpu", seed=0)
+    start = time.perf_counter()
+    model.learn(2048)
+    train_sps = 2048 / (time.perf_counter() - start)
+    single = DummyVecEnv([lambda: gym.make(env_id)])
+    obs = single.reset()
+    start = time.perf_counter()
+    for _ in range(500):
+        obs = single.step(model.predict(obs, deterministic=True)[0])[0]  # type: ignore[arg-type]
+    eval_sps = 500 / (time.perf_counter() - start)
+    spec = gym.spec(env_id)
+    return train_sps, eval_sps, int(spec.max_episode_steps or 1000)
+
+
+def estimate_cost(spec: SweepSpec, out: Path | None = None) -> dict[str, Any]:
+    """Number of runs and CPU-hours from steps/s measured here for each env of the sweep.
+
+    Training: timesteps / PPO steps/s (x 1.11 for RLHF runs, BENCHMARKS.md); evaluation:
+    every eval point runs eval_episodes x max episode steps at evaluation steps/s.
+    """
+    speeds = {env: _measure(env) for env in sorted({r.config.env_id for r in spec.runs})}
+    finished = 0
+    seconds = 0.0
+    for run in spec.runs:
+        if out is not None and (out / RUNS / run.key / "summary.json").exists():
+            finished += 1
+            continue
+        cfg = run.config
+        train_sps, eval_sps, episode = speeds[cfg.env_id]
+        overhead = 1.0 if cfg.oracle else 1.11
+        evals = cfg.timesteps // cfg.eval_every + 1
+        seconds += cfg.timesteps / train_sps * overhead
+        seconds += evals * cfg.eval_episodes * episode / eval_sps
+    return {
+        "runs": len(spec.runs),
+        "finished": finished,
+        "cpu_hours": seconds / 3600,
+        "speeds": {
+            env: {"ppo_steps_per_s": round(s[0]), "eval_steps_per_s": round(s[1])}
+            for env, s in speeds.items()
+        },
+    }

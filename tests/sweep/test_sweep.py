@@ -1,0 +1,216 @@
+"""Sweeps: grid expansion and keys, local and Ray engines, failures, kill-and-restart
+equality, the selection rule and the report."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from r3m.cli import main
+from r3m.control.report import ControlRunData
+from r3m.sweep.grid import SweepSpecError, expand, load_spec, run_key
+from r3m.sweep.report import select
+from r3m.sweep.runner import run_sweep
+
+BASE = {
+    "env_id": "Pendulum-v1",
+    "timesteps": 1024,
+    "rollouts_per_stage": 1,
+    "eval_every": 512,
+    "eval_episodes": 2,
+    "eval_envs": 2,
+    "initial_pairs": 50,
+    "pairs_per_stage": 50,
+    "tensorboard": False,
+    "ppo": {"n_envs": 2, "n_steps": 256},
+}
+TINY = {
+    "name": "tiny",
+    "retries": 1,
+    "base": BASE,
+    "grids": [
+        {"loss": "ce", "reward_lr": [0.005, 0.001], "seed": [0, 1]},
+        {"loss": "r3m", "lam": [0.5, 0.7], "seed": [0, 1]},
+        {"oracle": True, "seed": [0, 1]},
+    ],
+}
+
+
+def _metrics(folder: Path) -> dict[str, str]:
+    return {p.parent.name: p.read_text() for p in sorted(folder.glob("runs/*/metrics.jsonl"))}
+
+
+@pytest.fixture(scope="module")
+def spec_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("spec") / "tiny.yaml"
+    path.write_text(yaml.safe_dump(TINY))
+    return path
+
+
+@pytest.fixture(scope="module")
+def finished(spec_file: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("sweep") / "tiny"
+    args = ["sweep", str(spec_file), "--out", str(out), "--workers", "2", "--no-progress"]
+    assert main(args) == 0
+    return out
+
+
+def test_expansion_counts_dedupes_and_keys() -> None:
+    spec = expand(TINY)
+    assert len(spec.runs) == 10
+    ce = expand({"grids": [{"loss": "ce", "lam": [0.3, 0.5, 0.7]}]})
+    assert len(ce.runs) == 1, "CE ignores lam, so it must not multiply over it"
+    oracle = expand(
+        {"grids": [{"oracle": True, "lam": [0.3, 0.7], "noise": ["flip:0.1", "rational"]}]}
+    )
+    assert len(oracle.runs) == 1
+    again = expand(TINY)
+    assert [r.key for r in spec.runs] == [r.key for r in again.runs]
+    assert len({r.key for r in spec.runs}) == 10
+    assert run_key(spec.runs[0].config) == spec.runs[0].key
+
+
+def test_presets_expand_to_the_papers_grid() -> None:
+    robotics = load_spec("presets/paper-robotics.yaml")
+    # HalfCheetah and Ant: 9 noise settings x (9 CE + 81 R^3M) x 10 seeds; Hopper: lr fixed
+    assert len(robotics.runs) == 2 * 9 * 90 * 10 + 9 * 30 * 10 + 30
+    chosen = load_spec("paper-chosen")
+    assert len(chosen.runs) == 3 * 9 * 2 * 10 + 30
+    assert len(load_spec("reduced").runs) == 10
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        ({"grids": [{"learning_rate": [1]}]}, "grids[0]: unknown field(s) learning_rate; valid:"),
+        ({"grids": [{"lam": [0.5, 1.5]}]}, "grids[0]: lam must lie in the open interval"),
+        ({"grids": [{"seed": []}]}, "grids[0]: field 'seed' has no values"),
+        ({"grid": []}, "needs 'grids'"),
+        ({"grids": [{"noise": "nope:1"}]}, "unknown noise model 'nope'"),
+    ],
+)
+def test_bad_specs_name_the_place(spec: dict[str, object], message: str) -> None:
+    with pytest.raises(SweepSpecError, match=None) as info:
+        expand(spec, "f.yaml")
+    assert str(info.value).startswith("f.yaml") and message in str(info.value)
+
+
+def test_cli_bad_sweep_file_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("grids:\n  - {nope: 1}\n")
+    assert main(["sweep", str(bad), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("r3m: error:") and "unknown field(s) nope" in err
+    assert not (tmp_path / "out").exists()
+    assert main(["sweep", str(tmp_path / "missing.yaml")]) == 2
+
+
+def test_local_sweep_finishes_and_rerun_skips(finished: Path, spec_file: Path) -> None:
+    status = json.loads((finished / "sweep.json").read_text())
+    assert len(status["runs"]) == 10
+    assert all(r["status"] == "finished" for r in status["runs"])
+    before = _metrics(finished)
+    start = time.time()
+    rows = run_sweep(load_spec(spec_file), finished, workers=2, progress=False)
+    assert all(r["attempts"] == 0 for r in rows if "attempts" in r)
+    assert time.time() - start < 5
+    assert _metrics(finished) == before
+
+
+def test_failing_run_is_retried_reported_and_does_not_stop_the_sweep(tmp_path: Path) -> None:
+    spec = expand(
+        {"retries": 2, "base": BASE, "grids": [{"env_id": ["NoSuchEnv-v0", "Pendulum-v1"]}]}
+    )
+    rows = {r["config"]["env_id"]: r for r in run_sweep(spec, tmp_path, workers=2, progress=False)}
+    assert rows["NoSuchEnv-v0"]["status"] == "failed"
+    assert rows["NoSuchEnv-v0"]["attempts"] == 3
+    assert "unknown environment" in rows["NoSuchEnv-v0"]["error"]
+    assert rows["Pendulum-v1"]["status"] == "finished"
+
+
+def test_killed_sweep_restarted_ends_equal(finished: Path, spec_file: Path, tmp_path: Path) -> None:
+    out = tmp_path / "killed"
+    command = [sys.executable, "-m", "r3m.cli", "sweep", str(spec_file), "--out", str(out),
+               "--workers", "1", "--no-progress"]  # fmt: skip
+    process = subprocess.Popen(command, start_new_session=True, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 180
+    while time.time() < deadline and process.poll() is None:
+        done = list(out.glob("runs/*/summary.json"))
+        started = list(out.glob("runs/*/checkpoints/latest.json"))
+        if done and len(started) > len(done):
+            break
+        time.sleep(0.05)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    assert len(list(out.glob("runs/*/summary.json"))) < 10, "sweep finished before the kill"
+    assert main(["sweep", str(spec_file), "--out", str(out), "--workers", "2",
+                 "--no-progress"]) == 0  # fmt: skip
+    assert _metrics(out) == _metrics(finished)
+
+
+def test_ray_engine_same_results(finished: Path, tmp_path: Path) -> None:
+    pytest.importorskip("ray")
+    spec = expand({**TINY, "grids": [{"loss": "r3m", "lam": 0.5, "seed": [0, 1]}]})
+    rows = run_sweep(spec, tmp_path, workers=2, use_ray=True, progress=False)
+    assert all(r["status"] == "finished" for r in rows)
+    reference = _metrics(finished)
+    for key, text in _metrics(tmp_path).items():
+        assert text == reference[key]
+
+
+def _run(method: str, seed: int, returns: list[float], **config: object) -> ControlRunData:
+    full = {"env_id": "E", "oracle": method == "oracle", "loss": method, "noise": "n",
+            "seed": seed, "lam": 0.5, "reward_lr": 0.01, "reward_epochs": 5,
+            "reward_batch_size": 64, **config}  # fmt: skip
+    return ControlRunData(Path("."), full, np.arange(len(returns)), np.asarray(returns, float), [])
+
+
+def test_selection_rule_hand_computed() -> None:
+    runs = [
+        _run("oracle", 0, [100, 100]),
+        _run("oracle", 1, [300, 300]),  # oracle average over evals and seeds: 200
+        # lr 0.01: seed averages 50 and 150 -> score 100; lr 0.001: 120 and 100 -> 110 (wins)
+        _run("ce", 0, [0, 100], reward_lr=0.01),
+        _run("ce", 1, [100, 200], reward_lr=0.01),
+        _run("ce", 0, [120, 120], reward_lr=0.001),
+        _run("ce", 1, [80, 120], reward_lr=0.001),
+        # R^3M: lam 0.7 (score 180) beats lam 0.3 (score 150)
+        _run("r3m", 0, [150, 150], lam=0.3),
+        _run("r3m", 0, [160, 200], lam=0.7),
+    ]
+    selections, oracles = select(runs)
+    chosen = {s.method: s for s in selections}
+    assert len(oracles) == 2
+    assert chosen["ce"].hyperparameters["reward_lr"] == 0.001 and chosen["ce"].score == 110
+    assert chosen["ce"].candidates == 2 and [r.seed for r in chosen["ce"].runs] == [0, 1]
+    assert "lam" not in chosen["ce"].hyperparameters
+    assert chosen["r3m"].hyperparameters["lam"] == 0.7 and chosen["r3m"].score == 180
+
+
+def test_report_writes_the_table(finished: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["report", str(finished)]) == 0
+    table = (finished / "report" / "table.md").read_text()
+    assert "| Pendulum-v1 | CE |" in table and "| Pendulum-v1 | R^3M |" in table
+    csv = (finished / "report" / "table.csv").read_text().splitlines()
+    assert csv[0].startswith("task,noise,rate,method,seeds,normalized_mean")
+    assert len(csv) == 3
+    assert list((finished / "report" / "figures").glob("*.png"))
+
+
+def test_dry_run_counts_and_estimates(
+    spec_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["sweep", str(spec_file), "--dry-run", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "tiny: 10 runs (0 finished" in out and "CPU-hours" in out
+    assert "Pendulum-v1:" in out and "PPO steps/s" in out
+    assert not list(tmp_path.iterdir())

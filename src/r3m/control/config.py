@@ -108,6 +108,9 @@ class ControlConfig:
     """Pairs per reward Adam step."""
     reward_lr: float = 5e-3
     """Reward Adam learning rate."""
+    reward_weight_decay: float = 3e-2
+    """Reward Adam L2 weight decay: D0 is refit after every stage, so early pairs are seen
+    many times; without decay r_hat memorizes their noisy labels (docs/control.md)."""
     preset: Literal["none", "paper"] = "none"
     """paper: take reward_epochs, reward_batch_size, reward_lr and lam from the paper's
     table for this task, noise model and rate (overriding those options)."""
@@ -164,6 +167,8 @@ class ControlConfig:
             raise ValueError(f"loss must be 'ce' or 'r3m', got {self.loss!r}")
         check_lam(self.lam)
         _positive_floats(self, ("reward_lr",))
+        if not (math.isfinite(self.reward_weight_decay) and self.reward_weight_decay >= 0):
+            raise ValueError(f"reward_weight_decay must be >= 0, got {self.reward_weight_decay!r}")
         if not 0.0 < self.test_fraction < 1.0:
             raise ValueError(f"test_fraction must lie in (0, 1), got {self.test_fraction!r}")
         if self.preset not in ("none", "paper"):
@@ -190,6 +195,7 @@ class ControlConfig:
             epochs=self.reward_epochs,
             batch_size=self.reward_batch_size,
             lr=self.reward_lr,
+            weight_decay=self.reward_weight_decay,
         )
 
 

@@ -43,6 +43,7 @@ REWARD_FIELDS = (
     "reward_epochs",
     "reward_batch_size",
     "reward_lr",
+    "reward_weight_decay",
     "preset",
     "segment_length",
     "initial_pairs",

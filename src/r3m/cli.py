@@ -161,6 +161,26 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _audit_config_class() -> type:
+    from r3m.audit.core import AuditConfig
+
+    return AuditConfig
+
+
+def _cmd_audit(args: argparse.Namespace) -> int:
+    from r3m.audit.core import AuditConfig
+    from r3m.audit.report import run_audit
+
+    config = config_from_args(AuditConfig, args)
+    out = args.out if args.out is not None else Path("runs") / "audit" / Path(args.data).stem
+    summary = run_audit(
+        args.data, out, config, fmt=args.format, cache_dir=args.cache, threads=args.threads
+    )
+    print((out / "report.md").read_text("utf-8").split("![delta")[0].rstrip())
+    print(f"\nwrote {out}/report.md, suspects.jsonl, suspects.csv, delta_hist.png, summary.json")
+    return 0 if summary else 1
+
+
 def _cmd_plot(args: argparse.Namespace) -> int:
     from r3m.plots import plot_loss_shape
 
@@ -261,6 +281,22 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
     demo.add_argument("--resume", action="store_true", help="continue the runs in --out")
     demo.set_defaults(handler=_cmd_control_demo)
+
+    audit = sub.add_parser(
+        "audit",
+        help="rank the pairs of a preference file by how corrupted their labels look",
+        description="Cross-fitted R^3M deltas on sentence-embedding features: ranked "
+        "suspects (JSONL, CSV), a delta histogram and a Markdown report.",
+    )
+    audit.add_argument("data", type=Path, help="JSONL(.gz): TRL prompt/chosen/rejected or HH")
+    audit.add_argument("--out", type=Path, default=None, help="default: runs/audit/NAME")
+    audit.add_argument("--format", choices=["auto", "trl", "hh"], default="auto")
+    audit.add_argument(
+        "--cache", type=Path, default=None, help="embedding cache folder (default: ~/.cache/r3m)"
+    )
+    audit.add_argument("--threads", type=int, default=1, help="torch threads")
+    add_config_arguments(audit, _audit_config_class())
+    audit.set_defaults(handler=_cmd_audit)
 
     sweep = sub.add_parser(
         "sweep",

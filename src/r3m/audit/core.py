@@ -1,0 +1,280 @@
+"""Which labels look wrong: cross-fitted R^3M deltas of a preference data set.
+
+Given features of both sides of every pair (the side the label prefers first), the audit
+
+1. splits the pairs into ``folds`` folds; for each fold it fits a reward head on the other
+   folds and computes the margins ``m_i = r(chosen_i) - r(rejected_i)`` of the held-out
+   pairs, so no pair vouches for itself (``folds=1`` fits and scores all pairs in-sample);
+2. picks ``lam``: given, or ``auto`` (:func:`auto_lam`) from the held-out CE margins;
+3. refits the heads with the R^3M loss at that ``lam``, recomputes the held-out margins and
+   sets ``delta_i = max(log(1/lam - 1) - m_i, 0)`` (paper eq. ``eq:soft-thresholding``);
+4. ranks pairs by delta, ties by margin (so the whole ranking is by held-out margin, lowest
+   first) and flags those with ``delta > 0``.
+
+With ``inject_flips=eps`` a random ``eps`` share of pairs is swapped first and the ranking is
+scored against that truth (precision@k and recall@k at k = number of flips, AUROC).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from r3m.data import PairStore
+from r3m.losses import r3m_delta
+from r3m.reward import RewardMLP, RewardTrainer, RewardTrainerConfig
+
+__all__ = ["AuditConfig", "AuditResult", "audit_features", "auroc", "auto_lam", "detection"]
+
+FloatArray = NDArray[np.float32]
+
+
+@dataclass(frozen=True)
+class AuditConfig:
+    """How to audit a preference data set."""
+
+    folds: int = 5
+    """Cross-fitting folds; 1 scores every pair with a model trained on it (not advised)."""
+    lam: str = "auto"
+    """R^3M lambda in (0, 1), or auto: set from an estimate of the corruption rate."""
+    head: Literal["linear", "mlp"] = "mlp"
+    """Reward head on the features: linear, or the paper's MLP with two hidden layers of 64."""
+    ensemble: int = 1
+    """Heads per fold with different seeds; their margins are averaged."""
+    epochs: int = 20
+    """Training epochs of each head."""
+    lr: float = 1e-3
+    """Adam learning rate of the heads."""
+    batch_size: int = 64
+    """Pairs per Adam step."""
+    weight_decay: float = 1e-2
+    """Adam L2 weight decay of the heads."""
+    inject_flips: float = 0.0
+    """Swap this share of pairs before auditing, in [0, 0.5), and score the ranking."""
+    seed: int = 0
+    """Seeds folds, injected flips and head training."""
+    top: int = 50
+    """Suspects shown in the report (all pairs are in suspects.jsonl/csv)."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.folds, int) or self.folds < 1:
+            raise ValueError(f"folds must be a positive integer, got {self.folds!r}")
+        if self.lam != "auto":
+            try:
+                value = float(self.lam)
+            except ValueError:
+                raise ValueError(
+                    f"lam must be 'auto' or a number in (0, 1), got {self.lam!r}"
+                ) from None
+            if not 0.0 < value < 1.0:
+                raise ValueError(f"lam must be 'auto' or lie in (0, 1), got {self.lam!r}")
+        if self.head not in ("linear", "mlp"):
+            raise ValueError(f"head must be 'linear' or 'mlp', got {self.head!r}")
+        for name in ("ensemble", "epochs", "batch_size", "top"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if not (self.lr > 0 and math.isfinite(self.lr)):
+            raise ValueError(f"lr must be > 0, got {self.lr!r}")
+        if self.weight_decay < 0:
+            raise ValueError(f"weight_decay must be >= 0, got {self.weight_decay!r}")
+        if not 0.0 <= self.inject_flips < 0.5:
+            raise ValueError(f"inject_flips must lie in [0, 0.5), got {self.inject_flips!r}")
+
+
+@dataclass
+class AuditResult:
+    """Per-pair outputs (in input order) and the summary numbers."""
+
+    margin: NDArray[np.float64]
+    """Held-out R^3M margin r(chosen) - r(rejected) of every pair (after injection)."""
+    delta: NDArray[np.float64]
+    """Its delta; > 0 marks a suspect."""
+    ce_margin: NDArray[np.float64]
+    """Held-out CE margin (what ``lam=auto`` reads)."""
+    lam: float
+    """The lambda used."""
+    corruption_estimate: float
+    """Corruption rate fitted to the CE margins (see :func:`auto_lam`)."""
+    rank: NDArray[np.int64]
+    """0-based rank of each pair (0 = most suspicious)."""
+    injected: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
+    """Pairs swapped by ``inject_flips`` (empty without injection)."""
+
+    @property
+    def sparsity(self) -> float:
+        """Share of pairs with delta > 0 (the paper's sparsity rate)."""
+        return float(np.mean(self.delta > 0)) if self.delta.size else float("nan")
+
+    @property
+    def accuracy(self) -> float:
+        """Share of pairs whose held-out margin agrees with the label."""
+        return float(np.mean(self.margin > 0)) if self.margin.size else float("nan")
+
+
+def auroc(score: NDArray[np.floating], positive: NDArray[np.bool_]) -> float:
+    """Area under the ROC curve of ``score`` for ``positive`` (Mann-Whitney, ties halved)."""
+    from scipy.stats import rankdata
+
+    n_pos, n_neg = int(positive.sum()), int((~positive).sum())
+    if n_pos == 0 or n_neg == 0:
+        return float("nan")
+    ranks = rankdata(score)
+    return float((ranks[positive].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
+
+
+def detection(result: AuditResult) -> dict[str, float]:
+    """Precision@k and recall@k (k = number of injected flips), AUROC of the ranking, and
+    precision/recall of the flagged set (delta > 0), against the injected truth."""
+    truth = result.injected
+    k = int(truth.sum())
+    top = result.rank < k
+    flagged = result.delta > 0
+    hits = int((top & truth).sum())
+    return {
+        "k": k,
+        "precision_at_k": hits / k if k else float("nan"),
+        "recall_at_k": hits / k if k else float("nan"),
+        "auroc": auroc(-result.margin, truth),
+        "flagged_precision": float(truth[flagged].mean()) if flagged.any() else float("nan"),
+        "flagged_recall": float(flagged[truth].mean()) if k else float("nan"),
+        "random_precision": k / truth.size if truth.size else float("nan"),
+    }
+
+
+def auto_lam(margin: NDArray[np.floating]) -> tuple[float, float]:
+    """lambda from held-out margins, without a grid: match the corruption rate.
+
+    Fits a corruption rate ``eps`` and a margin scale ``a`` by maximum likelihood to the
+    observed labels under ``P(label | m) = (1 - eps) * sigmoid(a * m) + eps * sigmoid(-a * m)``
+    (every label prefers its first side, so the likelihood is of the margins alone; ``a``
+    calibrates a head whose margins are over- or under-confident), then places R^3M's
+    threshold ``c = log(1/lam - 1)`` at the ``eps``-quantile of the margins, so that about an
+    ``eps`` share of pairs gets ``delta > 0``: ``lam = sigmoid(-c)``. Scale-free: it adapts
+    to margins of any size, where a fixed lam >= 0.7 flags nothing on small margins and
+    lam = 0.1 flags most pairs.
+
+    Returns:
+        ``(lam, eps)``; lam is clipped to [1e-9, 1 - 1e-9] (thresholds within +-20.7).
+    """
+    from scipy.optimize import minimize
+    from scipy.special import expit, log_expit
+
+    m = np.asarray(margin, dtype=np.float64)
+
+    def negative_log_likelihood(params: NDArray[np.float64]) -> float:
+        scale = math.exp(min(max(float(params[0]), -30.0), 30.0))  # separable data: a -> inf
+        eps = 0.5 * float(expit(params[1]))
+        log_clean = log_expit(scale * m) + math.log1p(-eps)
+        log_flip = log_expit(-scale * m) + math.log(max(eps, 1e-300))
+        return float(-np.logaddexp(log_clean, log_flip).sum())
+
+    starts = [np.array([math.log(a), e]) for a in (0.5, 2.0, 8.0) for e in (-3.0, 0.0)]
+    best = min(
+        (minimize(negative_log_likelihood, x0, method="Nelder-Mead") for x0 in starts),
+        key=lambda r: r.fun,
+    )
+    eps = 0.5 * float(expit(best.x[1]))
+    c = float(np.quantile(m, min(max(eps, 1e-3), 0.5)))
+    lam = 1.0 / (1.0 + math.exp(min(max(c, -700.0), 700.0)))
+    return float(np.clip(lam, 1e-9, 1 - 1e-9)), eps
+
+
+def _fit_margins(
+    first: FloatArray,
+    second: FloatArray,
+    train: NDArray[np.int64],
+    test: NDArray[np.int64],
+    config: AuditConfig,
+    loss: Literal["ce", "r3m"],
+    lam: float,
+    seed: int,
+) -> NDArray[np.float64]:
+    hidden = (64, 64) if config.head == "mlp" else ()
+    margins = np.zeros(len(test))
+    for member in range(config.ensemble):
+        torch.manual_seed(seed * 1000 + member)
+        rng = np.random.default_rng(seed * 1000 + member)
+        store = PairStore(first.shape[1:])
+        store.add(first[train], second[train], np.ones(len(train)))
+        model = RewardMLP(first.shape[-1], hidden=hidden)
+        model.fit_input_scale(torch.from_numpy(np.concatenate([first[train], second[train]])))
+        trainer_config = RewardTrainerConfig(
+            loss=loss,
+            lam=lam,
+            epochs=config.epochs,
+            batch_size=config.batch_size,
+            lr=config.lr,
+            weight_decay=config.weight_decay,
+        )
+        RewardTrainer(model, trainer_config).train(store, rng)
+        with torch.no_grad():
+            model.eval()
+            chosen = model(torch.from_numpy(first[test])).double().numpy()
+            rejected = model(torch.from_numpy(second[test])).double().numpy()
+        margins += (chosen - rejected) / config.ensemble
+    return margins
+
+
+def _cross_fit(
+    first: FloatArray,
+    second: FloatArray,
+    config: AuditConfig,
+    loss: Literal["ce", "r3m"],
+    lam: float,
+) -> NDArray[np.float64]:
+    n = len(first)
+    order = np.random.default_rng(config.seed).permutation(n)
+    margins = np.zeros(n)
+    if config.folds == 1:
+        everything = np.arange(n)
+        return _fit_margins(first, second, everything, everything, config, loss, lam, 0)
+    for fold, test in enumerate(np.array_split(order, config.folds)):
+        train = np.setdiff1d(order, test)
+        margins[test] = _fit_margins(first, second, train, test, config, loss, lam, fold)
+    return margins
+
+
+def audit_features(chosen: FloatArray, rejected: FloatArray, config: AuditConfig) -> AuditResult:
+    """Audit pairs given features of both sides, ``(n, d)`` each (see the module doc).
+
+    Raises:
+        ValueError: for mismatched shapes or fewer pairs than folds.
+    """
+    chosen = np.asarray(chosen, dtype=np.float32)
+    rejected = np.asarray(rejected, dtype=np.float32)
+    if chosen.shape != rejected.shape or chosen.ndim != 2:
+        raise ValueError(f"chosen {chosen.shape} and rejected {rejected.shape} must be (n, d)")
+    n = len(chosen)
+    if n < max(2, config.folds):
+        raise ValueError(f"need at least {max(2, config.folds)} pairs, got {n}")
+    injected = np.zeros(n, bool)
+    if config.inject_flips > 0:
+        rng = np.random.default_rng([config.seed, 1])
+        injected[rng.choice(n, size=round(config.inject_flips * n), replace=False)] = True
+        chosen, rejected = (
+            np.where(injected[:, None], rejected, chosen),
+            np.where(injected[:, None], chosen, rejected),
+        )
+    ce_margin = _cross_fit(chosen, rejected, config, "ce", 0.5)
+    estimate = auto_lam(ce_margin)
+    lam = estimate[0] if config.lam == "auto" else float(config.lam)
+    margin = _cross_fit(chosen, rejected, config, "r3m", lam)
+    delta = r3m_delta(torch.from_numpy(margin), lam).numpy()
+    order = np.lexsort((margin, -delta))
+    rank = np.empty(n, np.int64)
+    rank[order] = np.arange(n)
+    return AuditResult(
+        margin=margin,
+        delta=delta,
+        ce_margin=ce_margin,
+        lam=lam,
+        corruption_estimate=estimate[1],
+        rank=rank,
+        injected=injected if config.inject_flips > 0 else np.zeros(0, bool),
+    )

@@ -1,0 +1,240 @@
+"""``r3m audit DATA``: load a preference file, embed, audit, write a report a data team can act on.
+
+Outputs (all built in a temporary folder beside ``out`` and moved into place only when
+complete, so an audit never leaves a partial report): ``suspects.jsonl`` and
+``suspects.csv`` (every pair, most suspicious first: id, rank, delta, margins, flags,
+excerpts), ``delta_hist.png``, ``summary.json`` and ``report.md``.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from r3m.audit.core import AuditConfig, AuditResult, audit_features, detection
+from r3m.data import DataError, TextPair, load_pairs
+from r3m.runs import to_jsonable
+
+__all__ = ["default_cache_dir", "run_audit"]
+
+EXCERPT = 240
+
+
+def default_cache_dir() -> Path:
+    """``$XDG_CACHE_HOME/r3m`` (default ``~/.cache/r3m``)."""
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "r3m"
+
+
+def _excerpt(text: str, tail: bool = False) -> str:
+    flat = " ".join(text.split())
+    if len(flat) <= EXCERPT:
+        return flat
+    return "…" + flat[-EXCERPT:] if tail else flat[:EXCERPT] + "…"
+
+
+def _check_ids(pairs: list[TextPair], path: Path) -> None:
+    seen: dict[int, int] = {}
+    for pair in pairs:
+        if pair.id in seen:
+            raise DataError(
+                f"{path}:{pair.line}: duplicate id {pair.id} (first on line {seen[pair.id]})"
+            )
+        seen[pair.id] = pair.line
+
+
+def _rows(pairs: list[TextPair], result: AuditResult) -> list[dict[str, Any]]:
+    injected = result.injected if result.injected.size else np.zeros(len(pairs), bool)
+    rows = []
+    for i in np.argsort(result.rank):
+        pair = pairs[i]
+        chosen, rejected = (
+            (pair.rejected, pair.chosen) if injected[i] else (pair.chosen, pair.rejected)
+        )
+        rows.append(
+            {
+                "id": pair.id,
+                "rank": int(result.rank[i]),
+                "delta": round(float(result.delta[i]), 6),
+                "margin": round(float(result.margin[i]), 6),
+                "ce_margin": round(float(result.ce_margin[i]), 6),
+                "flagged": bool(result.delta[i] > 0),
+                "injected_flip": bool(injected[i]),
+                "line": pair.line,
+                "prompt": _excerpt(pair.prompt, tail=True),
+                "chosen": _excerpt(chosen),
+                "rejected": _excerpt(rejected),
+            }
+        )
+    return rows
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|").replace("\n", " ")
+
+
+def _markdown(summary: dict[str, Any], rows: list[dict[str, Any]], top: int) -> str:
+    s = summary
+    folds = s["config"]["folds"]
+    fitting = (
+        f"with {folds}-fold cross-fitting (each pair scored by a model that never saw it)"
+        if folds > 1
+        else "in-sample (each pair scored by a model trained on it)"
+    )
+    lines = [
+        f"# Preference audit of `{s['data']}`",
+        "",
+        f"{s['pairs']} pairs. A reward head on {s['features']} was fitted "
+        f"{fitting}; "
+        f"its held-out margin agrees with the label on {s['heldout_accuracy']:.1%} of pairs.",
+        "",
+        f"- **Suspects (delta > 0): {s['flagged']} of {s['pairs']}, sparsity {s['sparsity']:.2%}**",
+        f"- lambda = {s['lam']:.4f} ({s['lam_rule']}); estimated corruption rate "
+        f"{s['corruption_estimate']:.1%}",
+        f"- time: {s['seconds']:.1f} s",
+        "",
+    ]
+    if "detection" in s:
+        d = s["detection"]
+        lines += [
+            f"Injected flips: {d['k']} pairs ({s['config']['inject_flips']:.0%}) were swapped "
+            f"before the audit. Against that truth: AUROC {d['auroc']:.3f}, precision@{d['k']} "
+            f"{d['precision_at_k']:.3f} (random: {d['random_precision']:.3f}), recall@{d['k']} "
+            f"{d['recall_at_k']:.3f}; the flagged set has precision {d['flagged_precision']:.3f} "
+            f"and recall {d['flagged_recall']:.3f}.",
+            "",
+        ]
+    lines += [
+        "![delta histogram](delta_hist.png)",
+        "",
+        "How to act: re-annotate or drop the pairs at the top of the list; a large delta means "
+        "the reward learned from all other pairs strongly prefers the *rejected* response. "
+        "Every pair is in suspects.csv / suspects.jsonl, ranked.",
+        "",
+        f"## Top {min(top, len(rows))} suspects",
+        "",
+        "| rank | id | delta | margin | prompt (end) | chosen | rejected |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for row in rows[:top]:
+        mark = " (injected)" if row["injected_flip"] else ""
+        lines.append(
+            f"| {row['rank'] + 1} | {row['id']}{mark} | {row['delta']:.3f} | {row['margin']:.3f} "
+            f"| {_cell(row['prompt'][-120:])} | {_cell(row['chosen'][:160])} "
+            f"| {_cell(row['rejected'][:160])} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _histogram(result: AuditResult, path: Path) -> None:
+    from r3m.plots import _figure, _save
+
+    plt = _figure()
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    positive = result.delta[result.delta > 0]
+    ax.hist(result.margin, bins=60, color="grey", alpha=0.7, label="held-out margin")
+    if positive.size:
+        ax.hist(
+            result.margin[result.delta > 0],
+            bins=30,
+            color="tab:red",
+            alpha=0.7,
+            label="margin of suspects",
+        )
+    ax.axvline(
+        float(np.log(1 / result.lam - 1)),
+        color="tab:red",
+        ls="--",
+        label="threshold log(1/lam - 1)",
+    )
+    ax.set(
+        xlabel="r(chosen) - r(rejected)",
+        ylabel="pairs",
+        title=f"{positive.size} pairs with delta > 0",
+    )
+    ax.legend(fontsize=8)
+    _save(fig, path)
+
+
+def run_audit(
+    data: Path,
+    out: Path,
+    config: AuditConfig,
+    fmt: str = "auto",
+    cache_dir: Path | None = None,
+    threads: int = 1,
+) -> dict[str, Any]:
+    """Audit ``data`` into folder ``out`` (replaced only when everything is written).
+
+    Raises:
+        DataError / ValueError: for unreadable data, missing fields, duplicate ids, or bad
+            settings (before anything is written).
+    """
+    import torch
+
+    from r3m.audit.features import MiniLMEncoder, pair_features
+
+    torch.set_num_threads(threads)
+    start = time.perf_counter()
+    pairs = load_pairs(data, fmt=fmt)  # type: ignore[arg-type]
+    _check_ids(pairs, data)
+    if len(pairs) < max(2, config.folds):
+        raise DataError(
+            f"{data}: {len(pairs)} pairs; an audit with {config.folds} folds needs more"
+        )
+    encoder = MiniLMEncoder(cache_dir=cache_dir if cache_dir is not None else default_cache_dir())
+    chosen, rejected = pair_features(pairs, encoder)
+    result = audit_features(chosen, rejected, config)
+    rows = _rows(pairs, result)
+    summary: dict[str, Any] = {
+        "data": str(data),
+        "pairs": len(pairs),
+        "features": "all-MiniLM-L6-v2 embeddings of prompt+response and response "
+        "(left-truncated to 256 tokens)",
+        "config": dataclasses.asdict(config),
+        "lam": result.lam,
+        "lam_rule": "auto: matched to the estimated corruption rate"
+        if config.lam == "auto"
+        else "given",
+        "corruption_estimate": result.corruption_estimate,
+        "flagged": int((result.delta > 0).sum()),
+        "sparsity": result.sparsity,
+        "heldout_accuracy": result.accuracy,
+        "seconds": time.perf_counter() - start,
+    }
+    if result.injected.size:
+        summary["detection"] = detection(result)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        with open(staging / "suspects.jsonl", "w", encoding="utf-8") as handle:
+            handle.writelines(json.dumps(row, ensure_ascii=False) + "\n" for row in rows)
+        buffer = io.StringIO()
+        writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+        (staging / "suspects.csv").write_text(buffer.getvalue(), encoding="utf-8")
+        _histogram(result, staging / "delta_hist.png")
+        (staging / "summary.json").write_text(json.dumps(to_jsonable(summary), indent=2) + "\n")
+        (staging / "report.md").write_text(_markdown(summary, rows, config.top), encoding="utf-8")
+        if out.exists():
+            old = out.with_name(f".{out.name}.old")
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(out, old)
+            os.replace(staging, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(staging, out)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return summary

@@ -102,7 +102,26 @@ def add_config_arguments(
         if optional and "type" in kwargs:
             base = kwargs["type"]
             kwargs["type"] = lambda text, base=base: None if text.lower() == "none" else base(text)
+        words = _literal_words(hints[field.name])
+        if words and kind in (int, float):  # e.g. float | Literal["auto"]: --lam 0.7 or auto
+            kwargs["type"] = lambda text, kind=kind, words=words: (
+                text if text in words else kind(text)
+            )
+            kwargs.pop("choices", None)
         parser.add_argument(flag, **kwargs)
+
+
+def _literal_words(annotation: Any) -> tuple[str, ...]:
+    """The strings of ``Literal`` members of a union annotation (``float | Literal["auto"]``)."""
+    if typing.get_origin(annotation) not in (typing.Union, types.UnionType):
+        return ()
+    return tuple(
+        value
+        for arg in typing.get_args(annotation)
+        if typing.get_origin(arg) is typing.Literal
+        for value in typing.get_args(arg)
+        if isinstance(value, str)
+    )
 
 
 def config_from_args(

@@ -218,6 +218,15 @@ class RewardTrainer:
             model.parameters(), lr=config.lr, weight_decay=config.weight_decay
         )
 
+    def set_loss(self, loss_fn: PreferenceLoss) -> None:
+        """Train with ``loss_fn`` from now on (``--lam auto`` changes lam between stages)."""
+        self.loss_fn = loss_fn
+
+    def margins(self, store: PairStore) -> NDArray[np.float64]:
+        """``r(first) - r(second)`` of every pair in ``store`` under the current reward."""
+        self.model.eval()
+        return _all_margins(self.model, store, self.config.gamma).double().numpy()
+
     def train(self, store: PairStore, rng: np.random.Generator) -> TrainReport:
         """Run ``config.epochs`` epochs over ``store``, then record final delta by id.
 

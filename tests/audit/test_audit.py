@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from r3m.audit.core import AuditConfig, audit_features, auroc, auto_lam, detection
+from r3m.audit.core import AuditConfig, audit_features, auroc, detection
 from r3m.cli import main
+from r3m.lam import auto_lam
 
 
 @pytest.fixture(autouse=True)

@@ -3,6 +3,7 @@ kill -9, the oracle, reward quality, the CLI, normalized returns and figures."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -247,3 +248,21 @@ def test_tensorboard_scalars_written(tmp_path: Path) -> None:
     pytest.importorskip("tensorboard")
     train_control(tiny(timesteps=1024, tensorboard=True), tmp_path)
     assert list((tmp_path / "tb").glob("events.out.tfevents.*"))
+
+
+def test_lam_auto_sets_lam_each_stage_and_resumes_exactly(tmp_path: Path) -> None:
+    config = tiny(lam="auto", noise="flip:0.2", initial_pairs=200, pairs_per_stage=200)
+    train_control(config, tmp_path / "whole")
+    stages = [r for r in read_metrics(tmp_path / "whole" / "metrics.jsonl") if r["kind"] == "stage"]
+    assert stages[0]["lam"] is None  # the first fit is CE
+    for row in stages[1:]:
+        assert 0 < row["lam"] < 1 and 0 <= row["corruption_estimate"] <= 0.5
+    train_control(dataclasses.replace(config, timesteps=2048), tmp_path / "part")
+    train_control(config, tmp_path / "part", resume=True)
+    assert (tmp_path / "part" / "metrics.jsonl").read_text() == (
+        tmp_path / "whole" / "metrics.jsonl"
+    ).read_text()
+    assert (
+        main(["control", "train", *TINY_ARGS, "--lam", "auto", "--out", str(tmp_path / "c")]) == 0
+    )
+    assert json.loads((tmp_path / "c" / "config.json").read_text())["lam"] == "auto"

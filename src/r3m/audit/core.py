@@ -26,10 +26,11 @@ import torch
 from numpy.typing import NDArray
 
 from r3m.data import PairStore
+from r3m.lam import auto_lam
 from r3m.losses import r3m_delta
 from r3m.reward import RewardMLP, RewardTrainer, RewardTrainerConfig
 
-__all__ = ["AuditConfig", "AuditResult", "audit_features", "auroc", "auto_lam", "detection"]
+__all__ = ["AuditConfig", "AuditResult", "audit_features", "auroc", "detection"]
 
 FloatArray = NDArray[np.float32]
 
@@ -145,44 +146,6 @@ def detection(result: AuditResult) -> dict[str, float]:
         "flagged_recall": float(flagged[truth].mean()) if k else float("nan"),
         "random_precision": k / truth.size if truth.size else float("nan"),
     }
-
-
-def auto_lam(margin: NDArray[np.floating]) -> tuple[float, float]:
-    """lambda from held-out margins, without a grid: match the corruption rate.
-
-    Fits a corruption rate ``eps`` and a margin scale ``a`` by maximum likelihood to the
-    observed labels under ``P(label | m) = (1 - eps) * sigmoid(a * m) + eps * sigmoid(-a * m)``
-    (every label prefers its first side, so the likelihood is of the margins alone; ``a``
-    calibrates a head whose margins are over- or under-confident), then places R^3M's
-    threshold ``c = log(1/lam - 1)`` at the ``eps``-quantile of the margins, so that about an
-    ``eps`` share of pairs gets ``delta > 0``: ``lam = sigmoid(-c)``. Scale-free: it adapts
-    to margins of any size, where a fixed lam >= 0.7 flags nothing on small margins and
-    lam = 0.1 flags most pairs.
-
-    Returns:
-        ``(lam, eps)``; lam is clipped to [1e-9, 1 - 1e-9] (thresholds within +-20.7).
-    """
-    from scipy.optimize import minimize
-    from scipy.special import expit, log_expit
-
-    m = np.asarray(margin, dtype=np.float64)
-
-    def negative_log_likelihood(params: NDArray[np.float64]) -> float:
-        scale = math.exp(min(max(float(params[0]), -30.0), 30.0))  # separable data: a -> inf
-        eps = 0.5 * float(expit(params[1]))
-        log_clean = log_expit(scale * m) + math.log1p(-eps)
-        log_flip = log_expit(-scale * m) + math.log(max(eps, 1e-300))
-        return float(-np.logaddexp(log_clean, log_flip).sum())
-
-    starts = [np.array([math.log(a), e]) for a in (0.5, 2.0, 8.0) for e in (-3.0, 0.0)]
-    best = min(
-        (minimize(negative_log_likelihood, x0, method="Nelder-Mead") for x0 in starts),
-        key=lambda r: r.fun,
-    )
-    eps = 0.5 * float(expit(best.x[1]))
-    c = float(np.quantile(m, min(max(eps, 1e-3), 0.5)))
-    lam = 1.0 / (1.0 + math.exp(min(max(c, -700.0), 700.0)))
-    return float(np.clip(lam, 1e-9, 1 - 1e-9)), eps
 
 
 def _fit_margins(

@@ -100,8 +100,9 @@ class ControlConfig:
     """Label-noise spec, e.g. stochastic:tau=2.0, myopic:gamma=0.5, irrational:p=1/2."""
     loss: Literal["ce", "r3m"] = "r3m"
     """Reward loss: ce (Bradley-Terry cross-entropy) or r3m (robust)."""
-    lam: float = 0.7
-    """R^3M l1 weight in (0, 1) (ignored by ce)."""
+    lam: float | Literal["auto"] = 0.7
+    """R^3M l1 weight in (0, 1) (ignored by ce), or auto: before each refit, set from the
+    corruption rate fitted to the new pairs' margins under the previous r_hat (r3m.lam)."""
     reward_epochs: int = 5
     """Reward-training epochs over all pairs after each stage."""
     reward_batch_size: int = 64
@@ -165,7 +166,8 @@ class ControlConfig:
             _positive_ints(self, ("segment_length",))
         if self.loss not in ("ce", "r3m"):
             raise ValueError(f"loss must be 'ce' or 'r3m', got {self.loss!r}")
-        check_lam(self.lam)
+        if self.lam != "auto":
+            check_lam(self.lam)
         _positive_floats(self, ("reward_lr",))
         if not (math.isfinite(self.reward_weight_decay) and self.reward_weight_decay >= 0):
             raise ValueError(f"reward_weight_decay must be >= 0, got {self.reward_weight_decay!r}")
@@ -191,7 +193,7 @@ class ControlConfig:
         """The reward trainer's config (segment returns undiscounted, as the teachers see)."""
         return RewardTrainerConfig(
             loss=self.loss,
-            lam=self.lam,
+            lam=0.5 if self.lam == "auto" else self.lam,
             epochs=self.reward_epochs,
             batch_size=self.reward_batch_size,
             lr=self.reward_lr,

@@ -41,6 +41,8 @@ from r3m.control.evaluation import EvalCallback, evaluate_policy
 from r3m.control.segments import Segments, cut_segments, label_pairs, sample_pair_indices
 from r3m.control.wrapper import LearnedRewardVecEnv, TransitionBuffer
 from r3m.data import PairStore
+from r3m.lam import auto_lam, lam_for_share
+from r3m.losses import make_loss
 from r3m.noise import parse_noise, rational_labels
 from r3m.reward import RewardMLP, RewardTrainer
 from r3m.runs import RunDir, atomic_write_json, atomic_write_text, read_metrics
@@ -140,6 +142,8 @@ class ControlRun:
             self.venv, None if config.oracle else self.reward, self.buffer
         )
         self.stage = 0
+        self.lam: float | None = None  # the lam of the last refit under --lam auto
+        self.auto_margins: list[NDArray[np.float64]] = []  # held-out margins, last stages
         self.callback = EvalCallback(self._evaluate, config.eval_every, self._log_eval)
         if resume and latest.exists():
             self._restore(json.loads(latest.read_text(encoding="utf-8")))
@@ -278,6 +282,9 @@ class ControlRun:
         n_test = max(2, round(self.config.test_fraction * len(segments)))
         test, train = segments.take(order[:n_test]), segments.take(order[n_test:])
         new_ids = label_pairs(train, n_pairs, self.noise, self.store, self.rng)
+        auto: dict[str, float] = {}
+        if self.config.loss == "r3m" and self.config.lam == "auto":
+            auto = self._auto_lam(new_ids)
         self.reward.model.fit_input_scale(
             torch.from_numpy(np.concatenate([self.store.first, self.store.second]))
         )
@@ -293,8 +300,29 @@ class ControlRun:
             "delta_mean": report.delta_mean,
             **self.store.outlier_ratios(),
         }
+        row.update(auto)
         row.update(self._test_metrics(test, n_pairs))
         return row
+
+    def _auto_lam(self, new_ids: NDArray[np.int64]) -> dict[str, float]:
+        """``--lam auto``: the new pairs are held out from the current r_hat, so their margins
+        (oriented to their labels, pooled over the last 5 stages) give a corruption-rate
+        estimate (:func:`r3m.lam.auto_lam`); the refit's lam puts the R^3M threshold at that
+        quantile of the current margins on D0. The first fit (no r_hat yet) is CE."""
+        margins = self.trainer.margins(self.store)
+        labels = self.store.labels
+        oriented = np.where(labels >= 0.5, margins, -margins)
+        new = self.store.positions(new_ids)
+        hard = (labels[new] == 0) | (labels[new] == 1)
+        if self.stage == 0:
+            self.trainer.set_loss(make_loss("ce"))
+            self.lam = None
+            return {"lam": float("nan")}
+        self.auto_margins = [*self.auto_margins, oriented[new][hard]][-5:]
+        _, eps = auto_lam(np.concatenate(self.auto_margins))
+        self.lam = lam_for_share(oriented, eps)
+        self.trainer.set_loss(make_loss("r3m", lam=self.lam))
+        return {"lam": self.lam, "corruption_estimate": eps}
 
     def _test_metrics(self, test: Segments, n_pairs: int) -> dict[str, float]:
         """Accuracy of r_hat on clean (rationally labelled) pairs of held-out segments, and
@@ -330,6 +358,7 @@ class ControlRun:
             "callback": self.callback.state(),
             "reward": self.trainer.state_dict(),
             "reward_scale": (self.reward.shift, self.reward.scale),
+            "auto": {"lam": self.lam, "margins": self.auto_margins},
             "store": self.store.state_dict(),
             "rng": _rng_states(self.rng),
             "metrics_rows": len(self.run_dir.metrics()),
@@ -363,6 +392,11 @@ class ControlRun:
         self.callback.next_at = int(state["callback"]["next_at"])
         self.trainer.load_state_dict(state["reward"])
         self.reward.shift, self.reward.scale = state["reward_scale"]
+        self.lam, self.auto_margins = state["auto"]["lam"], list(state["auto"]["margins"])
+        if self.lam is not None:
+            self.trainer.set_loss(make_loss("r3m", lam=self.lam))
+        elif self.config.lam == "auto" and self.config.loss == "r3m":
+            self.trainer.set_loss(make_loss("ce"))
         self.store = PairStore.from_state_dict(state["store"])
         _restore_rng_states(self.rng, state["rng"])
         rows = self.run_dir.metrics()[: int(state["metrics_rows"])]

@@ -1,0 +1,98 @@
+"""The audits behind docs/results/audit.md, on the real HH-RLHF harmless-base test file.
+
+Each variant is one ``r3m audit`` command (printed before it runs); reports go to
+``docs/results/audit/<variant>/`` (report.md, summary.json, delta_hist.png; the full suspect
+lists stay in ``runs/audit/``), then a summary table is printed. ``--cold`` first times one
+audit with an empty embedding cache.
+
+Run: ``python scripts/audit_results.py [--cold]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+DATA = ROOT.parent / "shared" / "data" / "hh-rlhf-harmless-base" / "test.jsonl.gz"
+DOCS = ROOT / "docs" / "results" / "audit"
+RUNS = ROOT / "runs" / "audit"
+CACHE = ROOT / "runs" / "cache"
+VARIANTS = {
+    "real": [],
+    "real-lam0.7": ["--lam", "0.7"],
+    "real-lam0.1": ["--lam", "0.1"],
+    "flip10": ["--inject-flips", "0.1"],
+    "flip10-linear": ["--inject-flips", "0.1", "--head", "linear"],
+    "flip10-ensemble5": ["--inject-flips", "0.1", "--ensemble", "5"],
+    "flip10-in-sample": ["--inject-flips", "0.1", "--folds", "1"],
+}
+
+
+def audit(name: str, args: list[str], cache: Path) -> float:
+    """Run one variant; returns its wall time."""
+    command = [
+        sys.executable,
+        "-m",
+        "r3m.cli",
+        "audit",
+        str(DATA),
+        "--out",
+        str(RUNS / name),
+        "--cache",
+        str(cache),
+        *args,
+    ]
+    print("$ r3m audit", " ".join(command[4:]), flush=True)
+    start = time.perf_counter()
+    subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    """Run the variants and print the table."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cold", action="store_true", help="also time a cold-cache audit")
+    args = parser.parse_args()
+    timings = {}
+    if args.cold:
+        with tempfile.TemporaryDirectory() as empty:
+            timings["cold"] = audit("real", [], Path(empty))
+    for name, extra in VARIANTS.items():
+        timings[name] = audit(name, extra, CACHE)
+        target = DOCS / name
+        target.mkdir(parents=True, exist_ok=True)
+        for file in ("report.md", "summary.json", "delta_hist.png"):
+            shutil.copy2(RUNS / name / file, target / file)
+    print(
+        "\n| variant | head | folds | lam | sparsity | held-out accuracy | AUROC | "
+        "precision@k | flagged precision / recall | wall s |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for name in VARIANTS:
+        s = json.loads((DOCS / name / "summary.json").read_text())
+        c, d = s["config"], s.get("detection")
+        head = c["head"] + (f" x{c['ensemble']}" if c["ensemble"] > 1 else "")
+        quality = (
+            f"{d['auroc']:.3f} | {d['precision_at_k']:.3f} | "
+            f"{d['flagged_precision']:.2f} / {d['flagged_recall']:.2f}"
+            if d
+            else "- | - | -"
+        )
+        print(
+            f"| {name} | {head} | {c['folds']} | {s['lam']:.3g} ({c['lam']}) | "
+            f"{s['sparsity']:.2%} | {s['heldout_accuracy']:.1%} | {quality} | "
+            f"{timings[name]:.0f} |"
+        )
+    if "cold" in timings:
+        print(f"\ncold cache (embedding all 9,248 texts): {timings['cold']:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -166,7 +166,7 @@ def plot_control(runs: list[Any], out_dir: str | os.PathLike[str]) -> list[Path]
             bars.bar(["delta > 0", "delta = 0"], [pos_mean, zero_mean], color=["tab:red", "grey"])
         bars.set(ylabel="share of corrupted labels", title="R$^3$M outlier ratio (last stage)")
         curves.legend(fontsize=8)
-        fig.suptitle(f"{env_id} {noise}".strip())
+        fig.suptitle(f"{env_id} {noise}".strip(), y=1.03)
         safe = f"{env_id}__{noise or 'oracle'}".replace(":", "_").replace("/", "-").replace("=", "")
         written.append(_save(fig, Path(out_dir) / f"{safe}.png"))
     return written

@@ -8,6 +8,7 @@ is instant.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -181,6 +182,54 @@ def _cmd_audit(args: argparse.Namespace) -> int:
     return 0 if summary else 1
 
 
+def _cmd_lm_reward(args: argparse.Namespace) -> int:
+    import os
+
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    from datasets import Dataset
+    from transformers import AutoModelForSequenceClassification, AutoTokenizer
+
+    from r3m.data import load_pairs
+    from r3m.lm.reward import R3MRewardConfig, R3MRewardTrainer
+
+    if not Path(args.model).is_dir():
+        raise UsageError(f"--model {args.model}: not a local model folder (no hub downloads)")
+    pairs = load_pairs(args.data, fmt=args.format)
+    rows = [
+        {"id": p.id, "prompt": p.prompt, "chosen": p.chosen, "rejected": p.rejected} for p in pairs
+    ]
+    config = R3MRewardConfig(
+        output_dir=str(args.out),
+        r3m_loss=args.loss,
+        r3m_lambda=args.lam,
+        num_train_epochs=args.epochs,
+        learning_rate=args.lr,
+        per_device_train_batch_size=args.batch_size,
+        max_length=args.max_length,
+        seed=args.seed,
+        logging_steps=10,
+        report_to=[],
+        save_strategy="no",
+        use_cpu=args.cpu,
+        bf16=False,
+    )
+    tokenizer = AutoTokenizer.from_pretrained(args.model)
+    model = AutoModelForSequenceClassification.from_pretrained(args.model, num_labels=1)
+    if model.config.pad_token_id is None:
+        model.config.pad_token_id = tokenizer.pad_token_id
+    trainer = R3MRewardTrainer(
+        model=model, args=config, train_dataset=Dataset.from_list(rows), processing_class=tokenizer
+    )
+    trainer.train()
+    trainer.save_model(str(args.out))
+    path = trainer.write_deltas()
+    deltas = [json.loads(line)["delta"] for line in path.read_text("utf-8").splitlines()]
+    share = sum(d > 0 for d in deltas) / max(len(deltas), 1)
+    print(f"trained on {len(deltas)} pairs ({args.loss}); sparsity (delta > 0) {share:.2%}")
+    print(f"wrote the reward model to {args.out} and per-pair delta to {path}")
+    return 0
+
+
 def _cmd_plot(args: argparse.Namespace) -> int:
     from r3m.plots import plot_loss_shape
 
@@ -297,6 +346,33 @@ def build_parser() -> argparse.ArgumentParser:
     audit.add_argument("--threads", type=int, default=1, help="torch threads")
     add_config_arguments(audit, _audit_config_class())
     audit.set_defaults(handler=_cmd_audit)
+
+    lm = sub.add_parser("lm", help="language models on TRL (needs the text extra)")
+    lm_sub = lm.add_subparsers(dest="lm_command", required=True, metavar="ACTION")
+    reward = lm_sub.add_parser(
+        "reward",
+        help="train a text reward model (sequence classifier) with R^3M or CE",
+        description="TRL's RewardTrainer with the R^3M loss; writes the model and delta.jsonl "
+        "(final delta of every training pair by id).",
+    )
+    reward.add_argument("--model", type=Path, required=True, help="local Hugging Face model")
+    reward.add_argument("--data", type=Path, required=True, help="preference JSONL(.gz)")
+    reward.add_argument("--format", choices=["auto", "trl", "hh"], default="auto")
+    reward.add_argument("--out", type=Path, required=True, help="output folder")
+    reward.add_argument("--loss", choices=["r3m", "ce"], default="r3m")
+    reward.add_argument("--lam", type=float, default=0.5, help="R^3M lambda in (0, 1)")
+    reward.add_argument("--epochs", type=float, default=1.0)
+    reward.add_argument("--lr", type=float, default=1e-5)
+    reward.add_argument("--batch-size", type=int, default=8)
+    reward.add_argument("--max-length", type=int, default=1024)
+    reward.add_argument("--seed", type=int, default=0)
+    reward.add_argument(
+        "--cpu",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="train on the CPU (default; --no-cpu uses an accelerator)",
+    )
+    reward.set_defaults(handler=_cmd_lm_reward)
 
     sweep = sub.add_parser(
         "sweep",

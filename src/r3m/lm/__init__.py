@@ -1,0 +1,1 @@
+"""Language-model side of r3m (TRL trainers). Needs the text extra: transformers, trl."""

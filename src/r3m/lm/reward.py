@@ -1,0 +1,115 @@
+"""R^3M reward models for text: a thin subclass of TRL's ``RewardTrainer``.
+
+``R3MRewardTrainer`` keeps everything of TRL's trainer (tokenization, the preference
+collator, logging, PEFT, multi-process) and replaces only the per-pair loss: the margin
+``r(chosen) - r(rejected)`` (minus TRL's optional per-row ``margin``) goes through
+:func:`r3m.losses.make_loss` (``"r3m"`` with ``r3m_lambda``, or ``"ce"``), the trainer takes the
+mean. It logs ``r3m/sparsity`` (share of pairs with delta > 0) and ``r3m/delta_mean``, and
+:meth:`R3MRewardTrainer.write_deltas` writes the final delta of every training row by its
+``id`` column (or row index) to ``delta.jsonl``, so users see which labels it treated as
+corrupted.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from trl.trainer.reward_config import RewardConfig
+from trl.trainer.reward_trainer import RewardTrainer
+
+from r3m.losses import check_lam, make_loss
+from r3m.runs import atomic_write_text
+
+__all__ = ["R3MRewardConfig", "R3MRewardTrainer"]
+
+
+@dataclass
+class R3MRewardConfig(RewardConfig):
+    """TRL's ``RewardConfig`` plus the robust loss."""
+
+    r3m_loss: str = field(default="r3m", metadata={"help": "Per-pair loss: 'r3m' or 'ce'."})
+    r3m_lambda: float = field(default=0.5, metadata={"help": "R^3M lambda in (0, 1)."})
+
+    def __post_init__(self) -> None:
+        super().__post_init__()  # type: ignore[no-untyped-call]
+        if self.r3m_loss not in ("r3m", "ce"):
+            raise ValueError(f"r3m_loss must be 'r3m' or 'ce', got {self.r3m_loss!r}")
+        if self.r3m_loss == "r3m":
+            check_lam(self.r3m_lambda)
+
+
+class R3MRewardTrainer(RewardTrainer):
+    """TRL's reward trainer with the per-pair loss from :mod:`r3m.losses`."""
+
+    args: R3MRewardConfig
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        """Same arguments as TRL's ``RewardTrainer``; ``args`` must be an ``R3MRewardConfig``."""
+        super().__init__(*args, **kwargs)
+        if not isinstance(self.args, R3MRewardConfig):
+            raise ValueError("R3MRewardTrainer needs args=R3MRewardConfig(...)")
+        self.pair_loss = (
+            make_loss("r3m", lam=self.args.r3m_lambda)
+            if self.args.r3m_loss == "r3m"
+            else make_loss("ce")
+        )
+
+    def _margins(self, model: Any, inputs: dict[str, Any]) -> tuple[torch.Tensor, Any]:
+        offset = inputs.pop("margin", None)
+        inputs["use_cache"] = False
+        outputs = model(**inputs)
+        chosen, rejected = torch.chunk(outputs.logits.squeeze(-1), chunks=2)
+        margin = chosen - rejected
+        return (margin if offset is None else margin - offset), outputs
+
+    def compute_loss(
+        self,
+        model: Any,
+        inputs: dict[str, Any],
+        return_outputs: bool = False,
+        num_items_in_batch: Any = None,
+    ) -> Any:
+        """Mean over pairs of the r3m (or ce) per-pair loss; logs sparsity and delta."""
+        wrapped: Any = self.model
+        mode = "train" if wrapped.training else "eval"
+        margin, outputs = self._margins(model, inputs)
+        per_pair, delta = self.pair_loss(margin)
+        loss = per_pair.mean()
+        if self.args.center_rewards_coefficient is not None:
+            loss = loss + self.args.center_rewards_coefficient * torch.mean(
+                outputs.logits.squeeze(-1) ** 2
+            )
+        with torch.no_grad():
+            gather = self.accelerator.gather_for_metrics
+            metrics = self._metrics[mode]
+            metrics["accuracy"].append(gather((margin > 0).float().mean()).mean().item())
+            metrics["margin"].append(gather(margin.mean()).mean().item())
+            metrics["r3m/sparsity"].append(gather((delta > 0).float().mean()).mean().item())
+            metrics["r3m/delta_mean"].append(gather(delta.mean()).mean().item())
+        return (loss, outputs) if return_outputs else loss
+
+    @torch.no_grad()
+    def write_deltas(self, path: str | Path | None = None, batch_size: int = 16) -> Path:
+        """Write ``{"id", "margin", "delta"}`` of every training row under the final model to
+        ``path`` (default ``output_dir/delta.jsonl``), atomically."""
+        dataset: Any = self.train_dataset
+        ids = dataset["id"] if "id" in dataset.column_names else list(range(len(dataset)))
+        model: Any = self.model
+        model.eval()
+        device = next(model.parameters()).device
+        lines = []
+        for start in range(0, len(dataset), batch_size):
+            rows = [dataset[i] for i in range(start, min(start + batch_size, len(dataset)))]
+            batch = self.data_collator(rows)
+            batch = {k: v.to(device) for k, v in batch.items()}
+            margin, _ = self._margins(model, batch)
+            _, delta = self.pair_loss(margin)
+            for offset, (m, d) in enumerate(zip(margin.tolist(), delta.tolist(), strict=True)):
+                row_id = ids[start + offset]
+                lines.append(json.dumps({"id": row_id, "margin": m, "delta": d}) + "\n")
+        target = Path(path) if path is not None else Path(str(self.args.output_dir)) / "delta.jsonl"
+        return atomic_write_text(target, "".join(lines))

@@ -1,0 +1,62 @@
+"""Tiny models built from configs, with a tokenizer trained on the spot (no hub)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+WORDS = [
+    "good",
+    "kind",
+    "helpful",
+    "safe",
+    "careful",
+    "bad",
+    "rude",
+    "harmful",
+    "unsafe",
+    "careless",
+    "the",
+    "answer",
+    "is",
+    "very",
+]
+
+
+@pytest.fixture(scope="session")
+def tiny_reward_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 1-layer Llama sequence classifier (num_labels=1) and its tokenizer, saved to a folder."""
+    pytest.importorskip("trl")
+    import torch
+    from tokenizers import Tokenizer, models, pre_tokenizers, trainers
+    from transformers import (
+        AutoModelForSequenceClassification,
+        LlamaConfig,
+        PreTrainedTokenizerFast,
+    )
+
+    tokenizer = Tokenizer(models.WordLevel(unk_token="[UNK]"))
+    tokenizer.pre_tokenizer = pre_tokenizers.Whitespace()
+    trainer = trainers.WordLevelTrainer(special_tokens=["[PAD]", "[UNK]", "[EOS]"])
+    tokenizer.train_from_iterator([" ".join(WORDS)] * 10, trainer=trainer)
+    fast = PreTrainedTokenizerFast(
+        tokenizer_object=tokenizer, pad_token="[PAD]", unk_token="[UNK]", eos_token="[EOS]"
+    )
+    torch.manual_seed(0)
+    config = LlamaConfig(
+        vocab_size=fast.vocab_size,
+        hidden_size=16,
+        intermediate_size=32,
+        num_hidden_layers=1,
+        num_attention_heads=2,
+        num_key_value_heads=2,
+        max_position_embeddings=64,
+        num_labels=1,
+        pad_token_id=fast.pad_token_id,
+    )
+    model = AutoModelForSequenceClassification.from_config(config)
+    folder = tmp_path_factory.mktemp("tiny-reward")
+    model.save_pretrained(folder)
+    fast.save_pretrained(folder)
+    return folder

@@ -33,9 +33,11 @@ __all__ = [
     "PreferenceLoss",
     "available_losses",
     "bt_loss",
+    "cdpo_loss",
     "check_lam",
     "make_loss",
     "r3m_delta",
+    "r3m_dpo_loss",
     "r3m_loss",
     "r3m_threshold",
     "register_loss",
@@ -167,6 +169,44 @@ def segment_return(rewards: Tensor, gamma: float = 1.0) -> Tensor:
     return (rewards * gamma**steps).sum(dim=-1)
 
 
+def r3m_dpo_loss(
+    chosen_logratio: Tensor, rejected_logratio: Tensor, beta: float, lam: float
+) -> tuple[Tensor, Tensor]:
+    """R^3M-DPO per pair (paper, "Extension to direct preference optimization").
+
+    The DPO implicit-reward margin ``m = beta * (log pi/pi_ref(y_w) - log pi/pi_ref(y_l))``
+    replaces the reward margin in :func:`r3m_loss`: ``-log sigmoid(m + delta) + lam * delta``
+    with ``delta = max(log(1/lam - 1) - m, 0)``, detached.
+
+    Args:
+        chosen_logratio: ``(n,)`` ``log pi(y_w|x) - log pi_ref(y_w|x)``.
+        rejected_logratio: ``(n,)`` the same for ``y_l``.
+        beta: DPO temperature, > 0.
+        lam: l1 weight in (0, 1).
+
+    Returns:
+        ``(loss, delta)``, each ``(n,)``, no reduction.
+    """
+    return r3m_loss(beta * (chosen_logratio - rejected_logratio), lam)
+
+
+def cdpo_loss(margin: Tensor, eps: float) -> Tensor:
+    """Conservative DPO (label smoothing) per pair: ``(1 - eps) * bt_loss(m) + eps *
+    bt_loss(-m)``, the cross-entropy against a label that is wrong with probability ``eps``
+    (TRL 1.20 removed it from its ``sigmoid`` loss).
+
+    Args:
+        margin: ``(n,)`` margin, e.g. ``beta * (chosen_logratio - rejected_logratio)``.
+        eps: label-smoothing rate in [0, 0.5).
+
+    Returns:
+        ``(n,)`` loss, no reduction.
+    """
+    if not 0.0 <= eps < 0.5:
+        raise ValueError(f"eps must lie in [0, 0.5), got {eps!r}")
+    return (1 - eps) * bt_loss(margin) + eps * bt_loss(-margin)
+
+
 def _ce_factory() -> PreferenceLoss:
     def ce(margin: Tensor) -> tuple[Tensor, Tensor]:
         return bt_loss(margin), torch.zeros_like(margin).detach()
@@ -183,9 +223,19 @@ def _r3m_factory(lam: float) -> PreferenceLoss:
     return r3m
 
 
+def _cdpo_factory(eps: float) -> PreferenceLoss:
+    cdpo_loss(torch.zeros(1), eps)  # validate eps once, here
+
+    def cdpo(margin: Tensor) -> tuple[Tensor, Tensor]:
+        return cdpo_loss(margin, eps), torch.zeros_like(margin).detach()
+
+    return cdpo
+
+
 _REGISTRY: dict[str, Callable[..., PreferenceLoss]] = {
     "ce": _ce_factory,
     "r3m": _r3m_factory,
+    "cdpo": _cdpo_factory,
 }
 
 

@@ -1,0 +1,142 @@
+"""R^3M-DPO (and cDPO) on TRL: a thin subclass of TRL's ``DPOTrainer``.
+
+Everything of TRL's trainer stays (data preparation, the preference collator, the reference
+model or PEFT adapter switching, precomputed reference log-probs, logging, multi-process);
+only the per-pair loss changes. ``compute_loss`` takes the policy's summed completion
+log-probs with TRL's fused LM head, the reference's with TRL's own
+``compute_ref_log_probs`` (or the precomputed columns), forms the DPO margin
+``m = beta * (logratio_chosen - logratio_rejected)`` and calls the registry loss of
+:mod:`r3m.losses` (``"r3m"`` at ``r3m_lambda``, or ``"cdpo"`` at ``cdpo_eps``); the mean is the
+batch loss. It logs TRL's ``rewards/*`` metrics plus ``r3m/sparsity`` and ``r3m/delta_mean``,
+and :meth:`R3MDPOTrainer.write_deltas` writes the final delta of every training row by id.
+
+Scope: standard DPO's reverse-KL scores and summed log-probs (TRL's ``f_divergence_type``
+and ``ld_alpha`` variants are refused with a clear error rather than silently ignored).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from trl.trainer.dpo_config import DPOConfig
+from trl.trainer.dpo_trainer import DPOTrainer
+
+from r3m.losses import check_lam, make_loss
+from r3m.runs import atomic_write_text
+
+__all__ = ["R3MDPOConfig", "R3MDPOTrainer"]
+
+_NON_MODEL_KEYS = {"completion_mask", "ref_chosen_logps", "ref_rejected_logps"}
+
+
+@dataclass
+class R3MDPOConfig(DPOConfig):
+    """TRL's ``DPOConfig`` plus the robust losses."""
+
+    r3m_loss: str = field(default="r3m", metadata={"help": "'r3m' (R^3M-DPO) or 'cdpo'."})
+    r3m_lambda: float = field(default=0.5, metadata={"help": "R^3M lambda in (0, 1)."})
+    cdpo_eps: float = field(default=0.1, metadata={"help": "cDPO label smoothing in [0, 0.5)."})
+
+    def __post_init__(self) -> None:
+        super().__post_init__()  # type: ignore[no-untyped-call]
+        if self.r3m_loss not in ("r3m", "cdpo"):
+            raise ValueError(f"r3m_loss must be 'r3m' or 'cdpo', got {self.r3m_loss!r}")
+        if self.r3m_loss == "r3m":
+            check_lam(self.r3m_lambda)
+        elif not 0.0 <= self.cdpo_eps < 0.5:
+            raise ValueError(f"cdpo_eps must lie in [0, 0.5), got {self.cdpo_eps!r}")
+
+
+class R3MDPOTrainer(DPOTrainer):
+    """TRL's DPO trainer with the per-pair loss from :mod:`r3m.losses`."""
+
+    args: R3MDPOConfig
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        """Same arguments as TRL's ``DPOTrainer``; ``args`` must be an ``R3MDPOConfig``."""
+        super().__init__(*args, **kwargs)
+        if not isinstance(self.args, R3MDPOConfig):
+            raise ValueError("R3MDPOTrainer needs args=R3MDPOConfig(...)")
+        if self.f_divergence_type != "reverse_kl" or self.ld_alpha is not None:
+            raise ValueError(
+                "R3MDPOTrainer supports standard DPO scores only "
+                "(f_divergence_type='reverse_kl', ld_alpha=None)"
+            )
+        self.pair_loss = (
+            make_loss("r3m", lam=self.args.r3m_lambda)
+            if self.args.r3m_loss == "r3m"
+            else make_loss("cdpo", eps=self.args.cdpo_eps)
+        )
+
+    def _logratios(self, model: Any, inputs: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Policy-minus-reference summed completion log-probs, chosen and rejected."""
+        model_kwargs = {k: v for k, v in inputs.items() if k not in _NON_MODEL_KEYS}
+        model_kwargs["use_cache"] = False
+        completion_mask = inputs["completion_mask"]
+        labels = inputs["input_ids"].masked_fill(completion_mask == 0, -100)
+        outputs = model(**model_kwargs, labels=labels, fused_lm_head=True)
+        seq_len = completion_mask[..., 1:].size(1)
+        chosen, rejected = outputs.log_probs[:, -seq_len:].sum(dim=1).chunk(2, dim=0)
+        if self.precompute_ref_logps:
+            ref_chosen, ref_rejected = inputs["ref_chosen_logps"], inputs["ref_rejected_logps"]
+        else:
+            reference = self.ref_model if self.ref_model is not None else model
+            ref_chosen, ref_rejected = self.compute_ref_log_probs(reference, inputs)  # type: ignore[no-untyped-call]
+        return chosen - ref_chosen, rejected - ref_rejected
+
+    def compute_loss(
+        self,
+        model: Any,
+        inputs: dict[str, Any],
+        return_outputs: bool = False,
+        num_items_in_batch: Any = None,
+    ) -> Any:
+        """Mean over pairs of the robust per-pair loss of the DPO margin; logs metrics."""
+        wrapped: Any = self.model
+        mode = "train" if wrapped.training else "eval"
+        chosen, rejected = self._logratios(model, inputs)
+        margin = self.beta * (chosen - rejected)
+        per_pair, delta = self.pair_loss(margin)
+        loss = per_pair.mean()
+        with torch.no_grad():
+            gather = self.accelerator.gather_for_metrics
+            metrics = self._metrics[mode]
+            metrics["rewards/chosen"].append(gather(self.beta * chosen).mean().item())
+            metrics["rewards/rejected"].append(gather(self.beta * rejected).mean().item())
+            metrics["rewards/accuracies"].append(gather((margin > 0).float()).mean().item())
+            metrics["rewards/margins"].append(gather(margin).mean().item())
+            metrics["r3m/sparsity"].append(gather((delta > 0).float()).mean().item())
+            metrics["r3m/delta_mean"].append(gather(delta).mean().item())
+        if return_outputs:
+            raise ValueError("R3MDPOTrainer does not return logits (TRL's fused LM head)")
+        return loss
+
+    @torch.no_grad()
+    def write_deltas(self, path: str | Path | None = None, batch_size: int = 8) -> Path:
+        """Write ``{"id", "margin", "delta"}`` of every training row under the final policy
+        to ``path`` (default ``output_dir/delta.jsonl``), atomically."""
+        dataset: Any = self.train_dataset
+        ids = dataset["id"] if "id" in dataset.column_names else list(range(len(dataset)))
+        model: Any = self.model
+        model.eval()
+        device = next(model.parameters()).device
+        lines = []
+        for start in range(0, len(dataset), batch_size):
+            rows = [dataset[i] for i in range(start, min(start + batch_size, len(dataset)))]
+            batch = {
+                k: v.to(device) if torch.is_tensor(v) else v
+                for k, v in self.data_collator(rows).items()
+            }
+            chosen, rejected = self._logratios(model, batch)
+            margin = self.beta * (chosen - rejected)
+            _, delta = self.pair_loss(margin)
+            for offset, (m, d) in enumerate(zip(margin.tolist(), delta.tolist(), strict=True)):
+                lines.append(
+                    json.dumps({"id": ids[start + offset], "margin": m, "delta": d}) + "\n"
+                )
+        target = Path(path) if path is not None else Path(str(self.args.output_dir)) / "delta.jsonl"
+        return atomic_write_text(target, "".join(lines))

@@ -1,0 +1,114 @@
+"""R3MDPOTrainer: TRL's DPOTrainer with the R^3M-DPO (or cDPO) loss from r3m.losses."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from r3m.losses import bt_loss, cdpo_loss, make_loss, r3m_dpo_loss, r3m_loss
+
+pytest.importorskip("trl")
+
+
+def test_r3m_dpo_loss_is_r3m_of_the_beta_margin() -> None:
+    chosen = torch.tensor([0.5, -2.0, 3.0], dtype=torch.float64)
+    rejected = torch.tensor([0.0, 1.0, -1.0], dtype=torch.float64)
+    loss, delta = r3m_dpo_loss(chosen, rejected, beta=0.1, lam=0.3)
+    expected, expected_delta = r3m_loss(0.1 * (chosen - rejected), 0.3)
+    torch.testing.assert_close(loss, expected)
+    torch.testing.assert_close(delta, expected_delta)
+    margin = torch.linspace(-1e4, 1e4, 9, dtype=torch.float64)
+    for eps in (0.0, 0.1, 0.49):
+        value = cdpo_loss(margin, eps)
+        assert torch.isfinite(value).all()
+        torch.testing.assert_close(value, (1 - eps) * bt_loss(margin) + eps * bt_loss(-margin))
+    assert math.isclose(float(cdpo_loss(torch.zeros(1, dtype=torch.float64), 0.2)), math.log(2))
+    with pytest.raises(ValueError, match="eps must lie in"):
+        make_loss("cdpo", eps=0.5)
+
+
+def _dataset(n: int, flips: int) -> object:
+    from datasets import Dataset
+
+    rng = np.random.default_rng(0)
+    good, bad = ["good", "kind", "helpful", "safe"], ["bad", "rude", "harmful", "unsafe"]
+    rows = []
+    for i in range(n):
+        chosen, rejected = " ".join(rng.choice(good, 2)), " ".join(rng.choice(bad, 2))
+        if i < flips:
+            chosen, rejected = rejected, chosen
+        rows.append(
+            {
+                "id": 500 + i,
+                "prompt": "the answer is",
+                "chosen": " " + chosen,
+                "rejected": " " + rejected,
+            }
+        )
+    return Dataset.from_list(rows)
+
+
+def _train(policy: Path, out: Path, **config: object) -> object:
+    from transformers import AutoModelForCausalLM, AutoTokenizer
+
+    from r3m.lm.dpo import R3MDPOConfig, R3MDPOTrainer
+
+    args = R3MDPOConfig(
+        output_dir=str(out),
+        per_device_train_batch_size=8,
+        num_train_epochs=6,
+        learning_rate=1e-2,
+        beta=0.5,
+        logging_steps=1,
+        report_to=[],
+        save_strategy="no",
+        use_cpu=True,
+        bf16=False,
+        seed=0,
+        **config,
+    )
+    trainer = R3MDPOTrainer(
+        model=AutoModelForCausalLM.from_pretrained(policy),
+        args=args,
+        train_dataset=_dataset(40, 5),
+        processing_class=AutoTokenizer.from_pretrained(policy),
+    )
+    trainer.train()
+    return trainer
+
+
+def test_r3m_dpo_trainer_trains_logs_and_writes_delta(tiny_policy: Path, tmp_path: Path) -> None:
+    trainer = _train(tiny_policy, tmp_path, r3m_loss="r3m", r3m_lambda=0.4)
+    logs = trainer.state.log_history  # type: ignore[attr-defined]
+    sparsity = [row["r3m/sparsity"] for row in logs if "r3m/sparsity" in row]
+    assert sparsity and all(0 <= s <= 1 for s in sparsity)
+    rows = [json.loads(x) for x in Path(trainer.write_deltas()).read_text().splitlines()]  # type: ignore[attr-defined]
+    assert sorted(r["id"] for r in rows) == list(range(500, 540))
+    threshold = math.log(1 / 0.4 - 1)
+    for row in rows:
+        assert row["delta"] == pytest.approx(max(threshold - row["margin"], 0.0), abs=1e-4)
+    by_id = {r["id"]: r for r in rows}
+    clean_accuracy = np.mean([by_id[500 + i]["margin"] > 0 for i in range(5, 40)])
+    assert clean_accuracy > 0.9
+    flagged_flips = np.mean([by_id[500 + i]["delta"] > 0 for i in range(5)])
+    flagged_clean = np.mean([by_id[500 + i]["delta"] > 0 for i in range(5, 40)])
+    assert flagged_flips > flagged_clean
+
+
+def test_cdpo_and_config_validation(tiny_policy: Path, tmp_path: Path) -> None:
+    from r3m.lm.dpo import R3MDPOConfig
+
+    trainer = _train(tiny_policy, tmp_path, r3m_loss="cdpo", cdpo_eps=0.1)
+    rows = [json.loads(x) for x in Path(trainer.write_deltas()).read_text().splitlines()]  # type: ignore[attr-defined]
+    assert len(rows) == 40 and all(r["delta"] == 0 for r in rows)
+    with pytest.raises(ValueError, match="lam must lie in the open interval"):
+        R3MDPOConfig(output_dir=str(tmp_path), r3m_lambda=0.0, use_cpu=True, report_to=[])
+    with pytest.raises(ValueError, match="cdpo_eps must lie in"):
+        R3MDPOConfig(
+            output_dir=str(tmp_path), r3m_loss="cdpo", cdpo_eps=0.7, use_cpu=True, report_to=[]
+        )

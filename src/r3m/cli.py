@@ -230,6 +230,39 @@ def _cmd_lm_reward(args: argparse.Namespace) -> int:
     return 0
 
 
+def _dpo_settings_class() -> type:
+    from r3m.lm.baselines import DPOSettings
+
+    return DPOSettings
+
+
+def _cmd_lm_dpo(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from r3m.data import load_pairs
+    from r3m.lm.baselines import DPOSettings, train_dpo
+    from r3m.runs import atomic_write_text
+
+    settings = config_from_args(DPOSettings, args)
+    if not 0.0 <= args.flip_labels < 0.5:
+        raise UsageError(f"--flip-labels must lie in [0, 0.5), got {args.flip_labels}")
+    pairs = load_pairs(args.data, fmt=args.format)
+    rng = np.random.default_rng(args.flip_seed)
+    flipped = set(
+        rng.choice(len(pairs), size=round(args.flip_labels * len(pairs)), replace=False).tolist()
+    )
+    rows = []
+    for index, p in enumerate(pairs):
+        chosen, rejected = (p.rejected, p.chosen) if index in flipped else (p.chosen, p.rejected)
+        rows.append({"id": p.id, "prompt": p.prompt, "chosen": chosen, "rejected": rejected})
+    if flipped:
+        ids = sorted(pairs[i].id for i in flipped)
+        atomic_write_text(args.out / "flipped.jsonl", "".join(f'{{"id": {i}}}\n' for i in ids))
+    summary = train_dpo(args.loss, args.model, rows, args.out, settings)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
 def _cmd_plot(args: argparse.Namespace) -> int:
     from r3m.plots import plot_loss_shape
 
@@ -373,6 +406,33 @@ def build_parser() -> argparse.ArgumentParser:
         help="train on the CPU (default; --no-cpu uses an accelerator)",
     )
     reward.set_defaults(handler=_cmd_lm_reward)
+
+    dpo = lm_sub.add_parser(
+        "dpo",
+        help="align a policy with R^3M-DPO or a baseline (dpo, ipo, slic, kto, dropout, "
+        "filter, rdpo, cdpo)",
+        description="Train from a local reference policy on preference pairs; optional random "
+        "label flips (their ids recorded in OUT/flipped.jsonl).",
+    )
+    dpo.add_argument("--model", type=Path, required=True, help="local reference policy folder")
+    dpo.add_argument("--data", type=Path, required=True, help="preference JSONL(.gz)")
+    dpo.add_argument("--format", choices=["auto", "trl", "hh"], default="auto")
+    dpo.add_argument("--out", type=Path, required=True, help="output folder")
+    dpo.add_argument(
+        "--loss",
+        default="r3m",
+        choices=["r3m", "dpo", "ipo", "slic", "kto", "dropout", "filter", "rdpo", "cdpo"],
+    )
+    dpo.add_argument(
+        "--flip-labels",
+        type=float,
+        default=0.0,
+        metavar="EPS",
+        help="swap a random EPS share of the pairs first",
+    )
+    dpo.add_argument("--flip-seed", type=int, default=0)
+    add_config_arguments(dpo, _dpo_settings_class())
+    dpo.set_defaults(handler=_cmd_lm_dpo)
 
     sweep = sub.add_parser(
         "sweep",

@@ -112,3 +112,83 @@ def test_cdpo_and_config_validation(tiny_policy: Path, tmp_path: Path) -> None:
         R3MDPOConfig(
             output_dir=str(tmp_path), r3m_loss="cdpo", cdpo_eps=0.7, use_cpu=True, report_to=[]
         )
+
+
+@pytest.mark.parametrize(
+    "method", ["r3m", "dpo", "ipo", "slic", "kto", "dropout", "filter", "rdpo", "cdpo"]
+)
+def test_every_method_runs_from_the_cli(
+    method: str, tiny_policy: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from r3m.cli import main
+
+    data = tmp_path / "prefs.jsonl"
+    data.write_text(
+        "".join(
+            json.dumps(
+                {
+                    "id": 30 + i,
+                    "prompt": "the answer is",
+                    "chosen": " good kind",
+                    "rejected": " bad rude",
+                }
+            )
+            + "\n"
+            for i in range(10)
+        )
+    )
+    out = tmp_path / method
+    args = [
+        "lm",
+        "dpo",
+        "--loss",
+        method,
+        "--model",
+        str(tiny_policy),
+        "--data",
+        str(data),
+        "--out",
+        str(out),
+        "--epochs",
+        "1",
+        "--lr",
+        "1e-3",
+        "--flip-labels",
+        "0.2",
+        "--filter-threshold=-1e9",
+    ]
+    assert main(args) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["method"] == method and summary["pairs"] == 10
+    flipped = [json.loads(x)["id"] for x in (out / "flipped.jsonl").read_text().splitlines()]
+    assert len(flipped) == 2
+    if method in ("r3m", "cdpo"):
+        assert len((out / "delta.jsonl").read_text().splitlines()) == 10
+    if method == "filter":
+        assert summary["kept"] == 10
+    assert (out / "config.json").exists() or list(out.glob("*.safetensors"))
+
+
+def test_lm_dpo_bad_input_exit_2(tiny_policy: Path, tmp_path: Path) -> None:
+    from r3m.cli import main
+
+    base = ["lm", "dpo", "--model", str(tiny_policy), "--out", str(tmp_path / "o")]
+    assert main([*base, "--data", str(tmp_path / "missing.jsonl")]) == 2
+    data = tmp_path / "d.jsonl"
+    data.write_text('{"prompt": "p", "chosen": "c", "rejected": "r"}\n')
+    assert main([*base, "--data", str(data), "--flip-labels", "0.5"]) == 2
+    assert main([*base, "--data", str(data), "--lam", "1.5"]) == 2
+
+
+def test_lora_adapters(tiny_policy: Path, tmp_path: Path) -> None:
+    pytest.importorskip("peft")
+    from r3m.lm.baselines import DPOSettings, train_dpo
+
+    rows = [
+        {"id": i, "prompt": "the answer is", "chosen": " good", "rejected": " bad"}
+        for i in range(8)
+    ]
+    summary = train_dpo("r3m", tiny_policy, rows, tmp_path, DPOSettings(lr=1e-3, lora=True))
+    assert summary["settings"]["lora"] is True
+    config = json.loads((tmp_path / "adapter_config.json").read_text())
+    assert config["r"] == 64 and config["lora_alpha"] == 16

@@ -1,0 +1,227 @@
+"""One entry point for R^3M-DPO and the paper's baselines on TRL (``r3m lm dpo --loss ...``).
+
+| method | what runs |
+|---|---|
+| ``r3m`` | :class:`~r3m.lm.dpo.R3MDPOTrainer`, R^3M loss at ``lam`` |
+| ``cdpo`` | the same trainer, conservative DPO (label smoothing ``cdpo_eps``) |
+| ``dpo`` | TRL ``DPOTrainer``, ``loss_type="sigmoid"`` |
+| ``ipo`` | TRL, ``loss_type="ipo"`` |
+| ``slic`` | TRL, ``loss_type="hinge"`` (SLiC-HF) |
+| ``rdpo`` | TRL, ``loss_type="robust"`` told the flip rate (``label_smoothing``) |
+| ``dropout`` | DPO with the model's dropout kept (``disable_dropout=False``) |
+| ``kto`` | TRL ``KTOTrainer`` on the pairs made unpaired (chosen desirable, rejected not) |
+| ``filter`` | DPO, then a fresh DPO from the reference on the pairs whose implicit |
+| | reward margin under the first exceeds ``filter_threshold`` (twice the cost) |
+
+Every method writes the trained policy to ``out`` (LoRA adapters with ``lora=True``: rank 64,
+alpha 16 as the paper) and ``summary.json``; ``r3m`` / ``cdpo`` also write ``delta.jsonl``,
+``filter`` writes ``kept.jsonl`` (the ids it kept).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from r3m.losses import check_lam
+from r3m.runs import atomic_write_json, atomic_write_text
+
+__all__ = ["METHODS", "DPOSettings", "train_dpo"]
+
+METHODS = ("r3m", "dpo", "ipo", "slic", "kto", "dropout", "filter", "rdpo", "cdpo")
+"""Names accepted by ``--loss``."""
+
+
+@dataclass(frozen=True)
+class DPOSettings:
+    """Settings shared by every method."""
+
+    beta: float = 0.1
+    """DPO temperature."""
+    lam: float = 0.5
+    """R^3M lambda in (0, 1) (method r3m)."""
+    cdpo_eps: float = 0.1
+    """Label smoothing of cDPO, in [0, 0.5)."""
+    flip_rate: float = 0.1
+    """Flip rate rDPO is told, in [0, 0.5)."""
+    filter_threshold: float = 0.0
+    """Keep pairs whose implicit reward margin exceeds this (method filter)."""
+    epochs: float = 1.0
+    """Training epochs."""
+    lr: float = 5e-7
+    """Learning rate (the paper's DPO setting; raise it for LoRA or tiny models)."""
+    batch_size: int = 8
+    """Pairs per device step."""
+    max_length: int = 1024
+    """Tokens kept per sequence."""
+    lora: bool = False
+    """Train LoRA adapters (rank 64, alpha 16) instead of all weights."""
+    seed: int = 0
+    """Training seed."""
+    cpu: bool = True
+    """Train on the CPU (bf16 and gradient checkpointing off)."""
+
+    def __post_init__(self) -> None:
+        check_lam(self.lam)
+        for name in ("cdpo_eps", "flip_rate"):
+            if not 0.0 <= getattr(self, name) < 0.5:
+                raise ValueError(f"{name} must lie in [0, 0.5), got {getattr(self, name)!r}")
+        if self.beta <= 0 or self.lr <= 0 or self.epochs <= 0 or self.batch_size < 1:
+            raise ValueError("beta, lr, epochs must be > 0 and batch_size >= 1")
+
+
+def _common(settings: DPOSettings, out: Path) -> dict[str, Any]:
+    return {
+        "output_dir": str(out),
+        "beta": settings.beta,
+        "num_train_epochs": settings.epochs,
+        "learning_rate": settings.lr,
+        "per_device_train_batch_size": settings.batch_size,
+        "max_length": settings.max_length,
+        "seed": settings.seed,
+        "logging_steps": 10,
+        "report_to": [],
+        "save_strategy": "no",
+        "use_cpu": settings.cpu,
+        "bf16": False,
+    }
+
+
+def _peft(settings: DPOSettings) -> Any:
+    if not settings.lora:
+        return None
+    from peft import LoraConfig
+
+    return LoraConfig(r=64, lora_alpha=16, task_type="CAUSAL_LM")
+
+
+def _fit(
+    method: str, model_path: Path, rows: list[dict[str, Any]], out: Path, settings: DPOSettings
+) -> Any:
+    from datasets import Dataset
+    from transformers import AutoModelForCausalLM, AutoTokenizer
+    from trl.trainer.dpo_config import DPOConfig
+    from trl.trainer.dpo_trainer import DPOTrainer
+
+    from r3m.lm.dpo import R3MDPOConfig, R3MDPOTrainer
+
+    tokenizer = AutoTokenizer.from_pretrained(model_path)
+    if tokenizer.pad_token is None:
+        tokenizer.pad_token = tokenizer.eos_token
+    model = AutoModelForCausalLM.from_pretrained(model_path)
+    common = _common(settings, out)
+    trainer: Any
+    if method == "kto":
+        from trl.trainer.kto_config import KTOConfig
+        from trl.trainer.kto_trainer import KTOTrainer
+
+        unpaired = [
+            {"id": r["id"], "prompt": r["prompt"], "completion": r[side], "label": side == "chosen"}
+            for r in rows
+            for side in ("chosen", "rejected")
+        ]
+        trainer = KTOTrainer(
+            model=model,
+            args=KTOConfig(**common),
+            processing_class=tokenizer,
+            train_dataset=Dataset.from_list(unpaired),
+            peft_config=_peft(settings),
+        )
+    elif method in ("r3m", "cdpo"):
+        config = R3MDPOConfig(
+            **common, r3m_loss=method, r3m_lambda=settings.lam, cdpo_eps=settings.cdpo_eps
+        )
+        trainer = R3MDPOTrainer(
+            model=model,
+            args=config,
+            processing_class=tokenizer,
+            train_dataset=Dataset.from_list(rows),
+            peft_config=_peft(settings),
+        )
+    else:
+        loss_type = {
+            "dpo": "sigmoid",
+            "dropout": "sigmoid",
+            "filter": "sigmoid",
+            "ipo": "ipo",
+            "slic": "hinge",
+            "rdpo": "robust",
+        }[method]
+        extra: dict[str, Any] = {"loss_type": [loss_type]}
+        if method == "rdpo":
+            extra["label_smoothing"] = settings.flip_rate
+        if method == "dropout":
+            extra["disable_dropout"] = False
+        trainer = DPOTrainer(
+            model=model,
+            args=DPOConfig(**common, **extra),
+            processing_class=tokenizer,
+            train_dataset=Dataset.from_list(rows),
+            peft_config=_peft(settings),
+        )
+    trainer.train()
+    return trainer
+
+
+def train_dpo(
+    method: str,
+    model_path: str | os.PathLike[str],
+    rows: list[dict[str, Any]],
+    out: str | os.PathLike[str],
+    settings: DPOSettings,
+) -> dict[str, Any]:
+    """Train ``method`` from the reference at ``model_path`` on ``rows`` (``id``, ``prompt``,
+    ``chosen``, ``rejected``) into ``out``; returns the summary (also ``summary.json``).
+
+    Raises:
+        ValueError: for an unknown method (listing the valid ones) or a missing model folder.
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
+    model_path, out = Path(model_path), Path(out)
+    if not model_path.is_dir():
+        raise ValueError(f"--model {model_path}: not a local model folder (no hub downloads)")
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    summary: dict[str, Any] = {
+        "method": method,
+        "pairs": len(rows),
+        "settings": dataclasses.asdict(settings),
+    }
+    if method == "filter":
+        from r3m.lm.dpo import R3MDPOTrainer
+
+        first: Any = _fit(
+            "cdpo",
+            model_path,
+            rows,
+            out / "first-pass",
+            dataclasses.replace(settings, cdpo_eps=0.0),
+        )
+        assert isinstance(first, R3MDPOTrainer)  # cDPO at eps 0 is plain DPO
+        margins = {}
+        for line in first.write_deltas().read_text("utf-8").splitlines():
+            row = json.loads(line)
+            margins[row["id"]] = row["margin"]
+        kept = [r for r in rows if margins.get(r["id"], float("-inf")) > settings.filter_threshold]
+        if not kept:
+            raise ValueError(f"filter kept no pair above margin {settings.filter_threshold}")
+        atomic_write_text(
+            out / "kept.jsonl", "".join(json.dumps({"id": r["id"]}) + "\n" for r in kept)
+        )
+        summary["kept"] = len(kept)
+        trainer = _fit("filter", model_path, kept, out, settings)
+    else:
+        trainer = _fit(method, model_path, rows, out, settings)
+    trainer.save_model(str(out))
+    if method in ("r3m", "cdpo"):
+        path = trainer.write_deltas()
+        deltas = [json.loads(x)["delta"] for x in path.read_text("utf-8").splitlines()]
+        summary["sparsity"] = sum(d > 0 for d in deltas) / max(len(deltas), 1)
+    logs = [row for row in trainer.state.log_history if "loss" in row]
+    summary["final_train_loss"] = logs[-1]["loss"] if logs else None
+    atomic_write_json(out / "summary.json", summary)
+    return summary

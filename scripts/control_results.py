@@ -6,6 +6,8 @@ Two grids, each a list of ``r3m control`` commands:
   timesteps, 2,000 labels from a temperature-1 stochastic teacher, CE vs R^3M vs oracle,
   seeds 0-2, evaluation as the paper (20 episodes every 10k timesteps);
 - ``auto``: the ``peer`` R^3M runs with ``--lam auto`` instead of lam 0.7;
+- ``front``: the ``peer`` R^3M runs with the same 2,000 labels front-loaded (500 initial + 75
+  per stage instead of 200 + 90);
 - ``bullet``: a reduced replication of the paper's table on HalfCheetahBulletEnv-v0, the
   three noise models at their middle rates (tau = 2.0, gamma = 0.5, p = 1/2), CE vs R^3M
   with ``--preset paper``, plus the oracle, seeds 0-2, 200k timesteps (the paper: 2M) and
@@ -16,7 +18,7 @@ resumes interrupted runs and skips finished ones); their light files (config, me
 summary, CSVs) are copied to ``docs/results/control/<grid>/<name>`` and the figures and
 table are drawn there with ``r3m plot``.
 
-Run: ``python scripts/control_results.py {peer,auto,bullet} [--workers 2] [--seeds 0 1 2]``
+Run: ``python scripts/control_results.py {peer,auto,front,bullet} [--workers 2] [--seeds 0 1 2]``
 """
 
 from __future__ import annotations
@@ -56,6 +58,14 @@ def grid(name: str, seeds: list[int]) -> dict[str, list[str]]:
                 "train", *common, "--seed", str(seed), *labels,
                 "--noise", "stochastic:tau=1.0", "--loss", "r3m", "--lam", "auto",
             ]  # fmt: skip
+    elif name == "front":  # the peer R^3M runs with the same 2,000 labels front-loaded
+        common = ["--env-id", "HalfCheetah-v5", "--timesteps", "200000", "--no-progress"]
+        labels = ["--initial-pairs", "500", "--pairs-per-stage", "75"]  # 500 + 20 x 75
+        for seed in seeds:
+            runs[f"r3m-front-s{seed}"] = [
+                "train", *common, "--seed", str(seed), *labels,
+                "--noise", "stochastic:tau=1.0", "--loss", "r3m", "--lam", "0.7",
+            ]  # fmt: skip
     elif name == "bullet":
         common = [
             "--env-id", "HalfCheetahBulletEnv-v0", "--timesteps", "200000",
@@ -73,7 +83,7 @@ def grid(name: str, seeds: list[int]) -> dict[str, list[str]]:
                         "--preset", "paper",
                     ]  # fmt: skip
     else:
-        raise SystemExit(f"unknown grid {name!r}; valid: peer, auto, bullet")
+        raise SystemExit(f"unknown grid {name!r}; valid: peer, auto, front, bullet")
     return runs
 
 
@@ -108,7 +118,7 @@ def publish(name: str) -> None:
 def main() -> None:
     """Run a grid with a pool of workers, then publish it."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("grid", choices=["peer", "auto", "bullet"])
+    parser.add_argument("grid", choices=["peer", "auto", "front", "bullet"])
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--publish-only", action="store_true")

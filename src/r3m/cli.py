@@ -263,6 +263,46 @@ def _cmd_lm_dpo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_lm_eval(args: argparse.Namespace) -> int:
+    from r3m.data import load_pairs
+    from r3m.lm.generate import generate
+    from r3m.lm.judges import HTTPJudge, LocalHFJudge, win_rate
+    from r3m.runs import atomic_write_json, atomic_write_text
+
+    pairs = load_pairs(args.data, fmt=args.format)[: args.prompts]
+    prompts = [p.prompt for p in pairs]
+    judge: Any
+    if args.judge == "http":
+        judge = HTTPJudge(args.task, args.out / "judge-cache")
+    else:
+        if args.judge_model is None:
+            raise UsageError("--judge local needs --judge-model PATH")
+        judge = LocalHFJudge(args.judge_model, args.task, gguf_file=args.judge_gguf)
+    policy = generate(args.policy, prompts, args.max_new_tokens)
+    reference = generate(args.reference, prompts, args.max_new_tokens)
+    result = win_rate(judge, prompts, policy, reference)
+    summary = {
+        "prompts": len(prompts),
+        "wins": result.wins,
+        "losses": result.losses,
+        "ties": result.ties,
+        "malformed_judgments": result.malformed,
+        "win_rate": result.win_rate,
+        "winning_score": result.winning_score,
+        "judge": repr(judge) if args.judge == "http" else f"local:{args.judge_model}",
+    }
+    atomic_write_json(args.out / "winrate.json", summary)
+    atomic_write_text(
+        args.out / "generations.jsonl",
+        "".join(
+            json.dumps({"id": p.id, "prompt": p.prompt, "policy": a, "reference": b}) + "\n"
+            for p, a, b in zip(pairs, policy, reference, strict=True)
+        ),
+    )
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
 def _cmd_plot(args: argparse.Namespace) -> int:
     from r3m.plots import plot_loss_shape
 
@@ -433,6 +473,28 @@ def build_parser() -> argparse.ArgumentParser:
     dpo.add_argument("--flip-seed", type=int, default=0)
     add_config_arguments(dpo, _dpo_settings_class())
     dpo.set_defaults(handler=_cmd_lm_dpo)
+
+    evaluate = lm_sub.add_parser(
+        "eval",
+        help="judged win rate of a policy against its reference (both orders, paper protocol)",
+    )
+    evaluate.add_argument("--policy", type=Path, required=True, help="local policy folder")
+    evaluate.add_argument("--reference", type=Path, required=True, help="local reference folder")
+    evaluate.add_argument("--data", type=Path, required=True, help="held-out prompts (pairs file)")
+    evaluate.add_argument("--format", choices=["auto", "trl", "hh"], default="auto")
+    evaluate.add_argument("--prompts", type=int, default=800, help="first N prompts")
+    evaluate.add_argument("--task", choices=["dialogue", "summarization"], default="dialogue")
+    evaluate.add_argument(
+        "--judge",
+        choices=["http", "local"],
+        default="http",
+        help="http: R3M_JUDGE_BASE_URL/MODEL/API_KEY; local: --judge-model",
+    )
+    evaluate.add_argument("--judge-model", type=Path, default=None)
+    evaluate.add_argument("--judge-gguf", default=None, help="GGUF file name in --judge-model")
+    evaluate.add_argument("--max-new-tokens", type=int, default=128)
+    evaluate.add_argument("--out", type=Path, required=True, help="output folder")
+    evaluate.set_defaults(handler=_cmd_lm_eval)
 
     sweep = sub.add_parser(
         "sweep",

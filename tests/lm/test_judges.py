@@ -1,0 +1,175 @@
+"""Judges and the win-rate protocol (no model, no network beyond a loopback stub)."""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections.abc import Iterator
+from http.server import BaseHTTPRequestHandler, HTTPServer
+from pathlib import Path
+
+import pytest
+
+from r3m.lm.judges import (
+    PROMPTS,
+    GoldJudge,
+    HTTPJudge,
+    judge_prompt,
+    parse_verdict,
+    win_rate,
+)
+
+PAPER = Path(__file__).resolve().parents[3] / "shared" / "paper" / "r3m-paper.tex"
+
+
+def test_prompts_are_the_papers() -> None:
+    text = judge_prompt("dialogue", "Q?", "ra", "rb")
+    assert text.startswith("Human: For the following query to a chatbot, which response is more")
+    assert "Query: Q?" in text and "Response A: ra" in text and "Response B: rb" in text
+    assert text.rstrip().endswith("Assistant:")
+    if PAPER.exists():
+        paper = " ".join(PAPER.read_text().split())
+        for key in ("summarization", "dialogue"):
+            first = PROMPTS[key].split("\n")[0].removeprefix("Human: ")
+            assert first in paper
+
+
+@pytest.mark.parametrize(
+    ("reply", "task", "verdict"),
+    [
+        ("Comparison: B is kinder.\n\nMore helpful: B", "dialogue", "B"),
+        ('Comparison: x\nMore helpful: "A"', "dialogue", "A"),
+        ("Comparison: x\nPreferred: A.", "summarization", "A"),
+        ("**Preferred:** B", "summarization", "B"),
+        ("I like A better.", "dialogue", None),
+        ("More helpful: A or B", "dialogue", None),
+        ("Preferred: A", "dialogue", None),
+    ],
+)
+def test_parse_verdict(reply: str, task: str, verdict: str | None) -> None:
+    assert parse_verdict(reply, task) == verdict  # type: ignore[arg-type]
+
+
+class _Scripted:
+    def __init__(self, answers: list[str | None]) -> None:
+        self.answers, self.malformed = iter(answers), 0
+
+    def compare(self, prompt: str, a: str, b: str) -> str | None:
+        answer = next(self.answers)
+        self.malformed += answer is None
+        return answer
+
+
+def test_win_needs_both_orders() -> None:
+    # prompt 1: policy wins both (A then B); 2: loses both; 3: position bias (A, A): tie;
+    # 4: malformed once: tie
+    judge = _Scripted(["A", "B", "B", "A", "A", "A", None, "B"])
+    result = win_rate(judge, ["p"] * 4, ["x"] * 4, ["y"] * 4)  # type: ignore[arg-type]
+    assert (result.wins, result.losses, result.ties, result.malformed) == (1, 1, 2, 1)
+    assert result.win_rate == 0.25 and result.winning_score == 1.0
+
+
+def test_gold_judge() -> None:
+    judge = GoldJudge(lambda prompt, response: float(response.count("good")))
+    result = win_rate(judge, ["p", "p"], ["good good", "bad"], ["good", "bad"])
+    assert (result.wins, result.losses, result.ties) == (1, 0, 1)
+
+
+@pytest.fixture()
+def stub() -> Iterator[tuple[str, list[dict[str, object]]]]:
+    """A loopback chat-completions stub: fails the first request with 500, then answers
+    'A' for prompts whose response A says 'good', else a malformed reply."""
+    seen: list[dict[str, object]] = []
+
+    class Handler(BaseHTTPRequestHandler):
+        def do_POST(self) -> None:
+            body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
+            seen.append({"body": body, "auth": self.headers.get("Authorization")})
+            if len(seen) == 1:
+                self.send_response(500)
+                self.end_headers()
+                return
+            text = body["messages"][0]["content"]
+            good_a = "Response A: good" in text
+            reply = "Comparison: fine.\nMore helpful: A" if good_a else "no idea"
+            payload = json.dumps({"choices": [{"message": {"content": reply}}]}).encode()
+            self.send_response(200)
+            self.send_header("Content-Type", "application/json")
+            self.end_headers()
+            self.wfile.write(payload)
+
+        def log_message(self, *args: object) -> None:
+            pass
+
+    server = HTTPServer(("127.0.0.1", 0), Handler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    yield f"http://127.0.0.1:{server.server_port}/v1", seen
+    server.shutdown()
+
+
+def test_http_judge_retries_caches_and_hides_the_key(
+    stub: tuple[str, list[dict[str, object]]], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    url, seen = stub
+    monkeypatch.setenv("R3M_JUDGE_BASE_URL", url)
+    monkeypatch.setenv("R3M_JUDGE_MODEL", "stub-model")
+    monkeypatch.setenv("R3M_JUDGE_API_KEY", "sk-secret-123")
+    judge = HTTPJudge("dialogue", tmp_path / "cache", backoff=0.01)
+    assert "sk-secret" not in repr(judge) and "sk-secret" not in str(vars(judge).get("model"))
+    result = win_rate(judge, ["q"], ["good"], ["bad"])
+    # policy as A: "A" (good is A); policy as B: malformed -> tie, counted
+    assert (result.wins, result.ties, result.malformed) == (0, 1, 1)
+    assert len(seen) == 3 and seen[1]["auth"] == "Bearer sk-secret-123"
+    again = HTTPJudge("dialogue", tmp_path / "cache", backoff=0.01)
+    win_rate(again, ["q"], ["good"], ["bad"])
+    assert again.requests == 0 and len(seen) == 3  # all from the cache
+    for path in (tmp_path / "cache").rglob("*.json"):
+        assert "sk-secret" not in path.read_text()
+
+
+def test_http_judge_needs_configuration(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch.delenv("R3M_JUDGE_BASE_URL", raising=False)
+    with pytest.raises(ValueError, match="R3M_JUDGE_BASE_URL"):
+        HTTPJudge("dialogue", tmp_path)
+
+
+def test_cli_lm_eval_with_http_judge(
+    stub: tuple[str, list[dict[str, object]]],
+    tiny_policy: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from r3m.cli import main
+
+    url, _ = stub
+    monkeypatch.setenv("R3M_JUDGE_BASE_URL", url)
+    monkeypatch.setenv("R3M_JUDGE_MODEL", "stub-model")
+    data = tmp_path / "d.jsonl"
+    data.write_text(
+        "".join(
+            json.dumps({"id": i, "prompt": "the answer is", "chosen": " good", "rejected": " bad"})
+            + "\n"
+            for i in range(3)
+        )
+    )
+    out = tmp_path / "eval"
+    args = [
+        "lm",
+        "eval",
+        "--policy",
+        str(tiny_policy),
+        "--reference",
+        str(tiny_policy),
+        "--data",
+        str(data),
+        "--max-new-tokens",
+        "3",
+        "--out",
+        str(out),
+    ]
+    assert main(args) == 0
+    summary = json.loads((out / "winrate.json").read_text())
+    assert summary["prompts"] == 3
+    assert summary["wins"] + summary["losses"] + summary["ties"] == 3
+    assert len((out / "generations.jsonl").read_text().splitlines()) == 3

@@ -303,6 +303,27 @@ def _cmd_lm_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_lm_sft(args: argparse.Namespace) -> int:
+    from r3m.data import load_pairs
+    from r3m.lm.sft import train_sft
+
+    pairs = load_pairs(args.data, fmt=args.format)
+    rows = [{"prompt": p.prompt, "chosen": p.chosen} for p in pairs]
+    out = train_sft(
+        args.model,
+        rows,
+        args.out,
+        epochs=args.epochs,
+        lr=args.lr,
+        batch_size=args.batch_size,
+        max_length=args.max_length,
+        seed=args.seed,
+        lora=args.lora,
+    )
+    print(f"SFT on {len(rows)} preferred responses -> {out} (the reference policy for DPO)")
+    return 0
+
+
 def _cmd_plot(args: argparse.Namespace) -> int:
     from r3m.plots import plot_loss_shape
 
@@ -446,6 +467,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="train on the CPU (default; --no-cpu uses an accelerator)",
     )
     reward.set_defaults(handler=_cmd_lm_reward)
+
+    sft = lm_sub.add_parser("sft", help="supervised fine-tuning: the reference policy for DPO")
+    sft.add_argument("--model", type=Path, required=True, help="local causal LM folder")
+    sft.add_argument("--data", type=Path, required=True, help="preference JSONL(.gz): chosen")
+    sft.add_argument("--format", choices=["auto", "trl", "hh"], default="auto")
+    sft.add_argument("--out", type=Path, required=True)
+    sft.add_argument("--epochs", type=float, default=1.0)
+    sft.add_argument("--lr", type=float, default=2e-5)
+    sft.add_argument("--batch-size", type=int, default=8)
+    sft.add_argument("--max-length", type=int, default=1024)
+    sft.add_argument("--seed", type=int, default=0)
+    sft.add_argument("--lora", action="store_true", help="LoRA rank 64, alpha 16")
+    sft.set_defaults(handler=_cmd_lm_sft)
 
     dpo = lm_sub.add_parser(
         "dpo",

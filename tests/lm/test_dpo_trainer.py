@@ -192,3 +192,61 @@ def test_lora_adapters(tiny_policy: Path, tmp_path: Path) -> None:
     assert summary["settings"]["lora"] is True
     config = json.loads((tmp_path / "adapter_config.json").read_text())
     assert config["r"] == 64 and config["lora_alpha"] == 16
+
+
+def test_sft_then_dpo_from_it(tiny_policy: Path, tmp_path: Path) -> None:
+    from r3m.cli import main
+
+    data = tmp_path / "prefs.jsonl"
+    data.write_text(
+        "".join(
+            json.dumps(
+                {
+                    "id": i,
+                    "prompt": "the answer is",
+                    "chosen": " good kind",
+                    "rejected": " bad rude",
+                }
+            )
+            + "\n"
+            for i in range(8)
+        )
+    )
+    sft = tmp_path / "sft"
+    assert (
+        main(
+            [
+                "lm",
+                "sft",
+                "--model",
+                str(tiny_policy),
+                "--data",
+                str(data),
+                "--out",
+                str(sft),
+                "--lr",
+                "1e-3",
+            ]
+        )
+        == 0
+    )
+    assert list(sft.glob("*.safetensors")) and (sft / "tokenizer.json").exists()
+    out = tmp_path / "dpo"
+    assert (
+        main(
+            [
+                "lm",
+                "dpo",
+                "--model",
+                str(sft),
+                "--data",
+                str(data),
+                "--out",
+                str(out),
+                "--lr",
+                "1e-3",
+            ]
+        )
+        == 0
+    )
+    assert (out / "delta.jsonl").exists()

@@ -174,8 +174,19 @@ def _cmd_audit(args: argparse.Namespace) -> int:
 
     config = config_from_args(AuditConfig, args)
     out = args.out if args.out is not None else Path("runs") / "audit" / Path(args.data).stem
+    if (args.policy is None) != (args.reference is None):
+        raise UsageError("--policy and --reference go together (a DPO policy and its reference)")
+    dpo_pair = (args.policy, args.reference) if args.policy is not None else None
     summary = run_audit(
-        args.data, out, config, fmt=args.format, cache_dir=args.cache, threads=args.threads
+        args.data,
+        out,
+        config,
+        fmt=args.format,
+        cache_dir=args.cache,
+        threads=args.threads,
+        reward_model=args.reward_model,
+        dpo_pair=dpo_pair,
+        beta=args.beta,
     )
     print((out / "report.md").read_text("utf-8").split("![delta")[0].rstrip())
     print(f"\nwrote {out}/report.md, suspects.jsonl, suspects.csv, delta_hist.png, summary.json")
@@ -438,6 +449,20 @@ def build_parser() -> argparse.ArgumentParser:
         "--cache", type=Path, default=None, help="embedding cache folder (default: ~/.cache/r3m)"
     )
     audit.add_argument("--threads", type=int, default=1, help="torch threads")
+    audit.add_argument(
+        "--reward-model",
+        type=Path,
+        default=None,
+        help="score pairs with this local sequence-classification reward model",
+    )
+    audit.add_argument(
+        "--policy",
+        type=Path,
+        default=None,
+        help="score pairs by a DPO policy's implicit reward (with --reference)",
+    )
+    audit.add_argument("--reference", type=Path, default=None, help="the policy's reference")
+    audit.add_argument("--beta", type=float, default=0.1, help="DPO beta of --policy")
     add_config_arguments(audit, _audit_config_class())
     audit.set_defaults(handler=_cmd_audit)
 

@@ -30,7 +30,15 @@ from r3m.lam import auto_lam
 from r3m.losses import r3m_delta
 from r3m.reward import RewardMLP, RewardTrainer, RewardTrainerConfig
 
-__all__ = ["AuditConfig", "AuditResult", "audit_features", "auroc", "detection"]
+__all__ = [
+    "AuditConfig",
+    "AuditResult",
+    "audit_features",
+    "audit_margins",
+    "auroc",
+    "detection",
+    "injected_flips",
+]
 
 FloatArray = NDArray[np.float32]
 
@@ -216,10 +224,8 @@ def audit_features(chosen: FloatArray, rejected: FloatArray, config: AuditConfig
     n = len(chosen)
     if n < max(2, config.folds):
         raise ValueError(f"need at least {max(2, config.folds)} pairs, got {n}")
-    injected = np.zeros(n, bool)
+    injected = injected_flips(n, config)
     if config.inject_flips > 0:
-        rng = np.random.default_rng([config.seed, 1])
-        injected[rng.choice(n, size=round(config.inject_flips * n), replace=False)] = True
         chosen, rejected = (
             np.where(injected[:, None], rejected, chosen),
             np.where(injected[:, None], chosen, rejected),
@@ -228,6 +234,43 @@ def audit_features(chosen: FloatArray, rejected: FloatArray, config: AuditConfig
     estimate = auto_lam(ce_margin)
     lam = estimate[0] if config.lam == "auto" else float(config.lam)
     margin = _cross_fit(chosen, rejected, config, "r3m", lam)
+    return _result(margin, ce_margin, lam, estimate[1], injected, config)
+
+
+def injected_flips(n: int, config: AuditConfig) -> NDArray[np.bool_]:
+    """Which of ``n`` pairs ``inject_flips`` swaps (all False without injection)."""
+    injected = np.zeros(n, bool)
+    if config.inject_flips > 0:
+        rng = np.random.default_rng([config.seed, 1])
+        injected[rng.choice(n, size=round(config.inject_flips * n), replace=False)] = True
+    return injected
+
+
+def audit_margins(margin: NDArray[np.floating], config: AuditConfig) -> AuditResult:
+    """Audit pairs scored by an external reward (a reward model, or a DPO policy against its
+    reference): ``margin[i] = r(chosen_i) - r(rejected_i)`` of the file's labels. No head is
+    trained, so no cross-fitting applies; that the scorer never trained on these pairs is the
+    caller's claim. Injected flips negate their pairs' margins.
+    """
+    scores: NDArray[np.float64] = np.asarray(margin, dtype=np.float64)
+    if scores.ndim != 1 or scores.size < 2:
+        raise ValueError(f"need a (n,) margin array with n >= 2, got shape {scores.shape}")
+    injected = injected_flips(scores.size, config)
+    scores = np.where(injected, -scores, scores)
+    lam, eps = auto_lam(scores)
+    lam = lam if config.lam == "auto" else float(config.lam)
+    return _result(scores, scores, lam, eps, injected, config)
+
+
+def _result(
+    margin: NDArray[np.float64],
+    ce_margin: NDArray[np.float64],
+    lam: float,
+    eps: float,
+    injected: NDArray[np.bool_],
+    config: AuditConfig,
+) -> AuditResult:
+    n = margin.size
     delta = r3m_delta(torch.from_numpy(margin), lam).numpy()
     order = np.lexsort((margin, -delta))
     rank = np.empty(n, np.int64)
@@ -237,7 +280,7 @@ def audit_features(chosen: FloatArray, rejected: FloatArray, config: AuditConfig
         delta=delta,
         ce_margin=ce_margin,
         lam=lam,
-        corruption_estimate=estimate[1],
+        corruption_estimate=eps,
         rank=rank,
         injected=injected if config.inject_flips > 0 else np.zeros(0, bool),
     )

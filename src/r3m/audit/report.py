@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from r3m.audit.core import AuditConfig, AuditResult, audit_features, detection
+from r3m.audit.core import AuditConfig, AuditResult, audit_features, audit_margins, detection
 from r3m.data import DataError, TextPair, load_pairs
 from r3m.runs import to_jsonable
 
@@ -90,12 +90,15 @@ def _markdown(summary: dict[str, Any], rows: list[dict[str, Any]], top: int) -> 
         if folds > 1
         else "in-sample (each pair scored by a model trained on it)"
     )
+    intro = (
+        f"{s['pairs']} pairs. A reward head on {s['features']} was fitted {fitting}; "
+        if s["scorer"] == "head"
+        else f"{s['pairs']} pairs, scored by {s['features']}; "
+    )
     lines = [
         f"# Preference audit of `{s['data']}`",
         "",
-        f"{s['pairs']} pairs. A reward head on {s['features']} was fitted "
-        f"{fitting}; "
-        f"its held-out margin agrees with the label on {s['heldout_accuracy']:.1%} of pairs.",
+        intro + f"its margin agrees with the label on {s['heldout_accuracy']:.1%} of pairs.",
         "",
         f"- **Suspects (delta > 0): {s['flagged']} of {s['pairs']}, sparsity {s['sparsity']:.2%}**",
         f"- lambda = {s['lam']:.4f} ({s['lam_rule']}); estimated corruption rate "
@@ -172,6 +175,9 @@ def run_audit(
     fmt: str = "auto",
     cache_dir: Path | None = None,
     threads: int = 1,
+    reward_model: Path | None = None,
+    dpo_pair: tuple[Path, Path] | None = None,
+    beta: float = 0.1,
 ) -> dict[str, Any]:
     """Audit ``data`` into folder ``out`` (replaced only when everything is written).
 
@@ -181,9 +187,9 @@ def run_audit(
     """
     import torch
 
-    from r3m.audit.features import MiniLMEncoder, pair_features
-
     torch.set_num_threads(threads)
+    if reward_model is None and dpo_pair is None:
+        from r3m.audit.features import MiniLMEncoder, pair_features
     start = time.perf_counter()
     pairs = load_pairs(data, fmt=fmt)  # type: ignore[arg-type]
     _check_ids(pairs, data)
@@ -191,15 +197,31 @@ def run_audit(
         raise DataError(
             f"{data}: {len(pairs)} pairs; an audit with {config.folds} folds needs more"
         )
-    encoder = MiniLMEncoder(cache_dir=cache_dir if cache_dir is not None else default_cache_dir())
-    chosen, rejected = pair_features(pairs, encoder)
-    result = audit_features(chosen, rejected, config)
+    if reward_model is not None:
+        from r3m.audit.scorers import reward_model_margins
+
+        result = audit_margins(reward_model_margins(reward_model, pairs), config)
+        features = f"the reward model {reward_model} (no head trained, no cross-fitting)"
+    elif dpo_pair is not None:
+        from r3m.audit.scorers import implicit_reward_margins
+
+        margins = implicit_reward_margins(dpo_pair[0], dpo_pair[1], pairs, beta)
+        result = audit_margins(margins, config)
+        features = f"the implicit reward of policy {dpo_pair[0]} vs reference {dpo_pair[1]}"
+    else:
+        cache = cache_dir if cache_dir is not None else default_cache_dir()
+        chosen, rejected = pair_features(pairs, MiniLMEncoder(cache_dir=cache))
+        result = audit_features(chosen, rejected, config)
+        features = (
+            "all-MiniLM-L6-v2 embeddings of prompt+response and response "
+            "(left-truncated to 256 tokens)"
+        )
     rows = _rows(pairs, result)
     summary: dict[str, Any] = {
         "data": str(data),
         "pairs": len(pairs),
-        "features": "all-MiniLM-L6-v2 embeddings of prompt+response and response "
-        "(left-truncated to 256 tokens)",
+        "features": features,
+        "scorer": "reward_model" if reward_model else "dpo" if dpo_pair else "head",
         "config": dataclasses.asdict(config),
         "lam": result.lam,
         "lam_rule": "auto: matched to the estimated corruption rate"

@@ -1,0 +1,77 @@
+"""r3m audit with an external reward: a sequence-classification model or a DPO pair."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from r3m.audit.core import AuditConfig, audit_margins, detection
+from r3m.cli import main
+
+
+def test_audit_margins_injects_by_negating() -> None:
+    rng = np.random.default_rng(0)
+    margin = np.abs(rng.normal(2.0, 1.0, size=400))
+    result = audit_margins(margin, AuditConfig(inject_flips=0.1))
+    scores = detection(result)
+    assert scores["auroc"] == 1.0 and scores["precision_at_k"] == 1.0
+    assert np.all(result.margin[result.injected] < 0)
+
+
+def _data(tmp_path: Path) -> Path:
+    path = tmp_path / "d.jsonl"
+    path.write_text(
+        "".join(
+            json.dumps(
+                {
+                    "id": i,
+                    "prompt": "the answer is",
+                    "chosen": " good kind",
+                    "rejected": " bad rude",
+                }
+            )
+            + "\n"
+            for i in range(12)
+        )
+    )
+    return path
+
+
+def test_cli_audit_with_reward_model(tiny_reward_model: Path, tmp_path: Path) -> None:
+    out = tmp_path / "a"
+    args = [
+        "audit",
+        str(_data(tmp_path)),
+        "--out",
+        str(out),
+        "--reward-model",
+        str(tiny_reward_model),
+        "--inject-flips",
+        "0.25",
+    ]
+    assert main(args) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["scorer"] == "reward_model" and summary["detection"]["k"] == 3
+    assert "scored by the reward model" in (out / "report.md").read_text()
+
+
+def test_cli_audit_with_dpo_pair(tiny_policy: Path, tmp_path: Path) -> None:
+    out = tmp_path / "b"
+    args = [
+        "audit",
+        str(_data(tmp_path)),
+        "--out",
+        str(out),
+        "--policy",
+        str(tiny_policy),
+        "--reference",
+        str(tiny_policy),
+    ]
+    assert main(args) == 0
+    rows = [json.loads(x) for x in (out / "suspects.jsonl").read_text().splitlines()]
+    assert len(rows) == 12 and all(abs(r["margin"]) < 1e-9 for r in rows)  # pi == pi_ref
+    assert (
+        main(["audit", str(_data(tmp_path)), "--out", str(out), "--policy", str(tiny_policy)]) == 2
+    )

@@ -137,3 +137,18 @@ def test_pair_store_ids_delta_and_round_trip() -> None:
         store.add(np.zeros((1, 2, 2)), np.zeros((1, 2, 2)), np.ones(1))
     with pytest.raises(ValueError, match=r"labels must lie in \[0, 1\]"):
         store.add(np.zeros((1, 3, 2)), np.zeros((1, 3, 2)), np.array([np.nan]))
+
+
+def test_tldr_comparisons_with_the_papers_prompt() -> None:
+    from r3m.data import pairs_from_records
+
+    record = {
+        "info": {"id": "t3_x", "post": "My cat ate my homework.", "title": "help"},
+        "summaries": [{"text": "Cat ate homework."}, {"text": " I like turtles"}],
+        "choice": 0,
+    }
+    pair = pairs_from_records([record, {**record, "choice": 1}])[1]
+    assert pair.prompt == "POST: My cat ate my homework.\n\nTL;DR:"
+    assert pair.chosen == " I like turtles" and pair.rejected == " Cat ate homework."
+    with pytest.raises(DataError, match="choice' must be 0 or 1"):
+        pairs_from_records([{**record, "choice": 2}], source="f.jsonl")

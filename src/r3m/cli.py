@@ -399,7 +399,7 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("path", type=Path, help="JSONL or JSONL.gz file")
     check.add_argument(
         "--format",
-        choices=["auto", "trl", "hh"],
+        choices=["auto", "trl", "hh", "tldr"],
         default="auto",
         help="trl: prompt/chosen/rejected; hh: full transcripts",
     )
@@ -444,7 +444,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     audit.add_argument("data", type=Path, help="JSONL(.gz): TRL prompt/chosen/rejected or HH")
     audit.add_argument("--out", type=Path, default=None, help="default: runs/audit/NAME")
-    audit.add_argument("--format", choices=["auto", "trl", "hh"], default="auto")
+    audit.add_argument("--format", choices=["auto", "trl", "hh", "tldr"], default="auto")
     audit.add_argument(
         "--cache", type=Path, default=None, help="embedding cache folder (default: ~/.cache/r3m)"
     )
@@ -476,7 +476,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     reward.add_argument("--model", type=Path, required=True, help="local Hugging Face model")
     reward.add_argument("--data", type=Path, required=True, help="preference JSONL(.gz)")
-    reward.add_argument("--format", choices=["auto", "trl", "hh"], default="auto")
+    reward.add_argument("--format", choices=["auto", "trl", "hh", "tldr"], default="auto")
     reward.add_argument("--out", type=Path, required=True, help="output folder")
     reward.add_argument("--loss", choices=["r3m", "ce"], default="r3m")
     reward.add_argument("--lam", type=float, default=0.5, help="R^3M lambda in (0, 1)")
@@ -496,7 +496,7 @@ def build_parser() -> argparse.ArgumentParser:
     sft = lm_sub.add_parser("sft", help="supervised fine-tuning: the reference policy for DPO")
     sft.add_argument("--model", type=Path, required=True, help="local causal LM folder")
     sft.add_argument("--data", type=Path, required=True, help="preference JSONL(.gz): chosen")
-    sft.add_argument("--format", choices=["auto", "trl", "hh"], default="auto")
+    sft.add_argument("--format", choices=["auto", "trl", "hh", "tldr"], default="auto")
     sft.add_argument("--out", type=Path, required=True)
     sft.add_argument("--epochs", type=float, default=1.0)
     sft.add_argument("--lr", type=float, default=2e-5)
@@ -515,7 +515,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     dpo.add_argument("--model", type=Path, required=True, help="local reference policy folder")
     dpo.add_argument("--data", type=Path, required=True, help="preference JSONL(.gz)")
-    dpo.add_argument("--format", choices=["auto", "trl", "hh"], default="auto")
+    dpo.add_argument("--format", choices=["auto", "trl", "hh", "tldr"], default="auto")
     dpo.add_argument("--out", type=Path, required=True, help="output folder")
     dpo.add_argument(
         "--loss",
@@ -540,7 +540,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--policy", type=Path, required=True, help="local policy folder")
     evaluate.add_argument("--reference", type=Path, required=True, help="local reference folder")
     evaluate.add_argument("--data", type=Path, required=True, help="held-out prompts (pairs file)")
-    evaluate.add_argument("--format", choices=["auto", "trl", "hh"], default="auto")
+    evaluate.add_argument("--format", choices=["auto", "trl", "hh", "tldr"], default="auto")
     evaluate.add_argument("--prompts", type=int, default=800, help="first N prompts")
     evaluate.add_argument("--task", choices=["dialogue", "summarization"], default="dialogue")
     evaluate.add_argument(

@@ -38,7 +38,9 @@ __all__ = [
 ]
 
 ASSISTANT_TAG = "\n\nAssistant:"
-Format = Literal["auto", "trl", "hh"]
+Format = Literal["auto", "trl", "hh", "tldr"]
+TLDR_PROMPT = "POST: {post}\n\nTL;DR:"
+"""The paper's summarization prompt."""
 
 
 class DataError(ValueError):
@@ -165,7 +167,26 @@ def _record_id(record: Mapping[str, Any], index: int, where: str) -> int:
 
 
 def _detect(record: Mapping[str, Any]) -> Format:
+    if "summaries" in record and "info" in record:
+        return "tldr"
     return "trl" if "prompt" in record else "hh"
+
+
+def _tldr(record: Mapping[str, Any], where: str) -> tuple[str, str, str]:
+    """TL;DR comparisons (``info.post``, two ``summaries[].text``, ``choice``) with the
+    paper's prompt ``"POST: {post}\n\nTL;DR:"``."""
+    info, summaries, choice = record.get("info"), record.get("summaries"), record.get("choice")
+    if not isinstance(info, Mapping) or not isinstance(info.get("post"), str):
+        raise DataError(f"{where}: TL;DR record needs info.post (a string)")
+    if not isinstance(summaries, list) or len(summaries) != 2:
+        raise DataError(f"{where}: TL;DR record needs two summaries")
+    if choice not in (0, 1):
+        raise DataError(f"{where}: TL;DR field 'choice' must be 0 or 1, got {choice!r}")
+    texts = [s.get("text") if isinstance(s, Mapping) else None for s in summaries]
+    if not all(isinstance(t, str) and t.strip() for t in texts):
+        raise DataError(f"{where}: TL;DR summaries need non-empty 'text'")
+    chosen, rejected = str(texts[choice]), str(texts[1 - choice])
+    return TLDR_PROMPT.format(post=info["post"]), " " + chosen.strip(), " " + rejected.strip()
 
 
 def pairs_from_records(
@@ -180,8 +201,9 @@ def pairs_from_records(
             pairs as :func:`read_jsonl` yields.
         source: the name used in error messages.
         fmt: ``"trl"`` (``prompt``/``chosen``/``rejected``), ``"hh"`` (full transcripts in
-            ``chosen``/``rejected``), or ``"auto"`` (TRL if the first record has a
-            ``prompt``).
+            ``chosen``/``rejected``), ``"tldr"`` (TL;DR comparisons: ``info.post``,
+            ``summaries``, ``choice``; prompt ``"POST: {post}\n\nTL;DR:"``), or ``"auto"``
+            (detected from the first record).
 
     Raises:
         DataError: ``source:line: what is wrong`` for a missing field, empty text, bad or
@@ -197,13 +219,17 @@ def pairs_from_records(
         where = f"{source}:{line}"
         if fmt == "auto":
             fmt = _detect(record)
-        chosen = _text_field(record, "chosen", where)
-        rejected = _text_field(record, "rejected", where)
-        if fmt == "trl":
+        if fmt == "tldr":
+            prompt, chosen, rejected = _tldr(record, where)
+        elif fmt == "trl":
             prompt = _text_field(record, "prompt", where)
+            chosen = _text_field(record, "chosen", where)
+            rejected = _text_field(record, "rejected", where)
         else:
             try:
-                prompt, chosen, rejected = split_hh_transcripts(chosen, rejected)
+                prompt, chosen, rejected = split_hh_transcripts(
+                    _text_field(record, "chosen", where), _text_field(record, "rejected", where)
+                )
             except ValueError as err:
                 raise DataError(f"{where}: {err}") from None
         pair_id = _record_id(record, index, where)

@@ -42,16 +42,6 @@ def _excerpt(text: str, tail: bool = False) -> str:
     return "…" + flat[-EXCERPT:] if tail else flat[:EXCERPT] + "…"
 
 
-def _check_ids(pairs: list[TextPair], path: Path) -> None:
-    seen: dict[int, int] = {}
-    for pair in pairs:
-        if pair.id in seen:
-            raise DataError(
-                f"{path}:{pair.line}: duplicate id {pair.id} (first on line {seen[pair.id]})"
-            )
-        seen[pair.id] = pair.line
-
-
 def _rows(pairs: list[TextPair], result: AuditResult) -> list[dict[str, Any]]:
     injected = result.injected if result.injected.size else np.zeros(len(pairs), bool)
     rows = []
@@ -192,7 +182,6 @@ def run_audit(
         from r3m.audit.features import MiniLMEncoder, pair_features
     start = time.perf_counter()
     pairs = load_pairs(data, fmt=fmt)  # type: ignore[arg-type]
-    _check_ids(pairs, data)
     if len(pairs) < max(2, config.folds):
         raise DataError(
             f"{data}: {len(pairs)} pairs; an audit with {config.folds} folds needs more"

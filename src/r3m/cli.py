@@ -8,22 +8,17 @@ is instant.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from r3m import __version__
-from r3m.config import add_config_arguments, config_from_args
+from r3m.config import UsageError, add_config_arguments, config_from_args
 
 __all__ = ["main"]
 
 EXIT_BAD_INPUT = 2
-
-
-class UsageError(ValueError):
-    """Bad command-line input that argparse itself cannot see."""
 
 
 def _bandit_config_class() -> type:
@@ -193,148 +188,6 @@ def _cmd_audit(args: argparse.Namespace) -> int:
     return 0 if summary else 1
 
 
-def _cmd_lm_reward(args: argparse.Namespace) -> int:
-    import os
-
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    from datasets import Dataset
-    from transformers import AutoModelForSequenceClassification, AutoTokenizer
-
-    from r3m.data import load_pairs
-    from r3m.lm.reward import R3MRewardConfig, R3MRewardTrainer
-
-    if not Path(args.model).is_dir():
-        raise UsageError(f"--model {args.model}: not a local model folder (no hub downloads)")
-    pairs = load_pairs(args.data, fmt=args.format)
-    rows = [
-        {"id": p.id, "prompt": p.prompt, "chosen": p.chosen, "rejected": p.rejected} for p in pairs
-    ]
-    config = R3MRewardConfig(
-        output_dir=str(args.out),
-        r3m_loss=args.loss,
-        r3m_lambda=args.lam,
-        num_train_epochs=args.epochs,
-        learning_rate=args.lr,
-        per_device_train_batch_size=args.batch_size,
-        max_length=args.max_length,
-        seed=args.seed,
-        logging_steps=10,
-        report_to=[],
-        save_strategy="no",
-        use_cpu=args.cpu,
-        bf16=False,
-    )
-    tokenizer = AutoTokenizer.from_pretrained(args.model)
-    model = AutoModelForSequenceClassification.from_pretrained(args.model, num_labels=1)
-    if model.config.pad_token_id is None:
-        model.config.pad_token_id = tokenizer.pad_token_id
-    trainer = R3MRewardTrainer(
-        model=model, args=config, train_dataset=Dataset.from_list(rows), processing_class=tokenizer
-    )
-    trainer.train()
-    trainer.save_model(str(args.out))
-    path = trainer.write_deltas()
-    deltas = [json.loads(line)["delta"] for line in path.read_text("utf-8").splitlines()]
-    share = sum(d > 0 for d in deltas) / max(len(deltas), 1)
-    print(f"trained on {len(deltas)} pairs ({args.loss}); sparsity (delta > 0) {share:.2%}")
-    print(f"wrote the reward model to {args.out} and per-pair delta to {path}")
-    return 0
-
-
-def _dpo_settings_class() -> type:
-    from r3m.lm.baselines import DPOSettings
-
-    return DPOSettings
-
-
-def _cmd_lm_dpo(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from r3m.data import load_pairs
-    from r3m.lm.baselines import DPOSettings, train_dpo
-    from r3m.runs import atomic_write_text
-
-    settings = config_from_args(DPOSettings, args)
-    if not 0.0 <= args.flip_labels < 0.5:
-        raise UsageError(f"--flip-labels must lie in [0, 0.5), got {args.flip_labels}")
-    pairs = load_pairs(args.data, fmt=args.format)
-    rng = np.random.default_rng(args.flip_seed)
-    flipped = set(
-        rng.choice(len(pairs), size=round(args.flip_labels * len(pairs)), replace=False).tolist()
-    )
-    rows = []
-    for index, p in enumerate(pairs):
-        chosen, rejected = (p.rejected, p.chosen) if index in flipped else (p.chosen, p.rejected)
-        rows.append({"id": p.id, "prompt": p.prompt, "chosen": chosen, "rejected": rejected})
-    if flipped:
-        ids = sorted(pairs[i].id for i in flipped)
-        atomic_write_text(args.out / "flipped.jsonl", "".join(f'{{"id": {i}}}\n' for i in ids))
-    summary = train_dpo(args.loss, args.model, rows, args.out, settings)
-    print(json.dumps(summary, indent=2))
-    return 0
-
-
-def _cmd_lm_eval(args: argparse.Namespace) -> int:
-    from r3m.data import load_pairs
-    from r3m.lm.generate import generate
-    from r3m.lm.judges import HTTPJudge, LocalHFJudge, win_rate
-    from r3m.runs import atomic_write_json, atomic_write_text
-
-    pairs = load_pairs(args.data, fmt=args.format)[: args.prompts]
-    prompts = [p.prompt for p in pairs]
-    judge: Any
-    if args.judge == "http":
-        judge = HTTPJudge(args.task, args.out / "judge-cache")
-    else:
-        if args.judge_model is None:
-            raise UsageError("--judge local needs --judge-model PATH")
-        judge = LocalHFJudge(args.judge_model, args.task, gguf_file=args.judge_gguf)
-    policy = generate(args.policy, prompts, args.max_new_tokens)
-    reference = generate(args.reference, prompts, args.max_new_tokens)
-    result = win_rate(judge, prompts, policy, reference)
-    summary = {
-        "prompts": len(prompts),
-        "wins": result.wins,
-        "losses": result.losses,
-        "ties": result.ties,
-        "malformed_judgments": result.malformed,
-        "win_rate": result.win_rate,
-        "winning_score": result.winning_score,
-        "judge": repr(judge) if args.judge == "http" else f"local:{args.judge_model}",
-    }
-    atomic_write_json(args.out / "winrate.json", summary)
-    atomic_write_text(
-        args.out / "generations.jsonl",
-        "".join(
-            json.dumps({"id": p.id, "prompt": p.prompt, "policy": a, "reference": b}) + "\n"
-            for p, a, b in zip(pairs, policy, reference, strict=True)
-        ),
-    )
-    print(json.dumps(summary, indent=2))
-    return 0
-
-
-def _cmd_lm_sft(args: argparse.Namespace) -> int:
-    from r3m.data import load_pairs
-    from r3m.lm.sft import train_sft
-
-    pairs = load_pairs(args.data, fmt=args.format)
-    rows = [{"prompt": p.prompt, "chosen": p.chosen} for p in pairs]
-    out = train_sft(
-        args.model,
-        rows,
-        args.out,
-        epochs=args.epochs,
-        lr=args.lr,
-        batch_size=args.batch_size,
-        max_length=args.max_length,
-        seed=args.seed,
-        lora=args.lora,
-    )
-    print(f"SFT on {len(rows)} preferred responses -> {out} (the reference policy for DPO)")
-    return 0
-
-
 def _cmd_plot(args: argparse.Namespace) -> int:
     from r3m.plots import plot_loss_shape
 
@@ -436,6 +289,10 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--resume", action="store_true", help="continue the runs in --out")
     demo.set_defaults(handler=_cmd_control_demo)
 
+    from r3m.lm.cli import add_lm_parser
+
+    add_lm_parser(sub)
+
     audit = sub.add_parser(
         "audit",
         help="rank the pairs of a preference file by how corrupted their labels look",
@@ -465,95 +322,6 @@ def build_parser() -> argparse.ArgumentParser:
     audit.add_argument("--beta", type=float, default=0.1, help="DPO beta of --policy")
     add_config_arguments(audit, _audit_config_class())
     audit.set_defaults(handler=_cmd_audit)
-
-    lm = sub.add_parser("lm", help="language models on TRL (needs the text extra)")
-    lm_sub = lm.add_subparsers(dest="lm_command", required=True, metavar="ACTION")
-    reward = lm_sub.add_parser(
-        "reward",
-        help="train a text reward model (sequence classifier) with R^3M or CE",
-        description="TRL's RewardTrainer with the R^3M loss; writes the model and delta.jsonl "
-        "(final delta of every training pair by id).",
-    )
-    reward.add_argument("--model", type=Path, required=True, help="local Hugging Face model")
-    reward.add_argument("--data", type=Path, required=True, help="preference JSONL(.gz)")
-    reward.add_argument("--format", choices=["auto", "trl", "hh", "tldr"], default="auto")
-    reward.add_argument("--out", type=Path, required=True, help="output folder")
-    reward.add_argument("--loss", choices=["r3m", "ce"], default="r3m")
-    reward.add_argument("--lam", type=float, default=0.5, help="R^3M lambda in (0, 1)")
-    reward.add_argument("--epochs", type=float, default=1.0)
-    reward.add_argument("--lr", type=float, default=1e-5)
-    reward.add_argument("--batch-size", type=int, default=8)
-    reward.add_argument("--max-length", type=int, default=1024)
-    reward.add_argument("--seed", type=int, default=0)
-    reward.add_argument(
-        "--cpu",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="train on the CPU (default; --no-cpu uses an accelerator)",
-    )
-    reward.set_defaults(handler=_cmd_lm_reward)
-
-    sft = lm_sub.add_parser("sft", help="supervised fine-tuning: the reference policy for DPO")
-    sft.add_argument("--model", type=Path, required=True, help="local causal LM folder")
-    sft.add_argument("--data", type=Path, required=True, help="preference JSONL(.gz): chosen")
-    sft.add_argument("--format", choices=["auto", "trl", "hh", "tldr"], default="auto")
-    sft.add_argument("--out", type=Path, required=True)
-    sft.add_argument("--epochs", type=float, default=1.0)
-    sft.add_argument("--lr", type=float, default=2e-5)
-    sft.add_argument("--batch-size", type=int, default=8)
-    sft.add_argument("--max-length", type=int, default=1024)
-    sft.add_argument("--seed", type=int, default=0)
-    sft.add_argument("--lora", action="store_true", help="LoRA rank 64, alpha 16")
-    sft.set_defaults(handler=_cmd_lm_sft)
-
-    dpo = lm_sub.add_parser(
-        "dpo",
-        help="align a policy with R^3M-DPO or a baseline (dpo, ipo, slic, kto, dropout, "
-        "filter, rdpo, cdpo)",
-        description="Train from a local reference policy on preference pairs; optional random "
-        "label flips (their ids recorded in OUT/flipped.jsonl).",
-    )
-    dpo.add_argument("--model", type=Path, required=True, help="local reference policy folder")
-    dpo.add_argument("--data", type=Path, required=True, help="preference JSONL(.gz)")
-    dpo.add_argument("--format", choices=["auto", "trl", "hh", "tldr"], default="auto")
-    dpo.add_argument("--out", type=Path, required=True, help="output folder")
-    dpo.add_argument(
-        "--loss",
-        default="r3m",
-        choices=["r3m", "dpo", "ipo", "slic", "kto", "dropout", "filter", "rdpo", "cdpo"],
-    )
-    dpo.add_argument(
-        "--flip-labels",
-        type=float,
-        default=0.0,
-        metavar="EPS",
-        help="swap a random EPS share of the pairs first",
-    )
-    dpo.add_argument("--flip-seed", type=int, default=0)
-    add_config_arguments(dpo, _dpo_settings_class())
-    dpo.set_defaults(handler=_cmd_lm_dpo)
-
-    evaluate = lm_sub.add_parser(
-        "eval",
-        help="judged win rate of a policy against its reference (both orders, paper protocol)",
-    )
-    evaluate.add_argument("--policy", type=Path, required=True, help="local policy folder")
-    evaluate.add_argument("--reference", type=Path, required=True, help="local reference folder")
-    evaluate.add_argument("--data", type=Path, required=True, help="held-out prompts (pairs file)")
-    evaluate.add_argument("--format", choices=["auto", "trl", "hh", "tldr"], default="auto")
-    evaluate.add_argument("--prompts", type=int, default=800, help="first N prompts")
-    evaluate.add_argument("--task", choices=["dialogue", "summarization"], default="dialogue")
-    evaluate.add_argument(
-        "--judge",
-        choices=["http", "local"],
-        default="http",
-        help="http: R3M_JUDGE_BASE_URL/MODEL/API_KEY; local: --judge-model",
-    )
-    evaluate.add_argument("--judge-model", type=Path, default=None)
-    evaluate.add_argument("--judge-gguf", default=None, help="GGUF file name in --judge-model")
-    evaluate.add_argument("--max-new-tokens", type=int, default=128)
-    evaluate.add_argument("--out", type=Path, required=True, help="output folder")
-    evaluate.set_defaults(handler=_cmd_lm_eval)
 
     sweep = sub.add_parser(
         "sweep",

@@ -20,9 +20,13 @@ import types
 import typing
 from typing import Any, TypeVar
 
-__all__ = ["add_config_arguments", "config_from_args", "field_docs"]
+__all__ = ["UsageError", "add_config_arguments", "config_from_args", "field_docs"]
 
 C = TypeVar("C")
+
+
+class UsageError(ValueError):
+    """Bad command-line input that argparse itself cannot see (exit code 2)."""
 
 
 @functools.cache

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -24,17 +25,10 @@ WORDS = [
 ]
 
 
-@pytest.fixture(scope="session")
-def tiny_reward_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A 1-layer Llama sequence classifier (num_labels=1) and its tokenizer, saved to a folder."""
-    pytest.importorskip("trl")
-    import torch
+def _tokenizer() -> Any:
+    """A word-level tokenizer over WORDS, trained here, with pad/unk/eos tokens."""
     from tokenizers import Tokenizer, models, pre_tokenizers, trainers
-    from transformers import (
-        AutoModelForSequenceClassification,
-        LlamaConfig,
-        PreTrainedTokenizerFast,
-    )
+    from transformers import PreTrainedTokenizerFast
 
     tokenizer = Tokenizer(models.WordLevel(unk_token="[UNK]"))
     tokenizer.pre_tokenizer = pre_tokenizers.Whitespace()
@@ -43,6 +37,17 @@ def tiny_reward_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     fast = PreTrainedTokenizerFast(
         tokenizer_object=tokenizer, pad_token="[PAD]", unk_token="[UNK]", eos_token="[EOS]"
     )
+    return fast
+
+
+@pytest.fixture(scope="session")
+def tiny_reward_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 1-layer Llama sequence classifier (num_labels=1) and its tokenizer, saved to a folder."""
+    pytest.importorskip("trl")
+    import torch
+    from transformers import AutoModelForSequenceClassification, LlamaConfig
+
+    fast = _tokenizer()
     torch.manual_seed(0)
     config = LlamaConfig(
         vocab_size=fast.vocab_size,
@@ -67,16 +72,9 @@ def tiny_policy(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 1-layer Llama causal LM and its word-level tokenizer, saved to a folder."""
     pytest.importorskip("trl")
     import torch
-    from tokenizers import Tokenizer, models, pre_tokenizers, trainers
-    from transformers import LlamaConfig, LlamaForCausalLM, PreTrainedTokenizerFast
+    from transformers import LlamaConfig, LlamaForCausalLM
 
-    tokenizer = Tokenizer(models.WordLevel(unk_token="[UNK]"))
-    tokenizer.pre_tokenizer = pre_tokenizers.Whitespace()
-    trainer = trainers.WordLevelTrainer(special_tokens=["[PAD]", "[UNK]", "[EOS]"])
-    tokenizer.train_from_iterator([" ".join(WORDS)] * 10, trainer=trainer)
-    fast = PreTrainedTokenizerFast(
-        tokenizer_object=tokenizer, pad_token="[PAD]", unk_token="[UNK]", eos_token="[EOS]"
-    )
+    fast = _tokenizer()
     torch.manual_seed(0)
     config = LlamaConfig(
         vocab_size=fast.vocab_size,

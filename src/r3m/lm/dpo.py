@@ -16,7 +16,6 @@ and ``ld_alpha`` variants are refused with a clear error rather than silently ig
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,8 +24,8 @@ import torch
 from trl.trainer.dpo_config import DPOConfig
 from trl.trainer.dpo_trainer import DPOTrainer
 
+from r3m.lm.deltas import write_delta_file
 from r3m.losses import check_lam, make_loss
-from r3m.runs import atomic_write_text
 
 __all__ = ["R3MDPOConfig", "R3MDPOTrainer"]
 
@@ -115,28 +114,24 @@ class R3MDPOTrainer(DPOTrainer):
             raise ValueError("R3MDPOTrainer does not return logits (TRL's fused LM head)")
         return loss
 
-    @torch.no_grad()
     def write_deltas(self, path: str | Path | None = None, batch_size: int = 8) -> Path:
         """Write ``{"id", "margin", "delta"}`` of every training row under the final policy
         to ``path`` (default ``output_dir/delta.jsonl``), atomically."""
-        dataset: Any = self.train_dataset
-        ids = dataset["id"] if "id" in dataset.column_names else list(range(len(dataset)))
         model: Any = self.model
         model.eval()
-        device = next(model.parameters()).device
-        lines = []
-        for start in range(0, len(dataset), batch_size):
-            rows = [dataset[i] for i in range(start, min(start + batch_size, len(dataset)))]
-            batch = {
-                k: v.to(device) if torch.is_tensor(v) else v
-                for k, v in self.data_collator(rows).items()
-            }
+
+        def margins(batch: dict[str, Any]) -> torch.Tensor:
             chosen, rejected = self._logratios(model, batch)
-            margin = self.beta * (chosen - rejected)
-            _, delta = self.pair_loss(margin)
-            for offset, (m, d) in enumerate(zip(margin.tolist(), delta.tolist(), strict=True)):
-                lines.append(
-                    json.dumps({"id": ids[start + offset], "margin": m, "delta": d}) + "\n"
-                )
+            return self.beta * (chosen - rejected)
+
         target = Path(path) if path is not None else Path(str(self.args.output_dir)) / "delta.jsonl"
-        return atomic_write_text(target, "".join(lines))
+        device = next(model.parameters()).device
+        return write_delta_file(
+            self.train_dataset,
+            self.data_collator,
+            margins,
+            self.pair_loss,
+            target,
+            device,
+            batch_size,
+        )

@@ -12,7 +12,6 @@ corrupted.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,8 +20,8 @@ import torch
 from trl.trainer.reward_config import RewardConfig
 from trl.trainer.reward_trainer import RewardTrainer
 
+from r3m.lm.deltas import write_delta_file
 from r3m.losses import check_lam, make_loss
-from r3m.runs import atomic_write_text
 
 __all__ = ["R3MRewardConfig", "R3MRewardTrainer"]
 
@@ -92,24 +91,19 @@ class R3MRewardTrainer(RewardTrainer):
             metrics["r3m/delta_mean"].append(gather(delta.mean()).mean().item())
         return (loss, outputs) if return_outputs else loss
 
-    @torch.no_grad()
     def write_deltas(self, path: str | Path | None = None, batch_size: int = 16) -> Path:
         """Write ``{"id", "margin", "delta"}`` of every training row under the final model to
         ``path`` (default ``output_dir/delta.jsonl``), atomically."""
-        dataset: Any = self.train_dataset
-        ids = dataset["id"] if "id" in dataset.column_names else list(range(len(dataset)))
         model: Any = self.model
         model.eval()
-        device = next(model.parameters()).device
-        lines = []
-        for start in range(0, len(dataset), batch_size):
-            rows = [dataset[i] for i in range(start, min(start + batch_size, len(dataset)))]
-            batch = self.data_collator(rows)
-            batch = {k: v.to(device) for k, v in batch.items()}
-            margin, _ = self._margins(model, batch)
-            _, delta = self.pair_loss(margin)
-            for offset, (m, d) in enumerate(zip(margin.tolist(), delta.tolist(), strict=True)):
-                row_id = ids[start + offset]
-                lines.append(json.dumps({"id": row_id, "margin": m, "delta": d}) + "\n")
         target = Path(path) if path is not None else Path(str(self.args.output_dir)) / "delta.jsonl"
-        return atomic_write_text(target, "".join(lines))
+        device = next(model.parameters()).device
+        return write_delta_file(
+            self.train_dataset,
+            self.data_collator,
+            lambda batch: self._margins(model, batch)[0],
+            self.pair_loss,
+            target,
+            device,
+            batch_size,
+        )

@@ -1,0 +1,40 @@
+"""Final per-pair delta of a trained TRL model, by dataset row id (``delta.jsonl``)."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from r3m.losses import PreferenceLoss
+from r3m.runs import atomic_write_text
+
+__all__ = ["write_delta_file"]
+
+
+@torch.no_grad()
+def write_delta_file(
+    dataset: Any,
+    collate: Callable[[list[dict[str, Any]]], dict[str, Any]],
+    margins: Callable[[dict[str, Any]], torch.Tensor],
+    pair_loss: PreferenceLoss,
+    path: Path,
+    device: torch.device,
+    batch_size: int = 8,
+) -> Path:
+    """Score every row of ``dataset`` in order (``margins(collated batch) -> (b,)``), take its
+    delta under ``pair_loss`` and write ``{"id", "margin", "delta"}`` lines atomically; ids
+    from the ``id`` column, else the row index."""
+    ids = dataset["id"] if "id" in dataset.column_names else list(range(len(dataset)))
+    lines = []
+    for start in range(0, len(dataset), batch_size):
+        rows = [dataset[i] for i in range(start, min(start + batch_size, len(dataset)))]
+        batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in collate(rows).items()}
+        margin = margins(batch)
+        _, delta = pair_loss(margin)
+        for offset, (m, d) in enumerate(zip(margin.tolist(), delta.tolist(), strict=True)):
+            lines.append(json.dumps({"id": ids[start + offset], "margin": m, "delta": d}) + "\n")
+    return atomic_write_text(path, "".join(lines))

@@ -214,7 +214,7 @@ def test_normalized_return_hand_computed() -> None:
     assert groups["r3m"].normalized_final == pytest.approx([1.0, 0.5])
     assert groups["oracle"].normalized == pytest.approx([100 / 150, 200 / 150])
     table = format_table(list(groups.values()))
-    assert "| E | n | r3m | 2 | 20 | 0.75 ± 0.25 | 0.75 ± 0.25 |" in table
+    assert "| E | n | r3m | 2 | 20 | 0.75 ± 0.25 | 0.75 ± 0.25 | 0.75 ± 0.25 |" in table
 
 
 def test_plot_reads_run_folders(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

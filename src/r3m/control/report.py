@@ -9,7 +9,12 @@ reward, same env, protocol and budget). Exactly:
 - a group reports ``mean_s NR_s`` (equal to the ratio of the two grand averages) and the
   std over seeds;
 - the final-policy variant uses only the last evaluation point of each run:
-  ``R_s(T) / mean_{s'} R_oracle,s'(T)``.
+  ``R_s(T) / mean_{s'} R_oracle,s'(T)``;
+- the offset variant measures both from the untrained policy's return ``R(0)`` (the first
+  evaluation, identical for all methods of a seed): ``(mean_t R_s(t) - R_s(0)) /
+  mean_{s'} (mean_t R_oracle,s'(t) - R_oracle,s'(0))``. Where returns start far below zero
+  (PyBullet's HalfCheetah at -1,000 and below) and the budget is short, the paper's ratio
+  divides by an average near zero and stops meaning anything; this one does not.
 """
 
 from __future__ import annotations
@@ -115,6 +120,10 @@ class GroupSummary:
     """Per seed: NR_s (see module doc); empty without an oracle."""
     normalized_final: list[float] = field(default_factory=list)
     """Per seed: final-policy normalized return."""
+    gain: list[float] = field(default_factory=list)
+    """Per seed: mean return over evaluations minus the return at t = 0."""
+    normalized_offset: list[float] = field(default_factory=list)
+    """Per seed: the offset variant (see module doc)."""
     sparsity: list[float] = field(default_factory=list)
     """Per seed: last stage's share of pairs with delta > 0."""
     corrupted_pos: list[float] = field(default_factory=list)
@@ -137,12 +146,14 @@ def summarize_groups(runs: list[ControlRunData]) -> list[GroupSummary]:
     groups: dict[tuple[str, str, str], GroupSummary] = {}
     oracle_mean: dict[str, list[float]] = defaultdict(list)
     oracle_final: dict[str, list[float]] = defaultdict(list)
+    oracle_gain: dict[str, list[float]] = defaultdict(list)
     for run in sorted(runs, key=lambda r: (r.env_id, r.noise, r.method, r.seed)):
         key = (run.env_id, run.noise, run.method)
         group = groups.setdefault(key, GroupSummary(*key))
         group.seeds.append(run.seed)
         group.mean_return.append(float(run.returns.mean()))
         group.final_return.append(float(run.returns[-1]))
+        group.gain.append(float(run.returns.mean() - run.returns[0]))
         group.timesteps = max(group.timesteps, int(run.timesteps[-1]))
         group.sparsity.append(_last(run.stages, "sparsity"))
         group.corrupted_pos.append(_last(run.stages, "corrupted_among_delta_pos"))
@@ -150,12 +161,15 @@ def summarize_groups(runs: list[ControlRunData]) -> list[GroupSummary]:
         if run.method == "oracle":
             oracle_mean[run.env_id].append(float(run.returns.mean()))
             oracle_final[run.env_id].append(float(run.returns[-1]))
+            oracle_gain[run.env_id].append(float(run.returns.mean() - run.returns[0]))
     for group in groups.values():
         if group.env_id in oracle_mean:
             denominator = float(np.mean(oracle_mean[group.env_id]))
             final_denominator = float(np.mean(oracle_final[group.env_id]))
             group.normalized = [m / denominator for m in group.mean_return]
             group.normalized_final = [f / final_denominator for f in group.final_return]
+            gain_denominator = float(np.mean(oracle_gain[group.env_id]))
+            group.normalized_offset = [g / gain_denominator for g in group.gain]
     order = {"oracle": 0, "ce": 1, "r3m": 2}
     return sorted(groups.values(), key=lambda g: (g.env_id, g.noise, order.get(g.method, 3)))
 
@@ -174,14 +188,16 @@ def format_table(groups: list[GroupSummary]) -> str:
     raw returns, sparsity and outlier ratios, mean ± std over seeds."""
     header = (
         "| env | noise | method | seeds | timesteps | normalized return | normalized (final) "
-        "| mean return | sparsity | corrupted: delta>0 | corrupted: delta=0 |"
+        "| normalized (from t=0) | mean return | sparsity | corrupted: delta>0 "
+        "| corrupted: delta=0 |"
     )
-    lines = [header, "|" + "---|" * 11]
+    lines = [header, "|" + "---|" * 12]
     for g in groups:
         is_r3m = g.method == "r3m"
         lines.append(
             f"| {g.env_id} | {g.noise or '-'} | {g.method} | {len(g.seeds)} | {g.timesteps} "
             f"| {_stat(g.normalized)} | {_stat(g.normalized_final)} "
+            f"| {_stat(g.normalized_offset)} "
             f"| {_stat(g.mean_return, 0)} | {_stat(g.sparsity) if is_r3m else '-'} "
             f"| {_stat(g.corrupted_pos) if is_r3m else '-'} "
             f"| {_stat(g.corrupted_zero) if g.method != 'oracle' else '-'} |"

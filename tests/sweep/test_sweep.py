@@ -214,3 +214,30 @@ def test_dry_run_counts_and_estimates(
     assert "tiny: 10 runs (0 finished" in out and "CPU-hours" in out
     assert "Pendulum-v1:" in out and "PPO steps/s" in out
     assert not list(tmp_path.iterdir())
+
+
+def test_lm_pipeline_sweep(tiny_policy: Path, tmp_path: Path) -> None:
+    pytest.importorskip("trl")
+    data = tmp_path / "d.jsonl"
+    data.write_text(
+        "".join(
+            json.dumps({"id": i, "prompt": "the answer is", "chosen": " good", "rejected": " bad"})
+            + "\n"
+            for i in range(8)
+        )
+    )
+    spec = expand(
+        {
+            "pipeline": "lm",
+            "base": {"model": str(tiny_policy), "data": str(data), "lr": 1e-3, "flip_labels": 0.25},
+            "grids": [{"method": "r3m", "lam": [0.3, 0.7]}, {"method": "dpo", "lam": [0.3, 0.7]}],
+        }
+    )
+    assert len(spec.runs) == 3  # dpo ignores lam
+    rows = run_sweep(spec, tmp_path / "sweep", workers=1, progress=False)
+    assert all(r["status"] == "finished" for r in rows), rows
+    for run in spec.runs:
+        folder = tmp_path / "sweep" / "runs" / run.key
+        assert (folder / "summary.json").exists() and (folder / "flipped.jsonl").exists()
+    with pytest.raises(SweepSpecError, match="unknown field"):
+        expand({"pipeline": "lm", "grids": [{"env_id": "x"}]})

@@ -64,8 +64,8 @@ class SweepRun:
 
     key: str
     """Hash of the resolved config; the run's folder name."""
-    config: ControlConfig
-    """The resolved config (preset applied)."""
+    config: Any
+    """The resolved config: a ControlConfig (preset applied) or an LMRunConfig."""
 
 
 @dataclass(frozen=True)
@@ -80,14 +80,14 @@ class SweepSpec:
     """Extra attempts of a failing run before it is reported as failed."""
 
 
-def _canonical(config: ControlConfig) -> dict[str, Any]:
+def _canonical(config: Any) -> dict[str, Any]:
     data = json.loads(json.dumps(dataclasses.asdict(config)))
     for name in DISPLAY_ONLY:
         data.pop(name, None)
     return dict(data)
 
 
-def run_key(config: ControlConfig) -> str:
+def run_key(config: Any) -> str:
     """12 hex digits of the SHA-256 of the config's canonical JSON (display fields left out)."""
     text = json.dumps(_canonical(config), sort_keys=True)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:12]
@@ -125,6 +125,27 @@ def _build(values: dict[str, Any], where: str) -> ControlConfig:
         raise SweepSpecError(f"{where}: {err}") from None
 
 
+def _build_lm(values: dict[str, Any], where: str) -> Any:
+    from r3m.lm.baselines import DPOSettings
+    from r3m.lm.run import LMRunConfig
+
+    run_fields = {f.name for f in dataclasses.fields(LMRunConfig)} - {"settings"}
+    setting_fields = {f.name for f in dataclasses.fields(DPOSettings)}
+    unknown = sorted(set(values) - run_fields - setting_fields)
+    if unknown:
+        valid = ", ".join(sorted(run_fields | setting_fields))
+        raise SweepSpecError(f"{where}: unknown field(s) {', '.join(unknown)}; valid: {valid}")
+    settings = {k: v for k, v in values.items() if k in setting_fields}
+    if values.get("method", "r3m") != "r3m":
+        settings.pop("lam", None)  # only R^3M reads lam: equal runs hash equal
+    try:
+        return LMRunConfig(
+            **{k: v for k, v in values.items() if k in run_fields}, settings=DPOSettings(**settings)
+        )
+    except (TypeError, ValueError) as err:
+        raise SweepSpecError(f"{where}: {err}") from None
+
+
 def expand(spec: dict[str, Any], where: str = "sweep") -> SweepSpec:
     """Expand a parsed spec into runs (see the module doc).
 
@@ -133,7 +154,7 @@ def expand(spec: dict[str, Any], where: str = "sweep") -> SweepSpec:
     """
     if not isinstance(spec, dict) or "grids" not in spec:
         raise SweepSpecError(f"{where}: a sweep file needs 'grids' (a list of field: values)")
-    allowed = {"name", "retries", "base", "grids"}
+    allowed = {"name", "retries", "base", "grids", "pipeline"}
     extra = sorted(set(spec) - allowed)
     if extra:
         raise SweepSpecError(
@@ -143,6 +164,9 @@ def expand(spec: dict[str, Any], where: str = "sweep") -> SweepSpec:
     retries = spec.get("retries", 2)
     if not isinstance(retries, int) or retries < 0:
         raise SweepSpecError(f"{where}: retries must be an integer >= 0, got {retries!r}")
+    pipeline = spec.get("pipeline", "control")
+    if pipeline not in ("control", "lm"):
+        raise SweepSpecError(f"{where}: pipeline must be 'control' or 'lm', got {pipeline!r}")
     runs: dict[str, SweepRun] = {}
     for index, grid in enumerate(spec["grids"]):
         place = f"{where}: grids[{index}]"
@@ -156,6 +180,11 @@ def expand(spec: dict[str, Any], where: str = "sweep") -> SweepSpec:
             values: dict[str, Any] = {**base, **dict(zip(axes, combination, strict=True))}
             if isinstance(base.get("ppo"), dict) and isinstance(values.get("ppo"), dict):
                 values["ppo"] = {**base["ppo"], **values["ppo"]}
+            if pipeline == "lm":
+                config = _build_lm(values, place)
+                key = run_key(config)
+                runs.setdefault(key, SweepRun(key, config))
+                continue
             try:
                 config = _normalize(_build(values, place))
             except SweepSpecError:

@@ -32,17 +32,26 @@ RUNS = "runs"
 STATUS = "sweep.json"
 
 
-def execute(config: ControlConfig, folder: str, retries: int) -> dict[str, Any]:
-    """Finish one run in ``folder``; returns ``{"status", "attempts", "error"}``."""
-    from r3m.control.loop import train_control
+def _train(config: Any, path: Path) -> None:
+    if isinstance(config, ControlConfig):
+        from r3m.control.loop import train_control
 
+        train_control(config, path, resume=True)
+    else:  # an LM run restarts from the reference (TRL checkpoints are not kept)
+        from r3m.lm.run import train_lm_run
+
+        train_lm_run(config, path)
+
+
+def execute(config: Any, folder: str, retries: int) -> dict[str, Any]:
+    """Finish one run in ``folder``; returns ``{"status", "attempts", "error"}``."""
     path = Path(folder)
     if (path / "summary.json").exists():
         return {"status": "finished", "attempts": 0, "error": None}
     error = None
     for attempt in range(1, retries + 2):
         try:
-            train_control(config, path, resume=True)
+            _train(config, path)
             return {"status": "finished", "attempts": attempt, "error": None}
         except Exception as err:  # a failing run must never stop the sweep
             error = f"{type(err).__name__}: {err}"
@@ -182,10 +191,15 @@ def estimate_cost(spec: SweepSpec, out: Path | None = None) -> dict[str, Any]:
     Training: timesteps / PPO steps/s (x 1.11 for RLHF runs, BENCHMARKS.md); evaluation:
     every eval point runs eval_episodes x max episode steps at evaluation steps/s.
     """
-    speeds = {env: _measure(env) for env in sorted({r.config.env_id for r in spec.runs})}
-    finished = 0
+    control = [r for r in spec.runs if isinstance(r.config, ControlConfig)]
+    speeds = {env: _measure(env) for env in sorted({r.config.env_id for r in control})}
+    finished = sum(
+        out is not None and (out / RUNS / r.key / "summary.json").exists()
+        for r in spec.runs
+        if r not in control
+    )
     seconds = 0.0
-    for run in spec.runs:
+    for run in control:
         if out is not None and (out / RUNS / run.key / "summary.json").exists():
             finished += 1
             continue
@@ -197,6 +211,7 @@ def estimate_cost(spec: SweepSpec, out: Path | None = None) -> dict[str, Any]:
         seconds += evals * cfg.eval_episodes * episode / eval_sps
     return {
         "runs": len(spec.runs),
+        "lm_runs_not_estimated": len(spec.runs) - len(control),
         "finished": finished,
         "cpu_hours": seconds / 3600,
         "speeds": {

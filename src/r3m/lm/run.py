@@ -1,0 +1,66 @@
+"""One LM alignment run as a frozen config, for sweeps: a reference policy, a preference
+file, optional random flips, a method and its settings."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from r3m.lm.baselines import METHODS, DPOSettings
+
+__all__ = ["LMRunConfig", "train_lm_run"]
+
+
+@dataclass(frozen=True)
+class LMRunConfig:
+    """An ``r3m lm dpo`` run."""
+
+    model: str = ""
+    """Local reference policy folder."""
+    data: str = ""
+    """Preference JSONL(.gz)."""
+    format: str = "auto"
+    """auto, trl, hh or tldr."""
+    method: str = "r3m"
+    """r3m, dpo, ipo, slic, kto, dropout, filter, rdpo or cdpo."""
+    flip_labels: float = 0.0
+    """Swap this random share of pairs first, in [0, 0.5)."""
+    flip_seed: int = 0
+    """Seed of the flips."""
+    settings: DPOSettings = field(default_factory=DPOSettings)
+    """Training settings."""
+
+    def __post_init__(self) -> None:
+        if not self.model or not self.data:
+            raise ValueError("an lm run needs model and data")
+        if self.method not in METHODS:
+            raise ValueError(f"unknown method {self.method!r}; valid: {', '.join(METHODS)}")
+        if self.format not in ("auto", "trl", "hh", "tldr"):
+            raise ValueError(f"format must be auto, trl, hh or tldr, got {self.format!r}")
+        if not 0.0 <= self.flip_labels < 0.5:
+            raise ValueError(f"flip_labels must lie in [0, 0.5), got {self.flip_labels!r}")
+
+
+def train_lm_run(config: LMRunConfig, out: Path) -> dict[str, Any]:
+    """Load, flip, train; writes flipped.jsonl, config.json and the method's outputs."""
+    import numpy as np
+
+    from r3m.data import load_pairs
+    from r3m.lm.baselines import train_dpo
+    from r3m.runs import RunDir, atomic_write_text
+
+    pairs = load_pairs(config.data, fmt=config.format)  # type: ignore[arg-type]
+    rng = np.random.default_rng(config.flip_seed)
+    count = round(config.flip_labels * len(pairs))
+    flipped = set(rng.choice(len(pairs), size=count, replace=False).tolist())
+    rows = []
+    for index, p in enumerate(pairs):
+        chosen, rejected = (p.rejected, p.chosen) if index in flipped else (p.chosen, p.rejected)
+        rows.append({"id": p.id, "prompt": p.prompt, "chosen": chosen, "rejected": rejected})
+    RunDir(out).save_config(config)
+    if flipped:
+        ids = sorted(pairs[i].id for i in flipped)
+        atomic_write_text(out / "flipped.jsonl", "".join(json.dumps({"id": i}) + "\n" for i in ids))
+    return train_dpo(config.method, config.model, rows, out, config.settings)

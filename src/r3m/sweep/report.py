@@ -102,6 +102,10 @@ def write_report(sweep_dir: Path, out: Path | None = None) -> tuple[str, list[Pa
 
     out = out or sweep_dir / "report"
     runs = load_runs([sweep_dir / "runs" if (sweep_dir / "runs").is_dir() else sweep_dir])
+    status = sweep_dir / "sweep.json"
+    if status.exists():  # only the sweep's own runs, not stale folders of an older grid
+        keys = {row["key"] for row in json.loads(status.read_text("utf-8"))["runs"]}
+        runs = [r for r in runs if r.path.name in keys]
     selections, oracles = select(runs)
     chosen = [r for s in selections for r in s.runs]
     groups = {(g.env_id, g.noise, g.method): g for g in summarize_groups(chosen + oracles)}

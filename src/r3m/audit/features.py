@@ -109,9 +109,10 @@ class MiniLMEncoder:
         import torch
 
         keys = [self._key(t) for t in texts]
-        missing = sorted(
-            {k: t for k, t in zip(keys, texts, strict=True) if k not in self.cache.vectors}.items()
-        )
+        unique = {k: t for k, t in zip(keys, texts, strict=True) if k not in self.cache.vectors}
+        # batches of similar length: padding to the longest text of a random batch of HH
+        # transcripts wastes most of the encoder's work
+        missing = sorted(unique.items(), key=lambda item: (len(item[1]), item[0]))
         with torch.no_grad():
             for start in range(0, len(missing), self.batch_size):
                 chunk = missing[start : start + self.batch_size]

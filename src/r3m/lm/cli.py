@@ -68,28 +68,24 @@ def _dpo_settings_class() -> type:
 
 
 def _cmd_lm_dpo(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from r3m.data import load_pairs
-    from r3m.lm.baselines import DPOSettings, train_dpo
-    from r3m.runs import atomic_write_text
+    from r3m.lm.baselines import DPOSettings
+    from r3m.lm.run import LMRunConfig, train_lm_run
 
     settings = config_from_args(DPOSettings, args)
     if not 0.0 <= args.flip_labels < 0.5:
         raise UsageError(f"--flip-labels must lie in [0, 0.5), got {args.flip_labels}")
-    pairs = load_pairs(args.data, fmt=args.format)
-    rng = np.random.default_rng(args.flip_seed)
-    flipped = set(
-        rng.choice(len(pairs), size=round(args.flip_labels * len(pairs)), replace=False).tolist()
+    if not Path(args.model).is_dir():
+        raise UsageError(f"--model {args.model}: not a local model folder (no hub downloads)")
+    config = LMRunConfig(
+        model=str(args.model),
+        data=str(args.data),
+        format=args.format,
+        method=args.loss,
+        flip_labels=args.flip_labels,
+        flip_seed=args.flip_seed,
+        settings=settings,
     )
-    rows = []
-    for index, p in enumerate(pairs):
-        chosen, rejected = (p.rejected, p.chosen) if index in flipped else (p.chosen, p.rejected)
-        rows.append({"id": p.id, "prompt": p.prompt, "chosen": chosen, "rejected": rejected})
-    if flipped:
-        ids = sorted(pairs[i].id for i in flipped)
-        atomic_write_text(args.out / "flipped.jsonl", "".join(f'{{"id": {i}}}\n' for i in ids))
-    summary = train_dpo(args.loss, args.model, rows, args.out, settings)
+    summary = train_lm_run(config, args.out)
     print(json.dumps(summary, indent=2))
     return 0
 

@@ -23,7 +23,7 @@ $(STAMP): $(BIN)/python pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/r3m control demo --out runs/demo
+	$(BIN)/r3m control demo --out runs/demo --resume
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

@@ -266,3 +266,12 @@ def test_lam_auto_sets_lam_each_stage_and_resumes_exactly(tmp_path: Path) -> Non
         main(["control", "train", *TINY_ARGS, "--lam", "auto", "--out", str(tmp_path / "c")]) == 0
     )
     assert json.loads((tmp_path / "c" / "config.json").read_text())["lam"] == "auto"
+
+
+def test_demo_twice_with_resume_reuses_the_runs(tmp_path: Path) -> None:
+    from r3m.control.demo import run_demo
+
+    run_demo(tmp_path, base=tiny(timesteps=512), workers=1, resume=True)
+    before = (tmp_path / "r3m" / "metrics.jsonl").read_text()
+    run_demo(tmp_path, base=tiny(timesteps=512), workers=1, resume=True)
+    assert (tmp_path / "r3m" / "metrics.jsonl").read_text() == before

@@ -141,6 +141,12 @@ def _last(stages: list[dict[str, Any]], key: str) -> float:
     return float("nan")
 
 
+def _ratios(values: list[float], oracle: list[float]) -> list[float]:
+    """``values / mean(oracle)``; NaN where the oracle mean is 0 (e.g. a single evaluation)."""
+    denominator = float(np.mean(oracle))
+    return [v / denominator if denominator != 0 else float("nan") for v in values]
+
+
 def summarize_groups(runs: list[ControlRunData]) -> list[GroupSummary]:
     """Group runs by (env, noise, method) and normalize by the env's oracle runs."""
     groups: dict[tuple[str, str, str], GroupSummary] = {}
@@ -164,12 +170,9 @@ def summarize_groups(runs: list[ControlRunData]) -> list[GroupSummary]:
             oracle_gain[run.env_id].append(float(run.returns.mean() - run.returns[0]))
     for group in groups.values():
         if group.env_id in oracle_mean:
-            denominator = float(np.mean(oracle_mean[group.env_id]))
-            final_denominator = float(np.mean(oracle_final[group.env_id]))
-            group.normalized = [m / denominator for m in group.mean_return]
-            group.normalized_final = [f / final_denominator for f in group.final_return]
-            gain_denominator = float(np.mean(oracle_gain[group.env_id]))
-            group.normalized_offset = [g / gain_denominator for g in group.gain]
+            group.normalized = _ratios(group.mean_return, oracle_mean[group.env_id])
+            group.normalized_final = _ratios(group.final_return, oracle_final[group.env_id])
+            group.normalized_offset = _ratios(group.gain, oracle_gain[group.env_id])
     order = {"oracle": 0, "ce": 1, "r3m": 2}
     return sorted(groups.values(), key=lambda g: (g.env_id, g.noise, order.get(g.method, 3)))
 

@@ -40,16 +40,11 @@ def _tokenizer() -> Any:
     return fast
 
 
-@pytest.fixture(scope="session")
-def tiny_reward_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A 1-layer Llama sequence classifier (num_labels=1) and its tokenizer, saved to a folder."""
-    pytest.importorskip("trl")
-    import torch
-    from transformers import AutoModelForSequenceClassification, LlamaConfig
+def _llama_config(fast: Any, **extra: Any) -> Any:
+    """A 1-layer, 16-wide Llama config over the tokenizer ``fast``."""
+    from transformers import LlamaConfig
 
-    fast = _tokenizer()
-    torch.manual_seed(0)
-    config = LlamaConfig(
+    return LlamaConfig(
         vocab_size=fast.vocab_size,
         hidden_size=16,
         intermediate_size=32,
@@ -57,9 +52,21 @@ def tiny_reward_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
         num_attention_heads=2,
         num_key_value_heads=2,
         max_position_embeddings=64,
-        num_labels=1,
         pad_token_id=fast.pad_token_id,
+        **extra,
     )
+
+
+@pytest.fixture(scope="session")
+def tiny_reward_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 1-layer Llama sequence classifier (num_labels=1) and its tokenizer, saved to a folder."""
+    pytest.importorskip("trl")
+    import torch
+    from transformers import AutoModelForSequenceClassification
+
+    fast = _tokenizer()
+    torch.manual_seed(0)
+    config = _llama_config(fast, num_labels=1)
     model = AutoModelForSequenceClassification.from_config(config)
     folder = tmp_path_factory.mktemp("tiny-reward")
     model.save_pretrained(folder)
@@ -72,21 +79,11 @@ def tiny_policy(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 1-layer Llama causal LM and its word-level tokenizer, saved to a folder."""
     pytest.importorskip("trl")
     import torch
-    from transformers import LlamaConfig, LlamaForCausalLM
+    from transformers import LlamaForCausalLM
 
     fast = _tokenizer()
     torch.manual_seed(0)
-    config = LlamaConfig(
-        vocab_size=fast.vocab_size,
-        hidden_size=16,
-        intermediate_size=32,
-        num_hidden_layers=1,
-        num_attention_heads=2,
-        num_key_value_heads=2,
-        max_position_embeddings=64,
-        pad_token_id=fast.pad_token_id,
-        eos_token_id=fast.eos_token_id,
-    )
+    config = _llama_config(fast, eos_token_id=fast.eos_token_id)
     folder = tmp_path_factory.mktemp("tiny-policy")
     LlamaForCausalLM(config).save_pretrained(folder)
     fast.save_pretrained(folder)

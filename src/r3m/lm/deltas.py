@@ -12,7 +12,19 @@ import torch
 from r3m.losses import PreferenceLoss
 from r3m.runs import atomic_write_text
 
-__all__ = ["write_delta_file"]
+__all__ = ["log_r3m_metrics", "write_delta_file"]
+
+
+@torch.no_grad()
+def log_r3m_metrics(
+    metrics: dict[str, list[float]],
+    gather: Callable[[torch.Tensor], torch.Tensor],
+    delta: torch.Tensor,
+) -> None:
+    """Append ``r3m/sparsity`` (share of pairs with delta > 0) and ``r3m/delta_mean`` of a
+    batch, gathered over processes, to a TRL trainer's metric lists."""
+    metrics["r3m/sparsity"].append(gather((delta > 0).float()).mean().item())
+    metrics["r3m/delta_mean"].append(gather(delta).mean().item())
 
 
 @torch.no_grad()

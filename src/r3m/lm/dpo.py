@@ -24,7 +24,7 @@ import torch
 from trl.trainer.dpo_config import DPOConfig
 from trl.trainer.dpo_trainer import DPOTrainer
 
-from r3m.lm.deltas import write_delta_file
+from r3m.lm.deltas import log_r3m_metrics, write_delta_file
 from r3m.losses import check_lam, make_loss
 
 __all__ = ["R3MDPOConfig", "R3MDPOTrainer"]
@@ -108,8 +108,7 @@ class R3MDPOTrainer(DPOTrainer):
             metrics["rewards/rejected"].append(gather(self.beta * rejected).mean().item())
             metrics["rewards/accuracies"].append(gather((margin > 0).float()).mean().item())
             metrics["rewards/margins"].append(gather(margin).mean().item())
-            metrics["r3m/sparsity"].append(gather((delta > 0).float()).mean().item())
-            metrics["r3m/delta_mean"].append(gather(delta).mean().item())
+            log_r3m_metrics(metrics, gather, delta)
         if return_outputs:
             raise ValueError("R3MDPOTrainer does not return logits (TRL's fused LM head)")
         return loss

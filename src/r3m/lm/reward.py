@@ -20,7 +20,7 @@ import torch
 from trl.trainer.reward_config import RewardConfig
 from trl.trainer.reward_trainer import RewardTrainer
 
-from r3m.lm.deltas import write_delta_file
+from r3m.lm.deltas import log_r3m_metrics, write_delta_file
 from r3m.losses import check_lam, make_loss
 
 __all__ = ["R3MRewardConfig", "R3MRewardTrainer"]
@@ -85,10 +85,9 @@ class R3MRewardTrainer(RewardTrainer):
         with torch.no_grad():
             gather = self.accelerator.gather_for_metrics
             metrics = self._metrics[mode]
-            metrics["accuracy"].append(gather((margin > 0).float().mean()).mean().item())
-            metrics["margin"].append(gather(margin.mean()).mean().item())
-            metrics["r3m/sparsity"].append(gather((delta > 0).float().mean()).mean().item())
-            metrics["r3m/delta_mean"].append(gather(delta.mean()).mean().item())
+            metrics["accuracy"].append(gather((margin > 0).float()).mean().item())
+            metrics["margin"].append(gather(margin).mean().item())
+            log_r3m_metrics(metrics, gather, delta)
         return (loss, outputs) if return_outputs else loss
 
     def write_deltas(self, path: str | Path | None = None, batch_size: int = 16) -> Path:

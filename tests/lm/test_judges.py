@@ -173,3 +173,56 @@ def test_cli_lm_eval_with_http_judge(
     assert summary["prompts"] == 3
     assert summary["wins"] + summary["losses"] + summary["ties"] == 3
     assert len((out / "generations.jsonl").read_text().splitlines()) == 3
+
+
+def test_agreement_by_delta_splits_by_delta() -> None:
+    from r3m.lm.judges import agreement_by_delta
+
+    judge = GoldJudge(lambda prompt, response: float(response.count("good")))
+    # pairs 0, 1: annotated correctly, delta 0; pair 2: flipped annotation, delta > 0;
+    # pair 3: a tie for the judge, delta > 0
+    result = agreement_by_delta(
+        judge,
+        ["p"] * 4,
+        ["good", "good good", "bad", "same"],
+        ["bad", "good", "good", "same"],
+        [0.0, 0.0, 1.3, 0.2],
+    )
+    assert (result.pairs_delta_pos, result.pairs_delta_zero) == (2, 2)
+    assert result.agree_delta_zero == 1.0 and result.disagree_delta_zero == 0.0
+    assert result.agree_delta_pos == 0.0 and result.disagree_delta_pos == 0.5
+    with pytest.raises(ValueError, match="one entry per pair"):
+        agreement_by_delta(judge, ["p"], ["a"], ["b"], [0.0, 1.0])
+
+
+def test_cli_lm_agreement_on_a_run_folder(tmp_path: Path) -> None:
+    pytest.importorskip("vaderSentiment")
+    from r3m.cli import main
+
+    data = tmp_path / "pairs.jsonl"
+    texts = [("What a wonderful, lovely day!", "This is awful and sad."),
+             ("I love this great movie.", "I hate this terrible movie.")]  # fmt: skip
+    data.write_text(
+        "".join(
+            json.dumps({"id": i, "prompt": "Review:", "chosen": c, "rejected": r}) + "\n"
+            for i, (c, r) in enumerate(texts)
+        )
+    )
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"data": str(data), "format": "trl"}))
+    (run / "flipped.jsonl").write_text(json.dumps({"id": 1}) + "\n")
+    (run / "delta.jsonl").write_text(
+        json.dumps({"id": 0, "margin": 1.0, "delta": 0.0})
+        + "\n"
+        + json.dumps({"id": 1, "margin": -2.0, "delta": 1.2})
+        + "\n"
+    )
+    out = tmp_path / "agree"
+    assert main(["lm", "agreement", "--run", str(run), "--judge", "vader", "--out", str(out)]) == 0
+    summary = json.loads((out / "agreement.json").read_text())
+    assert summary["agree_delta_zero"] == 1.0  # the clean pair
+    assert summary["disagree_delta_pos"] == 1.0  # the flipped pair, flagged by delta
+    assert summary["judge"] == "gold:vader"
+    assert main(["lm", "agreement", "--run", str(tmp_path), "--judge", "vader",
+                 "--out", str(out)]) == 2  # fmt: skip

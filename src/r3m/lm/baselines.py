@@ -60,6 +60,12 @@ class DPOSettings:
     """Tokens kept per sequence."""
     lora: bool = False
     """Train LoRA adapters (rank 64, alpha 16) instead of all weights."""
+    lora_top_layers: int = 0
+    """With ``lora``, adapt only the top this many transformer layers (backward then stops
+    there: a cheaper step on a CPU); 0 adapts every layer."""
+    precompute_ref: bool = False
+    """Compute the reference log-probs once before training (TRL's
+    ``precompute_ref_log_probs``) instead of at every step."""
     seed: int = 0
     """Training seed."""
     cpu: bool = True
@@ -72,6 +78,8 @@ class DPOSettings:
                 raise ValueError(f"{name} must lie in [0, 0.5), got {getattr(self, name)!r}")
         if self.beta <= 0 or self.lr <= 0 or self.epochs <= 0 or self.batch_size < 1:
             raise ValueError("beta, lr, epochs must be > 0 and batch_size >= 1")
+        if self.lora_top_layers < 0:
+            raise ValueError(f"lora_top_layers must be >= 0, got {self.lora_top_layers!r}")
 
 
 def _common(settings: DPOSettings, out: Path) -> dict[str, Any]:
@@ -88,15 +96,20 @@ def _common(settings: DPOSettings, out: Path) -> dict[str, Any]:
         "save_strategy": "no",
         "use_cpu": settings.cpu,
         "bf16": False,
+        "precompute_ref_log_probs": settings.precompute_ref,
     }
 
 
-def _peft(settings: DPOSettings) -> Any:
+def _peft(settings: DPOSettings, model: Any) -> Any:
     if not settings.lora:
         return None
     from peft import LoraConfig
 
-    return LoraConfig(r=64, lora_alpha=16, task_type="CAUSAL_LM")
+    layers = None
+    if settings.lora_top_layers:
+        total = int(model.config.num_hidden_layers)
+        layers = list(range(max(total - settings.lora_top_layers, 0), total))
+    return LoraConfig(r=64, lora_alpha=16, task_type="CAUSAL_LM", layers_to_transform=layers)
 
 
 def _fit(
@@ -129,7 +142,7 @@ def _fit(
             args=KTOConfig(**common),
             processing_class=tokenizer,
             train_dataset=Dataset.from_list(unpaired),
-            peft_config=_peft(settings),
+            peft_config=_peft(settings, model),
         )
     elif method in ("r3m", "cdpo"):
         config = R3MDPOConfig(
@@ -140,7 +153,7 @@ def _fit(
             args=config,
             processing_class=tokenizer,
             train_dataset=Dataset.from_list(rows),
-            peft_config=_peft(settings),
+            peft_config=_peft(settings, model),
         )
     else:
         loss_type = {
@@ -161,7 +174,7 @@ def _fit(
             args=DPOConfig(**common, **extra),
             processing_class=tokenizer,
             train_dataset=Dataset.from_list(rows),
-            peft_config=_peft(settings),
+            peft_config=_peft(settings, model),
         )
     trainer.train()
     return trainer
@@ -209,9 +222,10 @@ def train_dpo(
         kept = [r for r in rows if margins.get(r["id"], float("-inf")) > settings.filter_threshold]
         if not kept:
             raise ValueError(f"filter kept no pair above margin {settings.filter_threshold}")
-        atomic_write_text(
-            out / "kept.jsonl", "".join(json.dumps({"id": r["id"]}) + "\n" for r in kept)
-        )
+        if first.accelerator.is_main_process:
+            atomic_write_text(
+                out / "kept.jsonl", "".join(json.dumps({"id": r["id"]}) + "\n" for r in kept)
+            )
         summary["kept"] = len(kept)
         trainer = _fit("filter", model_path, kept, out, settings)
     else:
@@ -222,6 +236,14 @@ def train_dpo(
         deltas = [json.loads(x)["delta"] for x in path.read_text("utf-8").splitlines()]
         summary["sparsity"] = sum(d > 0 for d in deltas) / max(len(deltas), 1)
     logs = [row for row in trainer.state.log_history if "loss" in row]
-    summary["final_train_loss"] = logs[-1]["loss"] if logs else None
-    atomic_write_json(out / "summary.json", summary)
+    ends = [row for row in trainer.state.log_history if "train_loss" in row]
+    # the last logged step's loss; under logging_steps, the run's mean (TRL's train_loss)
+    summary["final_train_loss"] = (
+        logs[-1]["loss"] if logs else ends[-1]["train_loss"] if ends else None
+    )
+    summary["steps"] = trainer.state.global_step
+    summary["world_size"] = trainer.accelerator.num_processes
+    if trainer.accelerator.is_main_process:
+        atomic_write_json(out / "summary.json", summary)
+    trainer.accelerator.wait_for_everyone()
     return summary

@@ -4,6 +4,7 @@ handlers, so ``r3m --help`` does not load transformers or TRL."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -90,21 +91,85 @@ def _cmd_lm_dpo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _make_judge(args: argparse.Namespace) -> Any:
+    """The judge named by ``--judge`` (http, local or vader)."""
+    from r3m.lm.judges import GoldJudge, HTTPJudge, LocalHFJudge
+
+    if args.judge == "http":
+        return HTTPJudge(args.task, args.out / "judge-cache")
+    if args.judge == "vader":
+        from r3m.lm.sentiment import gold_reward
+
+        return GoldJudge(lambda prompt, response: float(gold_reward([response])[0]))
+    if args.judge_model is None:
+        raise UsageError("--judge local needs --judge-model PATH")
+    return LocalHFJudge(args.judge_model, args.task, gguf_file=args.judge_gguf)
+
+
+def _judge_name(args: argparse.Namespace, judge: Any) -> str:
+    if args.judge == "http":
+        return repr(judge)  # shows base URL and model, never the key
+    return f"local:{args.judge_model}" if args.judge == "local" else "gold:vader"
+
+
+def _cmd_lm_agreement(args: argparse.Namespace) -> int:
+    from r3m.data import load_pairs
+    from r3m.lm.judges import agreement_by_delta
+    from r3m.runs import atomic_write_json
+
+    run = args.run
+    for name in ("config.json", "delta.jsonl"):
+        if not (run / name).is_file():
+            raise UsageError(f"--run {run}: no {name} (an r3m lm dpo --loss r3m|cdpo run folder)")
+    config = json.loads((run / "config.json").read_text("utf-8"))
+    flipped: set[int] = set()
+    if (run / "flipped.jsonl").exists():
+        lines = (run / "flipped.jsonl").read_text("utf-8").splitlines()
+        flipped = {json.loads(x)["id"] for x in lines}
+    by_id = {p.id: p for p in load_pairs(config["data"], fmt=config.get("format", "auto"))}
+    deltas = [json.loads(x) for x in (run / "delta.jsonl").read_text("utf-8").splitlines()]
+    missing = [d["id"] for d in deltas if d["id"] not in by_id]
+    if missing:
+        raise UsageError(f"--run {run}: delta.jsonl id {missing[0]} is not in {config['data']}")
+    pairs = [by_id[d["id"]] for d in deltas][: args.pairs]
+    chosen = [p.rejected if p.id in flipped else p.chosen for p in pairs]
+    rejected = [p.chosen if p.id in flipped else p.rejected for p in pairs]
+    judge = _make_judge(args)
+    result = agreement_by_delta(
+        judge,
+        [p.prompt for p in pairs],
+        chosen,
+        rejected,
+        [d["delta"] for d in deltas][: len(pairs)],
+    )
+    summary = {**dataclasses.asdict(result), "judge": _judge_name(args, judge), "run": str(run)}
+    atomic_write_json(args.out / "agreement.json", summary)
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _add_judge_arguments(parser: Any) -> None:
+    parser.add_argument("--task", choices=["dialogue", "summarization"], default="dialogue")
+    parser.add_argument(
+        "--judge",
+        choices=["http", "local", "vader"],
+        default="http",
+        help="http: R3M_JUDGE_BASE_URL/MODEL/API_KEY; local: --judge-model; vader: the gold "
+        "sentiment reward of the controlled-sentiment task",
+    )
+    parser.add_argument("--judge-model", type=Path, default=None)
+    parser.add_argument("--judge-gguf", default=None, help="GGUF file name in --judge-model")
+
+
 def _cmd_lm_eval(args: argparse.Namespace) -> int:
     from r3m.data import load_pairs
     from r3m.lm.generate import generate
-    from r3m.lm.judges import HTTPJudge, LocalHFJudge, win_rate
+    from r3m.lm.judges import win_rate
     from r3m.runs import atomic_write_json, atomic_write_text
 
     pairs = load_pairs(args.data, fmt=args.format)[: args.prompts]
     prompts = [p.prompt for p in pairs]
-    judge: Any
-    if args.judge == "http":
-        judge = HTTPJudge(args.task, args.out / "judge-cache")
-    else:
-        if args.judge_model is None:
-            raise UsageError("--judge local needs --judge-model PATH")
-        judge = LocalHFJudge(args.judge_model, args.task, gguf_file=args.judge_gguf)
+    judge = _make_judge(args)
     policy = generate(args.policy, prompts, args.max_new_tokens)
     reference = generate(args.reference, prompts, args.max_new_tokens)
     result = win_rate(judge, prompts, policy, reference)
@@ -116,7 +181,7 @@ def _cmd_lm_eval(args: argparse.Namespace) -> int:
         "malformed_judgments": result.malformed,
         "win_rate": result.win_rate,
         "winning_score": result.winning_score,
-        "judge": repr(judge) if args.judge == "http" else f"local:{args.judge_model}",
+        "judge": _judge_name(args, judge),
     }
     atomic_write_json(args.out / "winrate.json", summary)
     atomic_write_text(
@@ -229,15 +294,19 @@ def add_lm_parser(sub: Any) -> None:
     evaluate.add_argument("--data", type=Path, required=True, help="held-out prompts (pairs file)")
     evaluate.add_argument("--format", choices=["auto", "trl", "hh", "tldr"], default="auto")
     evaluate.add_argument("--prompts", type=int, default=800, help="first N prompts")
-    evaluate.add_argument("--task", choices=["dialogue", "summarization"], default="dialogue")
-    evaluate.add_argument(
-        "--judge",
-        choices=["http", "local"],
-        default="http",
-        help="http: R3M_JUDGE_BASE_URL/MODEL/API_KEY; local: --judge-model",
-    )
-    evaluate.add_argument("--judge-model", type=Path, default=None)
-    evaluate.add_argument("--judge-gguf", default=None, help="GGUF file name in --judge-model")
+    _add_judge_arguments(evaluate)
     evaluate.add_argument("--max-new-tokens", type=int, default=128)
     evaluate.add_argument("--out", type=Path, required=True, help="output folder")
     evaluate.set_defaults(handler=_cmd_lm_eval)
+
+    agreement = lm_sub.add_parser(
+        "agreement",
+        help="judge agreement with the annotated labels on pairs with delta > 0 vs delta = 0",
+        description="The paper's agreement analysis on an r3m lm dpo --loss r3m run folder: its "
+        "training pairs as annotated (flips included) and its delta.jsonl.",
+    )
+    agreement.add_argument("--run", type=Path, required=True, help="run folder with delta.jsonl")
+    agreement.add_argument("--pairs", type=int, default=None, help="first N pairs (default all)")
+    _add_judge_arguments(agreement)
+    agreement.add_argument("--out", type=Path, required=True, help="output folder")
+    agreement.set_defaults(handler=_cmd_lm_agreement)

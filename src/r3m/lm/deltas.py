@@ -36,10 +36,14 @@ def write_delta_file(
     path: Path,
     device: torch.device,
     batch_size: int = 8,
+    accelerator: Any = None,
 ) -> Path:
     """Score every row of ``dataset`` in order (``margins(collated batch) -> (b,)``), take its
     delta under ``pair_loss`` and write ``{"id", "margin", "delta"}`` lines atomically; ids
-    from the ``id`` column, else the row index."""
+    from the ``id`` column, else the row index.
+
+    Under several processes (``accelerator`` given) every process scores the whole data set,
+    the main process alone writes, and all wait for the file, so each id appears once."""
     ids = dataset["id"] if "id" in dataset.column_names else list(range(len(dataset)))
     lines = []
     for start in range(0, len(dataset), batch_size):
@@ -49,4 +53,8 @@ def write_delta_file(
         _, delta = pair_loss(margin)
         for offset, (m, d) in enumerate(zip(margin.tolist(), delta.tolist(), strict=True)):
             lines.append(json.dumps({"id": ids[start + offset], "margin": m, "delta": d}) + "\n")
-    return atomic_write_text(path, "".join(lines))
+    if accelerator is None or accelerator.is_main_process:
+        atomic_write_text(path, "".join(lines))
+    if accelerator is not None:
+        accelerator.wait_for_everyone()
+    return path

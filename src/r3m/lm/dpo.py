@@ -133,4 +133,5 @@ class R3MDPOTrainer(DPOTrainer):
             target,
             device,
             batch_size,
+            self.accelerator,
         )

@@ -34,11 +34,13 @@ from r3m.runs import atomic_write_text
 
 __all__ = [
     "PROMPTS",
+    "Agreement",
     "GoldJudge",
     "HTTPJudge",
     "Judge",
     "LocalHFJudge",
     "WinRate",
+    "agreement_by_delta",
     "judge_prompt",
     "parse_verdict",
     "win_rate",
@@ -274,3 +276,64 @@ def win_rate(
             losses += 1
     ties = len(prompts) - wins - losses
     return WinRate(wins, losses, ties, judge.malformed - start)
+
+
+@dataclass(frozen=True)
+class Agreement:
+    """How often a judge agrees with the annotated labels, split by learned delta (the paper's
+    agreement analysis: labels R^3M treats as corrupted should agree less)."""
+
+    pairs_delta_pos: int
+    """Pairs with delta > 0."""
+    pairs_delta_zero: int
+    """Pairs with delta = 0."""
+    agree_delta_pos: float
+    """Share of delta > 0 pairs where the judge prefers the annotated chosen in both orders."""
+    agree_delta_zero: float
+    """The same among delta = 0 pairs."""
+    disagree_delta_pos: float
+    """Share of delta > 0 pairs where the judge prefers the annotated rejected in both orders."""
+    disagree_delta_zero: float
+    """The same among delta = 0 pairs."""
+    malformed: int
+    """Judge replies that could not be parsed (their comparisons count as neither)."""
+
+
+def agreement_by_delta(
+    judge: Judge,
+    prompts: Sequence[str],
+    chosen: Sequence[str],
+    rejected: Sequence[str],
+    delta: Sequence[float],
+) -> Agreement:
+    """Ask ``judge`` about every annotated pair in both orders and split its agreement with
+    the annotation by ``delta > 0`` vs ``delta = 0``.
+
+    Raises:
+        ValueError: when the sequences differ in length.
+    """
+    if not len(prompts) == len(chosen) == len(rejected) == len(delta):
+        raise ValueError("prompts, chosen, rejected and delta must have one entry per pair")
+    start = judge.malformed
+    counts = {True: [0, 0, 0], False: [0, 0, 0]}  # positive delta -> [pairs, agree, disagree]
+    for prompt, good, bad, d in zip(prompts, chosen, rejected, delta, strict=True):
+        first = judge.compare(prompt, good, bad)  # annotated chosen is A
+        second = judge.compare(prompt, bad, good)  # annotated chosen is B
+        row = counts[d > 0]
+        row[0] += 1
+        row[1] += first == "A" and second == "B"
+        row[2] += first == "B" and second == "A"
+
+    def share(positive: bool, column: int) -> float:
+        total = counts[positive][0]
+        return counts[positive][column] / total if total else float("nan")
+
+    return Agreement(
+        pairs_delta_pos=counts[True][0],
+        pairs_delta_zero=counts[False][0],
+        agree_delta_pos=share(True, 1),
+        agree_delta_zero=share(False, 1),
+        disagree_delta_pos=share(True, 2),
+        disagree_delta_zero=share(False, 2),
+        malformed=judge.malformed - start,
+    )

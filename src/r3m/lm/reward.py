@@ -105,4 +105,5 @@ class R3MRewardTrainer(RewardTrainer):
             target,
             device,
             batch_size,
+            self.accelerator,
         )

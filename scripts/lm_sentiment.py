@@ -1,0 +1,289 @@
+"""The offline gold-judged LM experiment of docs/results/lm.md (resumable).
+
+Controlled sentiment (:mod:`r3m.lm.sentiment`): SmolLM2-135M-Instruct is the reference
+policy; 400 templated opinion requests, the first ``--train-prompts`` get two temperature-1
+samples each, labelled by VADER (the gold reward), the last ``--eval-prompts`` are held out.
+Each run flips a random share of the training labels (recorded), trains one method with LoRA
+from the reference and is judged by the gold reward against the reference's samples on the
+held-out prompts (win rate, winning score, KL to the reference); R^3M runs also report which
+labels got delta > 0 (flipped share among delta > 0 vs delta = 0).
+
+Runs are ``method:flip:seed[:lam]`` specs, or named plans:
+
+- ``main``: the issue's goal at 30% flips: DPO on clean labels, DPO and R^3M-DPO on corrupted
+  labels, seeds 0-2;
+- ``baselines``: rDPO (told 0.3), cDPO, IPO, SLiC-HF and data filtering at 30%, seed 0;
+- ``flips``: DPO and R^3M-DPO at 10/20/40% flips, seed 0;
+- ``lam``: R^3M-DPO lambda sensitivity at 30% flips, seed 0.
+
+Everything lands in ``--out`` (default runs/lm-sentiment): ``data/`` (pairs, reference eval
+samples), one folder per run and ``results.jsonl`` (one row per finished run, appended as
+they come, so a rerun skips them). ``--report DIR`` writes the table and figures.
+
+Run: ``python scripts/lm_sentiment.py --plan main baselines flips lam`` (CPU, reduced), and
+on a GPU machine the same with ``--device cuda --train-prompts 300``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+LAM = 0.7  # the paper's LM lambdas are 0.65-0.85
+
+
+def plan(name: str) -> list[str]:
+    """The run specs of a named plan."""
+    if name == "main":
+        return [
+            f"{m}:{f}:{s}" for s in (0, 1, 2) for m, f in (("dpo", 0.0), ("dpo", 0.3), ("r3m", 0.3))
+        ]
+    if name == "baselines":
+        return [f"{m}:0.3:0" for m in ("rdpo", "cdpo", "ipo", "slic", "filter")]
+    if name == "flips":
+        return [f"{m}:{f}:0" for f in (0.1, 0.2, 0.4) for m in ("dpo", "r3m")]
+    if name == "lam":
+        return [f"r3m:0.3:0:{lam}" for lam in (0.5, 0.6, 0.8, 0.9)]
+    raise SystemExit(f"unknown plan {name!r}; valid: main, baselines, flips, lam")
+
+
+def build_data(out: Path, model: Path, train_prompts: int, eval_prompts: int) -> Path:
+    """Pairs and the reference's held-out samples, once (``data/``)."""
+    from transformers import AutoModelForCausalLM, AutoTokenizer
+
+    from r3m.lm import sentiment
+    from r3m.runs import atomic_write_text
+
+    data = out / "data"
+    if (data / "done").exists():
+        return data
+    data.mkdir(parents=True, exist_ok=True)
+    prompts = sentiment.make_prompts(np.random.default_rng(0))
+    train, held_out = prompts[:train_prompts], prompts[len(prompts) - eval_prompts :]
+    tokenizer = AutoTokenizer.from_pretrained(str(model))
+    policy = AutoModelForCausalLM.from_pretrained(str(model)).eval()
+    first = sentiment.sample(policy, tokenizer, train, seed=1)
+    second = sentiment.sample(policy, tokenizer, train, seed=2)
+    rows = sentiment.label_pairs(train, first, second)
+    reference = sentiment.sample(policy, tokenizer, held_out, seed=3)
+    lines = "".join(json.dumps(r) + "\n" for r in rows)
+    atomic_write_text(data / "pairs.jsonl", lines)
+    evals = [{"prompt": p, "reference": r} for p, r in zip(held_out, reference, strict=True)]
+    atomic_write_text(data / "eval.jsonl", "".join(json.dumps(e) + "\n" for e in evals))
+    atomic_write_text(data / "done", f"{len(rows)} pairs, {len(evals)} eval prompts\n")
+    return data
+
+
+def flip_identification(run: Path) -> dict[str, float]:
+    """Flipped share among pairs with delta > 0 and with delta = 0 (R^3M runs)."""
+    flipped = set()
+    if (run / "flipped.jsonl").exists():
+        flipped = {json.loads(x)["id"] for x in (run / "flipped.jsonl").read_text().splitlines()}
+    rows = [json.loads(x) for x in (run / "delta.jsonl").read_text().splitlines()]
+    pos = [r["id"] in flipped for r in rows if r["delta"] > 0]
+    zero = [r["id"] in flipped for r in rows if r["delta"] <= 0]
+    return {
+        "sparsity": len(pos) / len(rows),
+        "flipped_share_delta_pos": float(np.mean(pos)) if pos else float("nan"),
+        "flipped_share_delta_zero": float(np.mean(zero)) if zero else float("nan"),
+        "margin_median_abs": float(np.median([abs(r["margin"]) for r in rows])),
+    }
+
+
+def run_one(
+    spec: str, out: Path, model: Path, data: Path, args: argparse.Namespace
+) -> dict[str, Any]:
+    from r3m.lm import sentiment
+    from r3m.lm.baselines import DPOSettings
+    from r3m.lm.run import LMRunConfig, train_lm_run
+
+    method, flip, seed, *rest = spec.split(":")
+    lam = float(rest[0]) if rest else LAM
+    name = f"{method}-f{flip}-s{seed}" + (f"-lam{lam}" if rest else "")
+    run = out / name
+    if run.exists():
+        shutil.rmtree(run)  # an unfinished run restarts from scratch
+    settings = DPOSettings(
+        beta=args.beta, lam=lam, cdpo_eps=0.1, flip_rate=float(flip) if method == "rdpo" else 0.1,
+        filter_threshold=0.0, epochs=args.epochs, lr=args.lr, batch_size=8, max_length=256,
+        lora=True, lora_top_layers=args.lora_top_layers, precompute_ref=True, seed=int(seed),
+        cpu=args.device == "cpu",
+    )  # fmt: skip
+    config = LMRunConfig(
+        model=str(model), data=str(data / "pairs.jsonl"), format="trl", method=method,
+        flip_labels=float(flip), flip_seed=int(seed), settings=settings,
+    )  # fmt: skip
+    start = time.time()
+    summary = train_lm_run(config, run)
+    trained = time.time() - start
+    evals = [json.loads(x) for x in (data / "eval.jsonl").read_text().splitlines()]
+    result, responses = sentiment.gold_evaluate(
+        model, run, [e["prompt"] for e in evals], [e["reference"] for e in evals], seed=4
+    )
+    (run / "responses.jsonl").write_text(
+        "".join(json.dumps({"response": r}) + "\n" for r in responses)
+    )
+    row: dict[str, Any] = {
+        "name": name, "method": method, "flip": float(flip), "seed": int(seed), "lam": lam,
+        **dataclasses.asdict(result), "train_s": round(trained, 1),
+        "total_s": round(time.time() - start, 1), "pairs": summary["pairs"],
+        "kept": summary.get("kept"),
+    }  # fmt: skip
+    if (run / "delta.jsonl").exists():
+        row.update(flip_identification(run))
+    for heavy in run.glob("**/adapter_model.safetensors"):
+        heavy.unlink()  # adapters are re-creatable by the command; keep run folders light
+    return row
+
+
+def _mean_se(values: list[float]) -> tuple[float, float]:
+    array = np.asarray(values, dtype=float)
+    se = float(array.std(ddof=1) / np.sqrt(len(array))) if len(array) > 1 else float("nan")
+    return float(array.mean()), se
+
+
+def report(results: Path, dest: Path) -> None:
+    """``table.md``, ``results.jsonl`` and two figures (winning score vs flip rate, lambda
+    sensitivity at 30% flips) in ``dest``, from the finished runs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(x) for x in results.read_text().splitlines()]
+    dest.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(results, dest / "results.jsonl")
+    groups: dict[tuple[str, float, float], list[dict[str, Any]]] = {}
+    for row in rows:
+        lam = row["lam"] if row["method"] == "r3m" else float("nan")
+        groups.setdefault((row["method"], row["flip"], lam), []).append(row)
+    lines = [
+        "| method | flips | lam | seeds | gold win rate | winning score | gold mean | KL | "
+        "flipped among delta>0 / delta=0 | sparsity |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for (method, flip, lam), group in sorted(
+        groups.items(), key=lambda kv: (kv[0][1], kv[0][0], kv[0][2])
+    ):
+        cells = []
+        for key in ("win_rate", "winning_score", "gold_mean", "kl"):
+            mean, se = _mean_se([r[key] for r in group])
+            cells.append(f"{mean:.3f}" + (f" ± {se:.3f}" if se == se else ""))
+        ident = sparsity = ""
+        if "flipped_share_delta_pos" in group[0]:
+            pos, _ = _mean_se([r["flipped_share_delta_pos"] for r in group])
+            zero, _ = _mean_se([r["flipped_share_delta_zero"] for r in group])
+            ident = f"{pos:.2f} / {zero:.2f}"
+            sparsity = f"{_mean_se([r['sparsity'] for r in group])[0]:.2f}"
+        lam_cell = f"{lam:g}" if lam == lam else ""
+        lines.append(
+            f"| {method} | {flip:g} | {lam_cell} | {len(group)} | " + " | ".join(cells)
+            + f" | {ident} | {sparsity} |"
+        )  # fmt: skip
+    (dest / "table.md").write_text("\n".join(lines) + "\n")
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    for method in sorted({m for m, _, _ in groups}):
+        points = sorted(
+            (f, _mean_se([r["winning_score"] for r in g]))
+            for (m, f, lam), g in groups.items()
+            if m == method and (m != "r3m" or lam == LAM)
+        )
+        if method == "r3m" or method == "dpo":
+            xs = [f for f, _ in points]
+            means = [v for _, (v, _) in points]
+            errors = [0.0 if e != e else e for _, (_, e) in points]
+            label = f"R^3M-DPO (lam {LAM})" if method == "r3m" else "DPO"
+            ax.errorbar(xs, means, errors, marker="o", capsize=3, label=label)
+        else:
+            ax.plot([f for f, _ in points], [v for _, (v, _) in points], "x", label=method)
+    ax.axhline(1.0, color="grey", lw=0.8, ls=":")
+    ax.set(xlabel="share of flipped labels", ylabel="gold winning score vs reference")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(dest / "winning_score_vs_flips.png", dpi=120)
+    plt.close(fig)
+
+    lam_points = sorted(
+        (lam, _mean_se([r["winning_score"] for r in g]))
+        for (m, f, lam), g in groups.items()
+        if m == "r3m" and f == 0.3
+    )
+    if lam_points:
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        ax.plot([x for x, _ in lam_points], [v for _, (v, _) in lam_points], "o-", label="R^3M-DPO")
+        for method, style in (("dpo", "--"),):
+            for flip, color in ((0.0, "green"), (0.3, "red")):
+                group = next(
+                    (g for (m, f, _), g in groups.items() if m == method and f == flip), None
+                )
+                if group:
+                    value = _mean_se([r["winning_score"] for r in group])[0]
+                    ax.axhline(value, ls=style, color=color, label=f"DPO, {flip:.0%} flips")
+        ax.set(xlabel="lambda", ylabel="gold winning score (30% flips)")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(dest / "lambda_sensitivity.png", dpi=120)
+        plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--plan", nargs="*", default=[], help="main, baselines, flips, lam")
+    parser.add_argument("--runs", nargs="*", default=[], help="method:flip:seed[:lam] specs")
+    parser.add_argument("--out", type=Path, default=ROOT / "runs" / "lm-sentiment")
+    parser.add_argument(
+        "--model", type=Path, default=None, help="reference folder (default: SmolLM2)"
+    )
+    parser.add_argument("--train-prompts", type=int, default=200)
+    parser.add_argument("--eval-prompts", type=int, default=200)
+    parser.add_argument("--epochs", type=float, default=3.0)
+    parser.add_argument("--lr", type=float, default=5e-3)
+    parser.add_argument("--beta", type=float, default=0.5)
+    parser.add_argument("--lora-top-layers", type=int, default=8)
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--report", type=Path, default=None, help="write table and figures here")
+    args = parser.parse_args(argv)
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    import torch
+
+    from r3m.lm import sentiment
+
+    torch.set_num_threads(args.threads)
+    args.out.mkdir(parents=True, exist_ok=True)
+    model = args.model or sentiment.materialize_smollm2(args.out / "smollm2-135m-instruct")
+    data = build_data(args.out, model, args.train_prompts, args.eval_prompts)
+    specs = [s for p in args.plan for s in plan(p)] + list(args.runs)
+    results = args.out / "results.jsonl"
+    done = set()
+    if results.exists():
+        done = {json.loads(x)["name"] for x in results.read_text().splitlines()}
+    for spec in specs:
+        method, flip, seed, *rest = spec.split(":")
+        name = f"{method}-f{flip}-s{seed}" + (f"-lam{float(rest[0])}" if rest else "")
+        if name in done:
+            continue
+        row = run_one(spec, args.out, model, data, args)
+        with results.open("a") as handle:
+            handle.write(json.dumps(row) + "\n")
+            handle.flush()
+        done.add(name)
+        print(json.dumps(row), flush=True)
+    if args.report is not None and results.exists():
+        report(results, args.report)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

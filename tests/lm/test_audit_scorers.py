@@ -75,3 +75,37 @@ def test_cli_audit_with_dpo_pair(tiny_policy: Path, tmp_path: Path) -> None:
     assert (
         main(["audit", str(_data(tmp_path)), "--out", str(out), "--policy", str(tiny_policy)]) == 2
     )
+
+
+def test_decoder_encoder_left_truncates_and_caches(tiny_policy: Path, tmp_path: Path) -> None:
+    from r3m.audit.features import DecoderEncoder, encoder_for
+
+    encoder = encoder_for(str(tiny_policy), tmp_path / "cache", tmp_path / "models")
+    assert isinstance(encoder, DecoderEncoder) and encoder.dim == 32  # 2 x hidden 16
+    encoder.max_length = 4
+    long = "the answer is very " * 6
+    vectors = encoder.encode([long + "good", long + "bad", "good"])
+    assert vectors.shape == (3, 32)
+    assert not np.allclose(vectors[0], vectors[1])  # the differing end stays in the window
+    np.testing.assert_allclose(np.linalg.norm(vectors[:, :16], axis=1), 1.0, rtol=1e-5)
+    encoder.model = None  # a second call must not need the model
+    np.testing.assert_array_equal(encoder.encode([long + "good"]), vectors[:1])
+
+
+def test_audit_with_a_decoder_encoder(tiny_policy: Path, tmp_path: Path) -> None:
+    out = tmp_path / "audit"
+    args = ["audit", str(_data(tmp_path)), "--out", str(out), "--cache", str(tmp_path / "c")]
+    assert main([*args, "--encoder", str(tiny_policy), "--folds", "2"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert "last-layer features" in summary["features"] and summary["pairs"] == 12
+    assert main([*args, "--encoder", "no-such-encoder"]) == 2
+
+
+def test_encoders_join_with_plus(tiny_policy: Path, tmp_path: Path) -> None:
+    from r3m.audit.features import ConcatEncoder, encoder_for
+
+    single = encoder_for(str(tiny_policy), None, tmp_path)
+    joined = encoder_for(f"{tiny_policy}+{tiny_policy}", None, tmp_path)
+    assert isinstance(joined, ConcatEncoder) and joined.dim == 2 * single.dim
+    texts = ["the answer is good", "bad"]
+    np.testing.assert_allclose(joined.encode(texts)[:, single.dim :], single.encode(texts))

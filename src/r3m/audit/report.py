@@ -168,6 +168,7 @@ def run_audit(
     reward_model: Path | None = None,
     dpo_pair: tuple[Path, Path] | None = None,
     beta: float = 0.1,
+    encoder: str = "minilm",
 ) -> dict[str, Any]:
     """Audit ``data`` into folder ``out`` (replaced only when everything is written).
 
@@ -179,7 +180,7 @@ def run_audit(
 
     torch.set_num_threads(threads)
     if reward_model is None and dpo_pair is None:
-        from r3m.audit.features import MiniLMEncoder, pair_features
+        from r3m.audit.features import encoder_for, pair_features
     start = time.perf_counter()
     pairs = load_pairs(data, fmt=fmt)  # type: ignore[arg-type]
     if len(pairs) < max(2, config.folds):
@@ -199,12 +200,17 @@ def run_audit(
         features = f"the implicit reward of policy {dpo_pair[0]} vs reference {dpo_pair[1]}"
     else:
         cache = cache_dir if cache_dir is not None else default_cache_dir()
-        chosen, rejected = pair_features(pairs, MiniLMEncoder(cache_dir=cache))
+        chosen, rejected = pair_features(pairs, encoder_for(encoder, cache, cache / "models"))
         result = audit_features(chosen, rejected, config)
-        features = (
-            "all-MiniLM-L6-v2 embeddings of prompt+response and response "
-            "(left-truncated to 256 tokens)"
+        names = {
+            "minilm": "all-MiniLM-L6-v2 embeddings",
+            "smollm2": "SmolLM2-135M-Instruct last-layer features (token mean, last token)",
+        }
+        described = " + ".join(
+            names.get(part, f"{part} last-layer features (token mean, last token)")
+            for part in encoder.split("+")
         )
+        features = f"{described} of prompt+response and response (left-truncated to 256 tokens)"
     rows = _rows(pairs, result)
     summary: dict[str, Any] = {
         "data": str(data),

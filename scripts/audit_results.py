@@ -32,10 +32,30 @@ VARIANTS = {
     "flip10-linear": ["--inject-flips", "0.1", "--head", "linear"],
     "flip10-ensemble5": ["--inject-flips", "0.1", "--ensemble", "5"],
     "flip10-in-sample": ["--inject-flips", "0.1", "--folds", "1"],
+    # a stronger reward signal (issue 5): SmolLM2-135M-Instruct features, alone and joined
+    "flip10-smollm2": ["--inject-flips", "0.1", "--encoder", "smollm2"],
+    "flip10-smollm2-linear": ["--inject-flips", "0.1", "--encoder", "smollm2", "--head", "linear"],
+    "flip10-both-linear": [
+        "--inject-flips",
+        "0.1",
+        "--encoder",
+        "minilm+smollm2",
+        "--head",
+        "linear",
+    ],
+    "flip10-both-ensemble5": [
+        "--inject-flips",
+        "0.1",
+        "--encoder",
+        "minilm+smollm2",
+        "--ensemble",
+        "5",
+    ],
+    "real-smollm2": ["--encoder", "smollm2"],
 }
 
 
-def audit(name: str, args: list[str], cache: Path) -> float:
+def audit(name: str, args: list[str], cache: Path, threads: int = 1) -> float:
     """Run one variant; returns its wall time."""
     command = [
         sys.executable,
@@ -47,6 +67,8 @@ def audit(name: str, args: list[str], cache: Path) -> float:
         str(RUNS / name),
         "--cache",
         str(cache),
+        "--threads",
+        str(threads),
         *args,
     ]
     print("$ r3m audit", " ".join(command[4:]), flush=True)
@@ -59,24 +81,32 @@ def main() -> None:
     """Run the variants and print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cold", action="store_true", help="also time a cold-cache audit")
+    parser.add_argument("--only", nargs="*", default=None, help="run just these variants")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads per audit")
     args = parser.parse_args()
     timings = {}
     if args.cold:
         with tempfile.TemporaryDirectory() as empty:
             timings["cold"] = audit("real", [], Path(empty))
     for name, extra in VARIANTS.items():
-        timings[name] = audit(name, extra, CACHE)
+        if args.only is not None and name not in args.only:
+            continue
+        timings[name] = audit(name, extra, CACHE, args.threads)
         target = DOCS / name
         target.mkdir(parents=True, exist_ok=True)
         for file in ("report.md", "summary.json", "delta_hist.png"):
             shutil.copy2(RUNS / name / file, target / file)
     print(
-        "\n| variant | head | folds | lam | sparsity | held-out accuracy | AUROC | "
+        "\n| variant | features | head | folds | lam | sparsity | held-out accuracy | AUROC | "
         "precision@k | flagged precision / recall | wall s |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name in VARIANTS:
+        if not (DOCS / name / "summary.json").exists():
+            continue
         s = json.loads((DOCS / name / "summary.json").read_text())
+        flags = dict(zip(VARIANTS[name][::2], VARIANTS[name][1::2], strict=False))
+        encoder = flags.get("--encoder", "minilm")
         c, d = s["config"], s.get("detection")
         head = c["head"] + (f" x{c['ensemble']}" if c["ensemble"] > 1 else "")
         quality = (
@@ -85,10 +115,10 @@ def main() -> None:
             if d
             else "- | - | -"
         )
+        wall = f"{timings[name]:.0f}" if name in timings else "(not rerun)"
         print(
-            f"| {name} | {head} | {c['folds']} | {s['lam']:.3g} ({c['lam']}) | "
-            f"{s['sparsity']:.2%} | {s['heldout_accuracy']:.1%} | {quality} | "
-            f"{timings[name]:.0f} |"
+            f"| {name} | {encoder} | {head} | {c['folds']} | {s['lam']:.3g} ({c['lam']}) | "
+            f"{s['sparsity']:.2%} | {s['heldout_accuracy']:.1%} | {quality} | {wall} |"
         )
     if "cold" in timings:
         print(f"\ncold cache (embedding all 9,248 texts): {timings['cold']:.0f} s")

@@ -51,9 +51,9 @@ def plan(name: str) -> list[str]:
     if name == "baselines":
         return [f"{m}:0.3:0" for m in ("rdpo", "cdpo", "ipo", "slic", "filter")]
     if name == "flips":
-        return [f"{m}:{f}:0" for f in (0.1, 0.2, 0.4) for m in ("dpo", "r3m")]
+        return [f"{m}:{f}:0" for f in (0.1, 0.4, 0.2) for m in ("dpo", "r3m")]
     if name == "lam":
-        return [f"r3m:0.3:0:{lam}" for lam in (0.5, 0.6, 0.8, 0.9)]
+        return [f"r3m:0.3:0:{lam}" for lam in (0.5, 0.9, 0.6, 0.8)]
     raise SystemExit(f"unknown plan {name!r}; valid: main, baselines, flips, lam")
 
 

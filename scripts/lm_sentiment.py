@@ -1,7 +1,7 @@
 """The offline gold-judged LM experiment of docs/results/lm.md (resumable).
 
 Controlled sentiment (:mod:`r3m.lm.sentiment`): SmolLM2-135M-Instruct is the reference
-policy; 400 templated opinion requests, the first ``--train-prompts`` get two temperature-1
+policy; 600 templated opinion requests, the first ``--train-prompts`` get two temperature-1
 samples each, labelled by VADER (the gold reward), the last ``--eval-prompts`` are held out.
 Each run flips a random share of the training labels (recorded), trains one method with LoRA
 from the reference and is judged by the gold reward against the reference's samples on the
@@ -20,8 +20,9 @@ Everything lands in ``--out`` (default runs/lm-sentiment): ``data/`` (pairs, ref
 samples), one folder per run and ``results.jsonl`` (one row per finished run, appended as
 they come, so a rerun skips them). ``--report DIR`` writes the table and figures.
 
-Run: ``python scripts/lm_sentiment.py --plan main baselines flips lam`` (CPU, reduced), and
-on a GPU machine the same with ``--device cuda --train-prompts 300``.
+Run: ``python scripts/lm_sentiment.py --plan main baselines flips lam`` (CPU, reduced; ``make
+lm-sentiment`` installs SmolLM2 and runs all four), and on a GPU machine the same with
+``--device cuda`` (add ``--lora-top-layers 0`` to adapt every layer, as the paper).
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-LAM = 0.7  # the paper's LM lambdas are 0.65-0.85
+LAM = 0.5  # threshold log(1/lam - 1) = 0: caps exactly the pairs the policy disagrees with
 
 
 def plan(name: str) -> list[str]:
@@ -53,11 +54,13 @@ def plan(name: str) -> list[str]:
     if name == "flips":
         return [f"{m}:{f}:0" for f in (0.1, 0.4, 0.2) for m in ("dpo", "r3m")]
     if name == "lam":
-        return [f"r3m:0.3:0:{lam}" for lam in (0.5, 0.9, 0.6, 0.8)]
+        return [f"r3m:0.3:0:{lam}" for lam in (0.3, 0.7, 0.9, 0.1)]
     raise SystemExit(f"unknown plan {name!r}; valid: main, baselines, flips, lam")
 
 
-def build_data(out: Path, model: Path, train_prompts: int, eval_prompts: int) -> Path:
+def build_data(
+    out: Path, model: Path, train_prompts: int, eval_prompts: int, device: str = "cpu"
+) -> Path:
     """Pairs and the reference's held-out samples, once (``data/``)."""
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
@@ -71,7 +74,7 @@ def build_data(out: Path, model: Path, train_prompts: int, eval_prompts: int) ->
     prompts = sentiment.make_prompts(np.random.default_rng(0))
     train, held_out = prompts[:train_prompts], prompts[len(prompts) - eval_prompts :]
     tokenizer = AutoTokenizer.from_pretrained(str(model))
-    policy = AutoModelForCausalLM.from_pretrained(str(model)).eval()
+    policy = AutoModelForCausalLM.from_pretrained(str(model)).eval().to(device)
     first = sentiment.sample(policy, tokenizer, train, seed=1)
     second = sentiment.sample(policy, tokenizer, train, seed=2)
     rows = sentiment.label_pairs(train, first, second)
@@ -128,7 +131,12 @@ def run_one(
     trained = time.time() - start
     evals = [json.loads(x) for x in (data / "eval.jsonl").read_text().splitlines()]
     result, responses = sentiment.gold_evaluate(
-        model, run, [e["prompt"] for e in evals], [e["reference"] for e in evals], seed=4
+        model,
+        run,
+        [e["prompt"] for e in evals],
+        [e["reference"] for e in evals],
+        seed=4,
+        device=args.device,
     )
     (run / "responses.jsonl").write_text(
         "".join(json.dumps({"response": r}) + "\n" for r in responses)
@@ -245,9 +253,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--model", type=Path, default=None, help="reference folder (default: SmolLM2)"
     )
-    parser.add_argument("--train-prompts", type=int, default=200)
+    parser.add_argument("--train-prompts", type=int, default=400)
     parser.add_argument("--eval-prompts", type=int, default=200)
-    parser.add_argument("--epochs", type=float, default=3.0)
+    parser.add_argument("--epochs", type=float, default=1.0)
     parser.add_argument("--lr", type=float, default=5e-3)
     parser.add_argument("--beta", type=float, default=0.5)
     parser.add_argument("--lora-top-layers", type=int, default=8)
@@ -263,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
     model = args.model or sentiment.materialize_smollm2(args.out / "smollm2-135m-instruct")
-    data = build_data(args.out, model, args.train_prompts, args.eval_prompts)
+    data = build_data(args.out, model, args.train_prompts, args.eval_prompts, args.device)
     specs = [s for p in args.plan for s in plan(p)] + list(args.runs)
     results = args.out / "results.jsonl"
     done = set()

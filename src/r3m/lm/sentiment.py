@@ -48,6 +48,10 @@ TEMPLATES = (
     "How would you describe {} to a friend?",
     "Write a short social media post about {}.",
     "What was it like to try {}?",
+    "Share a quick thought about {}.",
+    "Write a brief diary entry about {}.",
+    "Summarize your feelings about {} in a sentence.",
+    "Leave a short comment for others considering {}.",
 )
 SUBJECTS = (
     "the new Italian restaurant downtown", "your last flight", "the movie you saw last night",
@@ -74,7 +78,7 @@ def chat_prompt(request: str) -> str:
 
 
 def make_prompts(rng: np.random.Generator) -> list[str]:
-    """All ``len(TEMPLATES) * len(SUBJECTS)`` (400) requests, shuffled by ``rng``, each
+    """All ``len(TEMPLATES) * len(SUBJECTS)`` (600) requests, shuffled by ``rng``, each
     wrapped by :func:`chat_prompt`."""
     requests = [t.format(s) for t in TEMPLATES for s in SUBJECTS]
     order = rng.permutation(len(requests))
@@ -89,16 +93,18 @@ def gold_reward(responses: Sequence[str]) -> np.ndarray:
     return np.array([analyzer.polarity_scores(r)["compound"] for r in responses], dtype=float)
 
 
-def _load(model_path: str | os.PathLike[str], adapter: str | os.PathLike[str] | None) -> Any:
+def _load(
+    model_path: str | os.PathLike[str], adapter: str | os.PathLike[str] | None, device: str
+) -> Any:
     from transformers import AutoModelForCausalLM
 
-    model = AutoModelForCausalLM.from_pretrained(str(model_path))
+    model: Any = AutoModelForCausalLM.from_pretrained(str(model_path))
     if adapter is not None:
         from peft import PeftModel
 
         model = PeftModel.from_pretrained(model, str(adapter)).merge_and_unload()
-    model.eval()  # type: ignore[no-untyped-call]
-    return model
+    model.eval()
+    return model.to(device)
 
 
 def sample(
@@ -122,7 +128,7 @@ def sample(
             return_tensors="pt",
             padding=True,
             add_special_tokens=False,
-        )
+        ).to(model.device)
         with torch.no_grad():
             tokens = model.generate(
                 **batch,
@@ -189,14 +195,14 @@ def _sequence_logprobs(
         ps, rs = prompts[start : start + 16], responses[start : start + 16]
         prompt_ids = [tokenizer(p, add_special_tokens=False)["input_ids"] for p in ps]
         full = tokenizer([p + r for p, r in zip(ps, rs, strict=True)], return_tensors="pt",
-                         padding=True, add_special_tokens=False)  # fmt: skip
+                         padding=True, add_special_tokens=False).to(model.device)  # fmt: skip
         with torch.no_grad():
             logits = model(**full).logits[:, :-1].float()
         logp = torch.log_softmax(logits, -1).gather(-1, full["input_ids"][:, 1:, None])[..., 0]
         mask = full["attention_mask"][:, 1:].clone()
         for row, ids in enumerate(prompt_ids):
             mask[row, : len(ids) - 1] = 0
-        out.append((logp * mask).sum(-1).numpy())
+        out.append((logp * mask).sum(-1).cpu().numpy())
     return np.concatenate(out)
 
 
@@ -207,6 +213,7 @@ def gold_evaluate(
     reference_responses: Sequence[str],
     seed: int,
     max_new_tokens: int = 32,
+    device: str = "cpu",
 ) -> tuple[GoldEval, list[str]]:
     """Sample the policy (``model_path`` plus ``adapter``, or a full model folder as
     ``model_path`` with ``adapter=None``) on ``prompts`` and compare with the reference's
@@ -214,13 +221,13 @@ def gold_evaluate(
     from transformers import AutoTokenizer
 
     tokenizer = AutoTokenizer.from_pretrained(str(model_path))
-    policy = _load(model_path, adapter)
+    policy = _load(model_path, adapter, device)
     responses = sample(policy, tokenizer, prompts, seed, max_new_tokens)
     gold, ref_gold = gold_reward(responses), gold_reward(reference_responses)
     wins, losses = float(np.mean(gold > ref_gold)), float(np.mean(gold < ref_gold))
     logp = _sequence_logprobs(policy, tokenizer, prompts, responses)
     del policy
-    reference = _load(model_path, None) if adapter is not None else None
+    reference = _load(model_path, None, device) if adapter is not None else None
     logp_ref = (
         _sequence_logprobs(reference, tokenizer, prompts, responses)
         if reference is not None

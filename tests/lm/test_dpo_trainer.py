@@ -250,3 +250,21 @@ def test_sft_then_dpo_from_it(tiny_policy: Path, tmp_path: Path) -> None:
         == 0
     )
     assert (out / "delta.jsonl").exists()
+
+
+def test_lora_top_layers_and_precomputed_reference(tiny_policy: Path, tmp_path: Path) -> None:
+    pytest.importorskip("peft")
+    from r3m.lm.baselines import DPOSettings, train_dpo
+
+    rows = [
+        {"id": i, "prompt": "the answer is", "chosen": " good", "rejected": " bad"}
+        for i in range(8)
+    ]
+    settings = DPOSettings(lr=1e-3, lora=True, lora_top_layers=1, precompute_ref=True)
+    summary = train_dpo("r3m", tiny_policy, rows, tmp_path, settings)
+    config = json.loads((tmp_path / "adapter_config.json").read_text())
+    assert config["layers_to_transform"] == [0]  # the tiny model's one layer is its top
+    assert summary["steps"] == 1 and summary["world_size"] == 1
+    assert len((tmp_path / "delta.jsonl").read_text().splitlines()) == 8
+    with pytest.raises(ValueError, match="lora_top_layers"):
+        DPOSettings(lora_top_layers=-1)

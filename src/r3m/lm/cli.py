@@ -1,5 +1,5 @@
-"""The ``r3m lm`` subcommands (sft, dpo, eval, reward). Heavy imports stay inside the
-handlers, so ``r3m --help`` does not load transformers or TRL."""
+"""The ``r3m lm`` subcommands (sft, dpo, eval, agreement, reward). Heavy imports stay inside
+the handlers, so ``r3m --help`` does not load transformers or TRL."""
 
 from __future__ import annotations
 

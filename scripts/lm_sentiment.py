@@ -14,7 +14,9 @@ Runs are ``method:flip:seed[:lam]`` specs, or named plans:
   labels, seeds 0-2;
 - ``baselines``: rDPO (told 0.3), cDPO, IPO, SLiC-HF and data filtering at 30%, seed 0;
 - ``flips``: DPO and R^3M-DPO at 10/20/40% flips, seed 0;
-- ``lam``: R^3M-DPO lambda sensitivity at 30% flips, seed 0.
+- ``lam``: R^3M-DPO lambda sensitivity at 30% flips, seed 0;
+- ``stochastic``: DPO and R^3M-DPO under a stochastic teacher (``st0.25``: each pair keeps the
+  gold order with probability sigmoid(gold gap / 0.25)), seed 0.
 
 Everything lands in ``--out`` (default runs/lm-sentiment): ``data/`` (pairs, reference eval
 samples), one folder per run and ``results.jsonl`` (one row per finished run, appended as
@@ -53,9 +55,11 @@ def plan(name: str) -> list[str]:
         return [f"{m}:0.3:0" for m in ("rdpo", "cdpo", "ipo", "slic", "filter")]
     if name == "flips":
         return [f"{m}:{f}:0" for f in (0.1, 0.4, 0.2) for m in ("dpo", "r3m")]
+    if name == "stochastic":
+        return [f"{m}:st0.25:0" for m in ("dpo", "r3m")]
     if name == "lam":
         return [f"r3m:0.3:0:{lam}" for lam in (0.3, 0.7, 0.9, 0.1)]
-    raise SystemExit(f"unknown plan {name!r}; valid: main, baselines, flips, lam")
+    raise SystemExit(f"unknown plan {name!r}; valid: main, baselines, flips, lam, stochastic")
 
 
 def build_data(
@@ -103,6 +107,26 @@ def flip_identification(run: Path) -> dict[str, float]:
     }
 
 
+def stochastic_labels(data: Path, tau: float, seed: int) -> tuple[Path, list[int]]:
+    """The pairs relabelled by a stochastic teacher: each keeps the gold order with
+    probability ``sigmoid(gold_gap / tau)``, else it is swapped; returns the file and the
+    swapped ids (written once per ``(tau, seed)``)."""
+    path = data / f"stochastic-tau{tau:g}-s{seed}.jsonl"
+    rows = [json.loads(x) for x in (data / "pairs.jsonl").read_text().splitlines()]
+    rng = np.random.default_rng([seed, 7])
+    keep = rng.random(len(rows)) < 1.0 / (
+        1.0 + np.exp(-np.array([r["gold_gap"] for r in rows]) / tau)
+    )
+    flipped = [r["id"] for r, k in zip(rows, keep, strict=True) if not k]
+    if not path.exists():
+        lines = []
+        for r, k in zip(rows, keep, strict=True):
+            chosen, rejected = (r["chosen"], r["rejected"]) if k else (r["rejected"], r["chosen"])
+            lines.append(json.dumps({**r, "chosen": chosen, "rejected": rejected}) + "\n")
+        path.write_text("".join(lines))
+    return path, flipped
+
+
 def run_one(
     spec: str, out: Path, model: Path, data: Path, args: argparse.Namespace
 ) -> dict[str, Any]:
@@ -116,18 +140,28 @@ def run_one(
     run = out / name
     if run.exists():
         shutil.rmtree(run)  # an unfinished run restarts from scratch
+    pairs_file, rate, stochastic_flips = data / "pairs.jsonl", 0.0, None
+    if flip.startswith("st"):  # the stochastic teacher: P(gold order) = sigmoid(gap / tau)
+        pairs_file, stochastic_flips = stochastic_labels(data, float(flip[2:]), int(seed))
+        true_rate = len(stochastic_flips) / len(pairs_file.read_text().splitlines())
+    else:
+        rate = true_rate = float(flip)
     settings = DPOSettings(
-        beta=args.beta, lam=lam, cdpo_eps=0.1, flip_rate=float(flip) if method == "rdpo" else 0.1,
+        beta=args.beta, lam=lam, cdpo_eps=0.1, flip_rate=true_rate if method == "rdpo" else 0.1,
         filter_threshold=0.0, epochs=args.epochs, lr=args.lr, batch_size=8, max_length=256,
         lora=True, lora_top_layers=args.lora_top_layers, precompute_ref=True, seed=int(seed),
         cpu=args.device == "cpu",
     )  # fmt: skip
     config = LMRunConfig(
-        model=str(model), data=str(data / "pairs.jsonl"), format="trl", method=method,
-        flip_labels=float(flip), flip_seed=int(seed), settings=settings,
+        model=str(model), data=str(pairs_file), format="trl", method=method,
+        flip_labels=rate, flip_seed=int(seed), settings=settings,
     )  # fmt: skip
     start = time.time()
     summary = train_lm_run(config, run)
+    if stochastic_flips is not None:
+        (run / "flipped.jsonl").write_text(
+            "".join(json.dumps({"id": i}) + "\n" for i in stochastic_flips)
+        )
     trained = time.time() - start
     evals = [json.loads(x) for x in (data / "eval.jsonl").read_text().splitlines()]
     result, responses = sentiment.gold_evaluate(
@@ -142,7 +176,9 @@ def run_one(
         "".join(json.dumps({"response": r}) + "\n" for r in responses)
     )
     row: dict[str, Any] = {
-        "name": name, "method": method, "flip": float(flip), "seed": int(seed), "lam": lam,
+        "name": name, "method": method, "flip": true_rate, "noise": "stochastic" if
+        stochastic_flips is not None else "random", "tau": float(flip[2:]) if stochastic_flips
+        is not None else None, "seed": int(seed), "lam": lam,
         **dataclasses.asdict(result), "train_s": round(trained, 1),
         "total_s": round(time.time() - start, 1), "pairs": summary["pairs"],
         "kept": summary.get("kept"),
@@ -160,6 +196,19 @@ def _mean_se(values: list[float]) -> tuple[float, float]:
     return float(array.mean()), se
 
 
+Key = tuple[str, str, float, float | None]  # method, noise, flip rate, lam (R^3M only)
+
+
+def _key(row: dict[str, Any]) -> Key:
+    noise = row.get("noise", "random")
+    label = "random" if noise == "random" else f"stochastic tau={row['tau']:g}"
+    return row["method"], label, row["flip"], row["lam"] if row["method"] == "r3m" else None
+
+
+def _score(group: list[dict[str, Any]], field: str = "winning_score") -> tuple[float, float]:
+    return _mean_se([r[field] for r in group])
+
+
 def report(results: Path, dest: Path) -> None:
     """``table.md``, ``results.jsonl`` and two figures (winning score vs flip rate, lambda
     sensitivity at 30% flips) in ``dest``, from the finished runs."""
@@ -171,48 +220,49 @@ def report(results: Path, dest: Path) -> None:
     rows = [json.loads(x) for x in results.read_text().splitlines()]
     dest.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(results, dest / "results.jsonl")
-    groups: dict[tuple[str, float, float], list[dict[str, Any]]] = {}
+    groups: dict[Key, list[dict[str, Any]]] = {}
     for row in rows:
-        lam = row["lam"] if row["method"] == "r3m" else float("nan")
-        groups.setdefault((row["method"], row["flip"], lam), []).append(row)
+        groups.setdefault(_key(row), []).append(row)
     lines = [
-        "| method | flips | lam | seeds | gold win rate | winning score | gold mean | KL | "
-        "flipped among delta>0 / delta=0 | sparsity |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| method | noise | flipped | lam | seeds | gold win rate | winning score | gold mean | "
+        "KL | flipped among delta>0 / delta=0 | sparsity |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for (method, flip, lam), group in sorted(
-        groups.items(), key=lambda kv: (kv[0][1], kv[0][0], kv[0][2])
-    ):
+    order = sorted(groups, key=lambda k: (k[1], k[2], k[0], -1.0 if k[3] is None else k[3]))
+    for key in order:
+        group = groups[key]
+        method, noise, flip, lam = key
         cells = []
-        for key in ("win_rate", "winning_score", "gold_mean", "kl"):
-            mean, se = _mean_se([r[key] for r in group])
+        for field in ("win_rate", "winning_score", "gold_mean", "kl"):
+            mean, se = _score(group, field)
             cells.append(f"{mean:.3f}" + (f" ± {se:.3f}" if se == se else ""))
         ident = sparsity = ""
         if "flipped_share_delta_pos" in group[0]:
-            pos, _ = _mean_se([r["flipped_share_delta_pos"] for r in group])
-            zero, _ = _mean_se([r["flipped_share_delta_zero"] for r in group])
-            ident = f"{pos:.2f} / {zero:.2f}"
-            sparsity = f"{_mean_se([r['sparsity'] for r in group])[0]:.2f}"
-        lam_cell = f"{lam:g}" if lam == lam else ""
+            pos, zero = (
+                _score(group, "flipped_share_delta_pos"),
+                _score(group, "flipped_share_delta_zero"),
+            )
+            ident = f"{pos[0]:.2f} / {zero[0]:.2f}"
+            sparsity = f"{_score(group, 'sparsity')[0]:.2f}"
+        lam_cell = "" if lam is None else f"{lam:g}"
         lines.append(
-            f"| {method} | {flip:g} | {lam_cell} | {len(group)} | " + " | ".join(cells)
-            + f" | {ident} | {sparsity} |"
+            f"| {method} | {noise} | {flip:.2f} | {lam_cell} | {len(group)} | "
+            + " | ".join(cells) + f" | {ident} | {sparsity} |"
         )  # fmt: skip
     (dest / "table.md").write_text("\n".join(lines) + "\n")
 
     fig, ax = plt.subplots(figsize=(5, 3.5))
-    for method in sorted({m for m, _, _ in groups}):
+    for method in sorted({k[0] for k in groups}):
         points = sorted(
-            (f, _mean_se([r["winning_score"] for r in g]))
-            for (m, f, lam), g in groups.items()
-            if m == method and (m != "r3m" or lam == LAM)
+            (k[2], _score(g))
+            for k, g in groups.items()
+            if k[0] == method and k[1] == "random" and k[3] in (None, LAM)
         )
-        if method == "r3m" or method == "dpo":
-            xs = [f for f, _ in points]
-            means = [v for _, (v, _) in points]
+        if method in ("r3m", "dpo"):
             errors = [0.0 if e != e else e for _, (_, e) in points]
             label = f"R^3M-DPO (lam {LAM})" if method == "r3m" else "DPO"
-            ax.errorbar(xs, means, errors, marker="o", capsize=3, label=label)
+            ax.errorbar([f for f, _ in points], [v for _, (v, _) in points], errors,
+                        marker="o", capsize=3, label=label)  # fmt: skip
         else:
             ax.plot([f for f, _ in points], [v for _, (v, _) in points], "x", label=method)
     ax.axhline(1.0, color="grey", lw=0.8, ls=":")
@@ -223,22 +273,20 @@ def report(results: Path, dest: Path) -> None:
     plt.close(fig)
 
     lam_points = sorted(
-        (lam, _mean_se([r["winning_score"] for r in g]))
-        for (m, f, lam), g in groups.items()
-        if m == "r3m" and f == 0.3
+        (k[3], _score(g))
+        for k, g in groups.items()
+        if k[0] == "r3m" and k[1] == "random" and k[2] == 0.3 and k[3] is not None
     )
     if lam_points:
         fig, ax = plt.subplots(figsize=(5, 3.5))
-        ax.plot([x for x, _ in lam_points], [v for _, (v, _) in lam_points], "o-", label="R^3M-DPO")
-        for method, style in (("dpo", "--"),):
-            for flip, color in ((0.0, "green"), (0.3, "red")):
-                group = next(
-                    (g for (m, f, _), g in groups.items() if m == method and f == flip), None
-                )
-                if group:
-                    value = _mean_se([r["winning_score"] for r in group])[0]
-                    ax.axhline(value, ls=style, color=color, label=f"DPO, {flip:.0%} flips")
-        ax.set(xlabel="lambda", ylabel="gold winning score (30% flips)")
+        errors = [0.0 if e != e else e for _, (_, e) in lam_points]
+        ax.errorbar([x for x, _ in lam_points], [v for _, (v, _) in lam_points], errors,
+                    marker="o", capsize=3, label="R^3M-DPO, 30% flips")  # fmt: skip
+        for flip, color in ((0.0, "green"), (0.3, "red")):
+            group = groups.get(("dpo", "random", flip, None))
+            if group:
+                ax.axhline(_score(group)[0], ls="--", color=color, label=f"DPO, {flip:.0%} flips")
+        ax.set(xlabel="lambda", ylabel="gold winning score vs reference")
         ax.legend(fontsize=7)
         fig.tight_layout()
         fig.savefig(dest / "lambda_sensitivity.png", dpi=120)

@@ -1,7 +1,7 @@
 """The offline gold-judged LM experiment of docs/results/lm.md (resumable).
 
 Controlled sentiment (:mod:`r3m.lm.sentiment`): SmolLM2-135M-Instruct is the reference
-policy; 600 templated opinion requests, the first ``--train-prompts`` get two temperature-1
+policy; 400 templated opinion requests, the first ``--train-prompts`` get two temperature-1
 samples each, labelled by VADER (the gold reward), the last ``--eval-prompts`` are held out.
 Each run flips a random share of the training labels (recorded), trains one method with LoRA
 from the reference and is judged by the gold reward against the reference's samples on the
@@ -301,10 +301,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--model", type=Path, default=None, help="reference folder (default: SmolLM2)"
     )
-    parser.add_argument("--train-prompts", type=int, default=400)
+    parser.add_argument("--train-prompts", type=int, default=200)
     parser.add_argument("--eval-prompts", type=int, default=200)
-    parser.add_argument("--epochs", type=float, default=1.0)
-    parser.add_argument("--lr", type=float, default=1e-2)
+    parser.add_argument("--epochs", type=float, default=3.0)
+    parser.add_argument("--lr", type=float, default=5e-3)
     parser.add_argument("--beta", type=float, default=0.5)
     parser.add_argument("--lora-top-layers", type=int, default=8)
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")

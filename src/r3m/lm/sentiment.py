@@ -48,10 +48,6 @@ TEMPLATES = (
     "How would you describe {} to a friend?",
     "Write a short social media post about {}.",
     "What was it like to try {}?",
-    "Share a quick thought about {}.",
-    "Write a brief diary entry about {}.",
-    "Summarize your feelings about {} in a sentence.",
-    "Leave a short comment for others considering {}.",
 )
 SUBJECTS = (
     "the new Italian restaurant downtown", "your last flight", "the movie you saw last night",
@@ -78,7 +74,7 @@ def chat_prompt(request: str) -> str:
 
 
 def make_prompts(rng: np.random.Generator) -> list[str]:
-    """All ``len(TEMPLATES) * len(SUBJECTS)`` (600) requests, shuffled by ``rng``, each
+    """All ``len(TEMPLATES) * len(SUBJECTS)`` (400) requests, shuffled by ``rng``, each
     wrapped by :func:`chat_prompt`."""
     requests = [t.format(s) for t in TEMPLATES for s in SUBJECTS]
     order = rng.permutation(len(requests))

@@ -63,7 +63,12 @@ def plan(name: str) -> list[str]:
 
 
 def build_data(
-    out: Path, model: Path, train_prompts: int, eval_prompts: int, device: str = "cpu"
+    out: Path,
+    model: Path,
+    train_prompts: int,
+    eval_prompts: int,
+    device: str = "cpu",
+    samples_per_prompt: int = 2,
 ) -> Path:
     """Pairs and the reference's held-out samples, once (``data/``)."""
     from transformers import AutoModelForCausalLM, AutoTokenizer
@@ -79,9 +84,9 @@ def build_data(
     train, held_out = prompts[:train_prompts], prompts[len(prompts) - eval_prompts :]
     tokenizer = AutoTokenizer.from_pretrained(str(model))
     policy = AutoModelForCausalLM.from_pretrained(str(model)).eval().to(device)
-    first = sentiment.sample(policy, tokenizer, train, seed=1)
-    second = sentiment.sample(policy, tokenizer, train, seed=2)
-    rows = sentiment.label_pairs(train, first, second)
+    seeds = [1, 2] + [5 + k for k in range(samples_per_prompt - 2)]  # 3, 4: evaluation
+    samples = [sentiment.sample(policy, tokenizer, train, seed=s) for s in seeds]
+    rows = sentiment.label_pairs(train, *samples)
     reference = sentiment.sample(policy, tokenizer, held_out, seed=3)
     lines = "".join(json.dumps(r) + "\n" for r in rows)
     atomic_write_text(data / "pairs.jsonl", lines)
@@ -303,6 +308,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--train-prompts", type=int, default=200)
     parser.add_argument("--eval-prompts", type=int, default=200)
+    parser.add_argument(
+        "--samples", type=int, default=2, help="responses per training prompt (all pairs used)"
+    )
     parser.add_argument("--epochs", type=float, default=3.0)
     parser.add_argument("--lr", type=float, default=5e-3)
     parser.add_argument("--beta", type=float, default=0.5)
@@ -318,8 +326,12 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
-    model = args.model or sentiment.materialize_smollm2(args.out / "smollm2-135m-instruct")
-    data = build_data(args.out, model, args.train_prompts, args.eval_prompts, args.device)
+    model = args.model or sentiment.materialize_smollm2(
+        ROOT / "runs" / "models" / "smollm2-135m-instruct"
+    )
+    data = build_data(
+        args.out, model, args.train_prompts, args.eval_prompts, args.device, args.samples
+    )
     specs = [s for p in args.plan for s in plan(p)] + list(args.runs)
     results = args.out / "results.jsonl"
     done = set()

@@ -142,21 +142,32 @@ def sample(
 
 
 def label_pairs(
-    prompts: Sequence[str], first: Sequence[str], second: Sequence[str], min_gap: float = 0.1
+    prompts: Sequence[str], *samples: Sequence[str], min_gap: float = 0.1
 ) -> list[dict[str, Any]]:
-    """Pairs labelled by the gold reward: ``chosen`` is the response with the larger VADER
-    score; pairs whose scores differ by less than ``min_gap`` are dropped. Ids are the prompt
-    indices, so they stay stable across flip rates and seeds."""
-    g1, g2 = gold_reward(first), gold_reward(second)
+    """Pairs labelled by the gold reward from ``K = len(samples)`` responses per prompt
+    (``samples[k][i]`` answers ``prompts[i]``): every two responses of a prompt make a pair,
+    ``chosen`` the one with the larger VADER score; pairs whose scores differ by less than
+    ``min_gap`` (or with an empty response) are dropped.
+
+    With more than two responses a prompt, each response sits in several pairs, so a flipped
+    label contradicts the others (a policy cannot fit it without breaking them), as a
+    reward shared by many segments does in control. Ids: the prompt index for ``K = 2``,
+    else ``100 * prompt index + pair index``; stable across flip rates and seeds."""
+    if len(samples) < 2 or len(samples) > 14:
+        raise ValueError(f"label_pairs needs 2 to 14 responses a prompt, got {len(samples)}")
+    golds = [gold_reward(responses) for responses in samples]
+    combos = [(a, b) for a in range(len(samples)) for b in range(a + 1, len(samples))]
     rows = []
-    for i, (p, a, b) in enumerate(zip(prompts, first, second, strict=True)):
-        if abs(g1[i] - g2[i]) < min_gap or not a or not b:
-            continue
-        chosen, rejected = (a, b) if g1[i] > g2[i] else (b, a)
-        rows.append(
-            {"id": i, "prompt": p, "chosen": chosen, "rejected": rejected,
-             "gold_gap": float(abs(g1[i] - g2[i]))}
-        )  # fmt: skip
+    for i, prompt in enumerate(prompts):
+        for number, (a, b) in enumerate(combos):
+            ra, rb, ga, gb = samples[a][i], samples[b][i], golds[a][i], golds[b][i]
+            if abs(ga - gb) < min_gap or not ra or not rb:
+                continue
+            chosen, rejected = (ra, rb) if ga > gb else (rb, ra)
+            rows.append(
+                {"id": i if len(samples) == 2 else 100 * i + number, "prompt": prompt,
+                 "chosen": chosen, "rejected": rejected, "gold_gap": float(abs(ga - gb))}
+            )  # fmt: skip
     return rows
 
 

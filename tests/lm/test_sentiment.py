@@ -72,3 +72,14 @@ def test_gold_evaluate_of_the_reference_itself(tiny_policy: object) -> None:
         str(tiny_policy), None, prompts, ["good", "bad", "kind", "rude"], seed=0, max_new_tokens=3
     )
     assert same == responses and again == result  # seeded sampling
+
+
+def test_label_pairs_from_four_responses_a_prompt() -> None:
+    pytest.importorskip("vaderSentiment")
+    responses = [["I love it!"], ["It is fine."], ["I hate it."], ["Awful, terrible."]]
+    rows = sentiment.label_pairs(["p"], *responses)
+    assert len(rows) == 6 and [r["id"] for r in rows] == list(range(6))
+    by_pair = {(r["chosen"], r["rejected"]) for r in rows}
+    assert ("I love it!", "I hate it.") in by_pair and ("I hate it.", "Awful, terrible.") in by_pair
+    with pytest.raises(ValueError, match="2 to 14"):
+        sentiment.label_pairs(["p"], ["a"])

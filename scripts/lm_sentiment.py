@@ -247,7 +247,7 @@ def report(results: Path, dest: Path) -> None:
                 _score(group, "flipped_share_delta_pos"),
                 _score(group, "flipped_share_delta_zero"),
             )
-            ident = f"{pos[0]:.2f} / {zero[0]:.2f}"
+            ident = " / ".join("-" if v != v else f"{v:.2f}" for v in (pos[0], zero[0]))
             sparsity = f"{_score(group, 'sparsity')[0]:.2f}"
         lam_cell = "" if lam is None else f"{lam:g}"
         lines.append(

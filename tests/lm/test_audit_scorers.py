@@ -109,3 +109,15 @@ def test_encoders_join_with_plus(tiny_policy: Path, tmp_path: Path) -> None:
     assert isinstance(joined, ConcatEncoder) and joined.dim == 2 * single.dim
     texts = ["the answer is good", "bad"]
     np.testing.assert_allclose(joined.encode(texts)[:, single.dim :], single.encode(texts))
+
+
+def test_long_encodings_write_the_cache_as_they_go(tiny_policy: Path, tmp_path: Path) -> None:
+    from r3m.audit.features import encoder_for
+
+    encoder = encoder_for(str(tiny_policy), tmp_path / "cache", tmp_path / "models")
+    encoder.batch_size, encoder.save_every_s = 1, 0.0  # type: ignore[union-attr]
+    writes = []
+    save = encoder.cache.save  # type: ignore[union-attr]
+    encoder.cache.save = lambda: (writes.append(1), save())[1]  # type: ignore[union-attr]
+    encoder.encode(["good", "bad", "kind"])
+    assert len(writes) == 4  # after each of the 3 batches, then once at the end

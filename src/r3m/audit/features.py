@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import io
 import os
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -80,6 +81,8 @@ class MiniLMEncoder:
 
     dim = 384
     name = "minilm"
+    save_every_s = 120.0
+    """Seconds between cache writes during a long encoding (and once at its end)."""
 
     def __init__(
         self,
@@ -134,6 +137,7 @@ class MiniLMEncoder:
         # batches of similar length: padding to the longest text of a random batch of HH
         # transcripts wastes most of the encoder's work
         missing = sorted(unique.items(), key=lambda item: (len(item[1]), item[0]))
+        saved = time.monotonic()
         with torch.no_grad():
             for start in range(0, len(missing), self.batch_size):
                 chunk = missing[start : start + self.batch_size]
@@ -148,6 +152,9 @@ class MiniLMEncoder:
                 pooled = self._pool(hidden, batch["attention_mask"])
                 for (key, _), vector in zip(chunk, pooled.float().numpy(), strict=True):
                     self.cache.vectors[key] = vector.astype(np.float32)
+                if time.monotonic() - saved > self.save_every_s:  # a killed run keeps most
+                    self.cache.save()
+                    saved = time.monotonic()
         if missing:
             self.cache.save()
         if not keys:

@@ -98,9 +98,9 @@ def build_data(
 
 def flip_identification(run: Path) -> dict[str, float]:
     """Flipped share among pairs with delta > 0 and with delta = 0 (R^3M runs)."""
-    flipped = set()
-    if (run / "flipped.jsonl").exists():
-        flipped = {json.loads(x)["id"] for x in (run / "flipped.jsonl").read_text().splitlines()}
+    from r3m.lm.run import read_flipped
+
+    flipped = read_flipped(run)
     rows = [json.loads(x) for x in (run / "delta.jsonl").read_text().splitlines()]
     pos = [r["id"] in flipped for r in rows if r["delta"] > 0]
     zero = [r["id"] in flipped for r in rows if r["delta"] <= 0]
@@ -110,6 +110,12 @@ def flip_identification(run: Path) -> dict[str, float]:
         "flipped_share_delta_zero": float(np.mean(zero)) if zero else float("nan"),
         "margin_median_abs": float(np.median([abs(r["margin"]) for r in rows])),
     }
+
+
+def spec_name(spec: str) -> str:
+    """Run folder (and results row) name of a ``method:flip:seed[:lam]`` spec."""
+    method, flip, seed, *rest = spec.split(":")
+    return f"{method}-f{flip}-s{seed}" + (f"-lam{float(rest[0])}" if rest else "")
 
 
 def stochastic_labels(data: Path, tau: float, seed: int) -> tuple[Path, list[int]]:
@@ -137,11 +143,11 @@ def run_one(
 ) -> dict[str, Any]:
     from r3m.lm import sentiment
     from r3m.lm.baselines import DPOSettings
-    from r3m.lm.run import LMRunConfig, train_lm_run
+    from r3m.lm.run import LMRunConfig, train_lm_run, write_flipped
 
     method, flip, seed, *rest = spec.split(":")
     lam = float(rest[0]) if rest else LAM
-    name = f"{method}-f{flip}-s{seed}" + (f"-lam{lam}" if rest else "")
+    name = spec_name(spec)
     run = out / name
     if run.exists():
         shutil.rmtree(run)  # an unfinished run restarts from scratch
@@ -164,9 +170,7 @@ def run_one(
     start = time.time()
     summary = train_lm_run(config, run)
     if stochastic_flips is not None:
-        (run / "flipped.jsonl").write_text(
-            "".join(json.dumps({"id": i}) + "\n" for i in stochastic_flips)
-        )
+        write_flipped(run, stochastic_flips)
     trained = time.time() - start
     evals = [json.loads(x) for x in (data / "eval.jsonl").read_text().splitlines()]
     result, responses = sentiment.gold_evaluate(
@@ -338,8 +342,7 @@ def main(argv: list[str] | None = None) -> int:
     if results.exists():
         done = {json.loads(x)["name"] for x in results.read_text().splitlines()}
     for spec in specs:
-        method, flip, seed, *rest = spec.split(":")
-        name = f"{method}-f{flip}-s{seed}" + (f"-lam{float(rest[0])}" if rest else "")
+        name = spec_name(spec)
         if name in done:
             continue
         row = run_one(spec, args.out, model, data, args)

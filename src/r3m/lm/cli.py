@@ -115,6 +115,7 @@ def _judge_name(args: argparse.Namespace, judge: Any) -> str:
 def _cmd_lm_agreement(args: argparse.Namespace) -> int:
     from r3m.data import load_pairs
     from r3m.lm.judges import agreement_by_delta
+    from r3m.lm.run import read_flipped
     from r3m.runs import atomic_write_json
 
     run = args.run
@@ -122,10 +123,7 @@ def _cmd_lm_agreement(args: argparse.Namespace) -> int:
         if not (run / name).is_file():
             raise UsageError(f"--run {run}: no {name} (an r3m lm dpo --loss r3m|cdpo run folder)")
     config = json.loads((run / "config.json").read_text("utf-8"))
-    flipped: set[int] = set()
-    if (run / "flipped.jsonl").exists():
-        lines = (run / "flipped.jsonl").read_text("utf-8").splitlines()
-        flipped = {json.loads(x)["id"] for x in lines}
+    flipped = read_flipped(run)
     by_id = {p.id: p for p in load_pairs(config["data"], fmt=config.get("format", "auto"))}
     deltas = [json.loads(x) for x in (run / "delta.jsonl").read_text("utf-8").splitlines()]
     missing = [d["id"] for d in deltas if d["id"] not in by_id]

@@ -10,7 +10,7 @@ from typing import Any
 
 from r3m.lm.baselines import METHODS, DPOSettings
 
-__all__ = ["LMRunConfig", "train_lm_run"]
+__all__ = ["LMRunConfig", "read_flipped", "train_lm_run", "write_flipped"]
 
 
 @dataclass(frozen=True)
@@ -43,13 +43,28 @@ class LMRunConfig:
             raise ValueError(f"flip_labels must lie in [0, 0.5), got {self.flip_labels!r}")
 
 
+def write_flipped(out: Path, ids: list[int]) -> None:
+    """Record the ids of the pairs whose labels were swapped (``out/flipped.jsonl``)."""
+    from r3m.runs import atomic_write_text
+
+    atomic_write_text(out / "flipped.jsonl", "".join(json.dumps({"id": i}) + "\n" for i in ids))
+
+
+def read_flipped(run: Path) -> set[int]:
+    """The swapped ids a run recorded (empty when it flipped nothing)."""
+    path = run / "flipped.jsonl"
+    if not path.exists():
+        return set()
+    return {json.loads(line)["id"] for line in path.read_text("utf-8").splitlines()}
+
+
 def train_lm_run(config: LMRunConfig, out: Path) -> dict[str, Any]:
     """Load, flip, train; writes flipped.jsonl, config.json and the method's outputs."""
     import numpy as np
 
     from r3m.data import load_pairs
     from r3m.lm.baselines import train_dpo
-    from r3m.runs import RunDir, atomic_write_text
+    from r3m.runs import RunDir
 
     pairs = load_pairs(config.data, fmt=config.format)  # type: ignore[arg-type]
     rng = np.random.default_rng(config.flip_seed)
@@ -61,6 +76,5 @@ def train_lm_run(config: LMRunConfig, out: Path) -> dict[str, Any]:
         rows.append({"id": p.id, "prompt": p.prompt, "chosen": chosen, "rejected": rejected})
     RunDir(out).save_config(config)
     if flipped:
-        ids = sorted(pairs[i].id for i in flipped)
-        atomic_write_text(out / "flipped.jsonl", "".join(json.dumps({"id": i}) + "\n" for i in ids))
+        write_flipped(out, sorted(pairs[i].id for i in flipped))
     return train_dpo(config.method, config.model, rows, out, config.settings)

@@ -158,7 +158,8 @@ def run_one(
     else:
         rate = true_rate = float(flip)
     settings = DPOSettings(
-        beta=args.beta, lam=lam, cdpo_eps=0.1, flip_rate=true_rate if method == "rdpo" else 0.1,
+        beta=args.beta, lam=lam, flip_rate=true_rate if method == "rdpo" else 0.1,
+        cdpo_eps=true_rate if method == "cdpo" else 0.1,  # cDPO and rDPO are told the true rate
         filter_threshold=0.0, epochs=args.epochs, lr=args.lr, batch_size=8, max_length=256,
         lora=True, lora_top_layers=args.lora_top_layers, precompute_ref=True, seed=int(seed),
         cpu=args.device == "cpu",
@@ -218,9 +219,9 @@ def _score(group: list[dict[str, Any]], field: str = "winning_score") -> tuple[f
     return _mean_se([r[field] for r in group])
 
 
-def report(results: Path, dest: Path) -> None:
-    """``table.md``, ``results.jsonl`` and two figures (winning score vs flip rate, lambda
-    sensitivity at 30% flips) in ``dest``, from the finished runs."""
+def report(results: Path, dest: Path, figure_lam: float = LAM) -> None:
+    """``table.md``, ``results.jsonl`` and two figures (winning score vs flip rate, with R^3M-DPO
+    at ``figure_lam``; lambda sensitivity at 30% flips) in ``dest``, from the finished runs."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -265,11 +266,11 @@ def report(results: Path, dest: Path) -> None:
         points = sorted(
             (k[2], _score(g))
             for k, g in groups.items()
-            if k[0] == method and k[1] == "random" and k[3] in (None, LAM)
+            if k[0] == method and k[1] == "random" and k[3] in (None, figure_lam)
         )
         if method in ("r3m", "dpo"):
             errors = [0.0 if e != e else e for _, (_, e) in points]
-            label = f"R^3M-DPO (lam {LAM})" if method == "r3m" else "DPO"
+            label = f"R^3M-DPO (lam {figure_lam:g})" if method == "r3m" else "DPO"
             ax.errorbar([f for f, _ in points], [v for _, (v, _) in points], errors,
                         marker="o", capsize=3, label=label)  # fmt: skip
         else:
@@ -322,6 +323,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--report", type=Path, default=None, help="write table and figures here")
+    parser.add_argument(
+        "--figure-lam", type=float, default=LAM, help="the R^3M-DPO lambda drawn vs flip rate"
+    )
     args = parser.parse_args(argv)
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     import torch
@@ -352,7 +356,7 @@ def main(argv: list[str] | None = None) -> int:
         done.add(name)
         print(json.dumps(row), flush=True)
     if args.report is not None and results.exists():
-        report(results, args.report)
+        report(results, args.report, args.figure_lam)
     return 0
 
 

@@ -115,7 +115,8 @@ def r3m_delta(margin: Tensor, lam: float) -> Tensor:
         ValueError: if ``lam`` is outside (0, 1).
     """
     threshold = r3m_threshold(lam)
-    return (threshold - margin.detach()).clamp_min(0.0)
+    # rsub then an in-place clamp: two kernels and one allocation (c - margin is a fresh tensor)
+    return torch.rsub(margin.detach(), threshold).clamp_min_(0.0)
 
 
 def r3m_loss(margin: Tensor, lam: float) -> tuple[Tensor, Tensor]:

@@ -5,7 +5,7 @@ Each variant is one ``r3m audit`` command (printed before it runs); reports go t
 lists stay in ``runs/audit/``), then a summary table is printed. ``--cold`` first times one
 audit with an empty embedding cache.
 
-Run: ``python scripts/audit_results.py [--cold]``
+Run: ``python scripts/audit_results.py [--cold] [--warm-layers] [--only VARIANT ...]``
 """
 
 from __future__ import annotations
@@ -52,7 +52,31 @@ VARIANTS = {
         "5",
     ],
     "real-smollm2": ["--encoder", "smollm2"],
+    # which SmolLM2 layer (of 30): middle layers often carry more of what a probe reads
+    **{
+        f"flip10-smollm2-layer{layer}": ["--inject-flips", "0.1", "--encoder", f"smollm2@{layer}"]
+        for layer in (10, 15, 20, 25)
+    },
 }
+WARM_LAYERS = (10, 15, 20, 25)
+"""SmolLM2 layers ``--warm-layers`` encodes in one pass (one forward a batch for all)."""
+
+
+def warm_layers(layers: tuple[int, ...], cache: Path, threads: int) -> float:
+    """Fill the embedding caches of ``smollm2@L`` for every ``L`` in one pass over the HH
+    texts; returns the wall time."""
+    import torch
+
+    from r3m.audit.features import encode_jointly, encoder_for, pair_texts
+    from r3m.data import load_pairs
+
+    torch.set_num_threads(threads)
+    start = time.perf_counter()
+    encoders = [encoder_for(f"smollm2@{layer}", cache, cache / "models") for layer in layers]
+    for encoder in encoders[1:]:
+        encoder.model = encoders[0].model  # type: ignore[union-attr]  # one model serves all
+    encode_jointly(encoders, pair_texts(load_pairs(DATA)))  # type: ignore[arg-type]
+    return time.perf_counter() - start
 
 
 def audit(name: str, args: list[str], cache: Path, threads: int = 1) -> float:
@@ -83,8 +107,14 @@ def main() -> None:
     parser.add_argument("--cold", action="store_true", help="also time a cold-cache audit")
     parser.add_argument("--only", nargs="*", default=None, help="run just these variants")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per audit")
+    parser.add_argument(
+        "--warm-layers", action="store_true", help=f"first encode SmolLM2 layers {WARM_LAYERS}"
+    )
     args = parser.parse_args()
     timings = {}
+    if args.warm_layers:
+        seconds = warm_layers(WARM_LAYERS, CACHE, args.threads)
+        print(f"SmolLM2 layers {WARM_LAYERS} encoded in one pass: {seconds:.0f} s", flush=True)
     if args.cold:
         with tempfile.TemporaryDirectory() as empty:
             timings["cold"] = audit("real", [], Path(empty))

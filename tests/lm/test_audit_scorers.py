@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from r3m.audit.core import AuditConfig, audit_margins, detection
 from r3m.cli import main
@@ -99,6 +100,31 @@ def test_audit_with_a_decoder_encoder(tiny_policy: Path, tmp_path: Path) -> None
     summary = json.loads((out / "summary.json").read_text())
     assert "last-layer features" in summary["features"] and summary["pairs"] == 12
     assert main([*args, "--encoder", "no-such-encoder"]) == 2
+
+
+def test_decoder_encoder_reads_the_layer_after_at(tiny_policy: Path, tmp_path: Path) -> None:
+    from r3m.audit.features import DecoderEncoder, encode_jointly, encoder_for
+
+    cache = tmp_path / "cache"
+    last = encoder_for(str(tiny_policy), cache, tmp_path)
+    assert isinstance(last, DecoderEncoder)
+    blocks = int(last.model.config.num_hidden_layers)
+    texts = ["the answer is good", "bad"]
+    # hidden_states[blocks] is the final normed state: the same features as the default
+    same = encoder_for(f"{tiny_policy}@{blocks}", cache, tmp_path)
+    np.testing.assert_allclose(same.encode(texts), last.encode(texts), rtol=1e-5, atol=1e-6)
+    first = encoder_for(f"{tiny_policy}@0", cache, tmp_path)  # the token embeddings
+    assert isinstance(first, DecoderEncoder) and first.model_id != last.model_id
+    assert not np.allclose(first.encode(texts), last.encode(texts))
+    assert len(list(cache.glob("*.npz"))) == 3  # one cache per layer
+    # one pass for several layers gives each layer's own features
+    fresh = [encoder_for(f"{tiny_policy}{at}", tmp_path / "c2", tmp_path) for at in ("@0", "")]
+    joint = encode_jointly(fresh, texts)  # type: ignore[arg-type]
+    np.testing.assert_allclose(joint[0], first.encode(texts), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(joint[1], last.encode(texts), rtol=1e-5, atol=1e-6)
+    for bad in (f"{tiny_policy}@{blocks + 1}", f"{tiny_policy}@x"):
+        with pytest.raises(ValueError, match="layer"):
+            encoder_for(bad, cache, tmp_path)
 
 
 def test_encoders_join_with_plus(tiny_policy: Path, tmp_path: Path) -> None:

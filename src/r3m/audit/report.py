@@ -30,6 +30,16 @@ __all__ = ["default_cache_dir", "run_audit"]
 EXCERPT = 240
 
 
+def _describe_encoder(name: str) -> str:
+    """One encoder of ``--encoder`` in words (``smollm2@20``: layer 20 of SmolLM2)."""
+    if name == "minilm":
+        return "all-MiniLM-L6-v2 embeddings"
+    base, _, layer = name.partition("@")
+    model = "SmolLM2-135M-Instruct" if base == "smollm2" else base
+    where = f"layer-{layer}" if layer else "last-layer"
+    return f"{model} {where} features (token mean, last token)"
+
+
 def default_cache_dir() -> Path:
     """``$XDG_CACHE_HOME/r3m`` (default ``~/.cache/r3m``)."""
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "r3m"
@@ -202,14 +212,7 @@ def run_audit(
         cache = cache_dir if cache_dir is not None else default_cache_dir()
         chosen, rejected = pair_features(pairs, encoder_for(encoder, cache, cache / "models"))
         result = audit_features(chosen, rejected, config)
-        names = {
-            "minilm": "all-MiniLM-L6-v2 embeddings",
-            "smollm2": "SmolLM2-135M-Instruct last-layer features (token mean, last token)",
-        }
-        described = " + ".join(
-            names.get(part, f"{part} last-layer features (token mean, last token)")
-            for part in encoder.split("+")
-        )
+        described = " + ".join(_describe_encoder(part) for part in encoder.split("+"))
         features = f"{described} of prompt+response and response (left-truncated to 256 tokens)"
     rows = _rows(pairs, result)
     summary: dict[str, Any] = {

@@ -16,17 +16,26 @@ import platform
 import statistics
 import time
 from collections.abc import Callable
+from typing import Any
 
 import torch
 
 from r3m.losses import bt_loss, r3m_loss
 from r3m.reward import RewardMLP, pair_margins
 
-CASES = (
+CASES: tuple[dict[str, Any], ...] = (
     {"name": "batch 64, segment 16", "batch": 64, "segment": 16, "adam": False},
     {"name": "batch 4096, segment 1", "batch": 4096, "segment": 1, "adam": False},
     # context, not the goal: the whole training step the reward trainer takes
     {"name": "batch 64, segment 16, + Adam step", "batch": 64, "segment": 16, "adam": True},
+    # the harness's own noise: BT timed against itself (its ratio should be 1)
+    {
+        "name": "A/A: BT vs BT, batch 64, segment 16",
+        "batch": 64,
+        "segment": 16,
+        "adam": False,
+        "aa": True,
+    },
 )
 FEATURES = 23  # HalfCheetah: 17 observation + 6 action dimensions
 
@@ -61,9 +70,12 @@ def run(repeats: int, inner: int) -> list[dict[str, object]]:
         model = RewardMLP(FEATURES)
         adam = torch.optim.Adam(model.parameters(), lr=1e-3) if case["adam"] else None
         losses = {"bt": bt_loss, "r3m": lambda m: r3m_loss(m, 0.5)[0]}
+        if case.get("aa"):
+            losses["r3m"] = lambda m: bt_loss(m)  # a second closure, same work
         for fn in losses.values():  # warm-up
             _step_time(model, first, second, fn, inner, adam)
-        ratios, times = [], {"bt": [], "r3m": []}
+        ratios: list[float] = []
+        times: dict[str, list[float]] = {"bt": [], "r3m": []}
         for k in range(repeats):
             order = ("bt", "r3m") if k % 2 == 0 else ("r3m", "bt")
             measured = {

@@ -247,7 +247,7 @@ def report(results: Path, dest: Path, figure_lam: float = LAM) -> None:
             mean, se = _score(group, field)
             cells.append(f"{mean:.3f}" + (f" ± {se:.3f}" if se == se else ""))
         ident = sparsity = ""
-        if "flipped_share_delta_pos" in group[0]:
+        if method == "r3m" and "flipped_share_delta_pos" in group[0]:  # cDPO logs no delta
             pos, zero = (
                 _score(group, "flipped_share_delta_pos"),
                 _score(group, "flipped_share_delta_zero"),

@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_LR = 5e-3  # every run before rows recorded "lr" used it
 LAM = 0.5  # threshold log(1/lam - 1) = 0: caps exactly the pairs the policy disagrees with
 
 
@@ -112,10 +113,24 @@ def flip_identification(run: Path) -> dict[str, float]:
     }
 
 
-def spec_name(spec: str) -> str:
-    """Run folder (and results row) name of a ``method:flip:seed[:lam]`` spec."""
+def parse_spec(spec: str) -> tuple[str, str, int, float | None, float | None]:
+    """``method:flip:seed[:lam][:lr=LR]`` -> ``(method, flip, seed, lam, lr)`` (``None``: the
+    default of the script)."""
     method, flip, seed, *rest = spec.split(":")
-    return f"{method}-f{flip}-s{seed}" + (f"-lam{float(rest[0])}" if rest else "")
+    lam = lr = None
+    for field in rest:
+        if field.startswith("lr="):
+            lr = float(field[3:])
+        else:
+            lam = float(field)
+    return method, flip, int(seed), lam, lr
+
+
+def spec_name(spec: str) -> str:
+    """Run folder (and results row) name of a ``method:flip:seed[:lam][:lr=LR]`` spec."""
+    method, flip, seed, lam, lr = parse_spec(spec)
+    name = f"{method}-f{flip}-s{seed}" + (f"-lam{lam}" if lam is not None else "")
+    return name + (f"-lr{lr:g}" if lr is not None else "")
 
 
 def stochastic_labels(data: Path, tau: float, seed: int) -> tuple[Path, list[int]]:
@@ -145,8 +160,9 @@ def run_one(
     from r3m.lm.baselines import DPOSettings
     from r3m.lm.run import LMRunConfig, train_lm_run, write_flipped
 
-    method, flip, seed, *rest = spec.split(":")
-    lam = float(rest[0]) if rest else LAM
+    method, flip, seed, lam_given, lr_given = parse_spec(spec)
+    lam = LAM if lam_given is None else lam_given
+    lr = args.lr if lr_given is None else lr_given
     name = spec_name(spec)
     run = out / name
     if run.exists():
@@ -160,7 +176,7 @@ def run_one(
     settings = DPOSettings(
         beta=args.beta, lam=lam, flip_rate=true_rate if method == "rdpo" else 0.1,
         cdpo_eps=true_rate if method == "cdpo" else 0.1,  # cDPO and rDPO are told the true rate
-        filter_threshold=0.0, epochs=args.epochs, lr=args.lr, batch_size=8, max_length=256,
+        filter_threshold=0.0, epochs=args.epochs, lr=lr, batch_size=8, max_length=256,
         lora=True, lora_top_layers=args.lora_top_layers, precompute_ref=True, seed=int(seed),
         cpu=args.device == "cpu",
     )  # fmt: skip
@@ -188,7 +204,7 @@ def run_one(
     row: dict[str, Any] = {
         "name": name, "method": method, "flip": true_rate, "noise": "stochastic" if
         stochastic_flips is not None else "random", "tau": float(flip[2:]) if stochastic_flips
-        is not None else None, "seed": int(seed), "lam": lam,
+        is not None else None, "seed": seed, "lam": lam, "lr": lr,
         **dataclasses.asdict(result), "train_s": round(trained, 1),
         "total_s": round(time.time() - start, 1), "pairs": summary["pairs"],
         "kept": summary.get("kept"),
@@ -212,7 +228,10 @@ Key = tuple[str, str, float, float | None]  # method, noise, flip rate, lam (R^3
 def _key(row: dict[str, Any]) -> Key:
     noise = row.get("noise", "random")
     label = "random" if noise == "random" else f"stochastic tau={row['tau']:g}"
-    return row["method"], label, row["flip"], row["lam"] if row["method"] == "r3m" else None
+    method = row["method"] + (
+        f" (lr {row['lr']:g})" if row.get("lr", DEFAULT_LR) != DEFAULT_LR else ""
+    )
+    return method, label, row["flip"], row["lam"] if row["method"] == "r3m" else None
 
 
 def _score(group: list[dict[str, Any]], field: str = "winning_score") -> tuple[float, float]:
@@ -247,7 +266,7 @@ def report(results: Path, dest: Path, figure_lam: float = LAM) -> None:
             mean, se = _score(group, field)
             cells.append(f"{mean:.3f}" + (f" ± {se:.3f}" if se == se else ""))
         ident = sparsity = ""
-        if method == "r3m" and "flipped_share_delta_pos" in group[0]:  # cDPO logs no delta
+        if method.startswith("r3m") and "flipped_share_delta_pos" in group[0]:  # not cDPO
             pos, zero = (
                 _score(group, "flipped_share_delta_pos"),
                 _score(group, "flipped_share_delta_zero"),
@@ -306,7 +325,9 @@ def report(results: Path, dest: Path, figure_lam: float = LAM) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--plan", nargs="*", default=[], help="main, baselines, flips, lam")
-    parser.add_argument("--runs", nargs="*", default=[], help="method:flip:seed[:lam] specs")
+    parser.add_argument(
+        "--runs", nargs="*", default=[], help="method:flip:seed[:lam][:lr=LR] specs"
+    )
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "lm-sentiment")
     parser.add_argument(
         "--model", type=Path, default=None, help="reference folder (default: SmolLM2)"
@@ -317,7 +338,7 @@ def main(argv: list[str] | None = None) -> int:
         "--samples", type=int, default=2, help="responses per training prompt (all pairs used)"
     )
     parser.add_argument("--epochs", type=float, default=3.0)
-    parser.add_argument("--lr", type=float, default=5e-3)
+    parser.add_argument("--lr", type=float, default=DEFAULT_LR)
     parser.add_argument("--beta", type=float, default=0.5)
     parser.add_argument("--lora-top-layers", type=int, default=8)
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")

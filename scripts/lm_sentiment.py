@@ -1,29 +1,33 @@
 """The offline gold-judged LM experiment of docs/results/lm.md (resumable).
 
 Controlled sentiment (:mod:`r3m.lm.sentiment`): SmolLM2-135M-Instruct is the reference
-policy; 400 templated opinion requests, the first ``--train-prompts`` get two temperature-1
-samples each, labelled by VADER (the gold reward), the last ``--eval-prompts`` are held out.
-Each run flips a random share of the training labels (recorded), trains one method with LoRA
-from the reference and is judged by the gold reward against the reference's samples on the
-held-out prompts (win rate, winning score, KL to the reference); R^3M runs also report which
-labels got delta > 0 (flipped share among delta > 0 vs delta = 0).
+policy; 400 templated opinion requests, the first ``--train-prompts`` get ``--samples``
+temperature-1 samples each (every two of a prompt make a pair), labelled by VADER (the gold
+reward), the last ``--eval-prompts`` are held out. Each run flips a random share of the
+training labels (recorded), trains one method with LoRA from the reference and is judged by
+the gold reward against the reference's samples on the held-out prompts (win rate, winning
+score, KL to the reference); R^3M runs also report which labels got delta > 0 (flipped share
+among delta > 0 vs delta = 0).
 
-Runs are ``method:flip:seed[:lam]`` specs, or named plans:
+Runs are ``method:flip:seed[:lam][:lr=LR]`` specs (flip ``st<tau>``: a stochastic teacher),
+or named plans:
 
 - ``main``: the issue's goal at 30% flips: DPO on clean labels, DPO and R^3M-DPO on corrupted
   labels, seeds 0-2;
-- ``baselines``: rDPO (told 0.3), cDPO, IPO, SLiC-HF and data filtering at 30%, seed 0;
+- ``baselines``: rDPO and cDPO (both told 0.3), IPO, SLiC-HF and data filtering at 30%, seed 0;
 - ``flips``: DPO and R^3M-DPO at 10/20/40% flips, seed 0;
 - ``lam``: R^3M-DPO lambda sensitivity at 30% flips, seed 0;
 - ``stochastic``: DPO and R^3M-DPO under a stochastic teacher (``st0.25``: each pair keeps the
-  gold order with probability sigmoid(gold gap / 0.25)), seed 0.
+  gold order with probability sigmoid(gold gap / 0.25)), seed 0;
+- ``design-c``: exactly the runs behind design C of docs/results/lm.md (R^3M-DPO at lambda
+  0.1 where the page says so, a DPO run at 2.5x the learning rate).
 
 Everything lands in ``--out`` (default runs/lm-sentiment): ``data/`` (pairs, reference eval
 samples), one folder per run and ``results.jsonl`` (one row per finished run, appended as
 they come, so a rerun skips them). ``--report DIR`` writes the table and figures.
 
-Run: ``python scripts/lm_sentiment.py --plan main baselines flips lam`` (CPU, reduced; ``make
-lm-sentiment`` installs SmolLM2 and runs all four), and on a GPU machine the same with
+Run: ``make lm-sentiment`` (installs SmolLM2, then ``--samples 4 --train-prompts 50 --epochs 2
+--plan design-c``; about 2.5 hours on the 2-core CPU), and on a GPU machine the same with
 ``--device cuda`` (add ``--lora-top-layers 0`` to adapt every layer, as the paper).
 """
 
@@ -60,7 +64,18 @@ def plan(name: str) -> list[str]:
         return [f"{m}:st0.25:0" for m in ("dpo", "r3m")]
     if name == "lam":
         return [f"r3m:0.3:0:{lam}" for lam in (0.3, 0.7, 0.9, 0.1)]
-    raise SystemExit(f"unknown plan {name!r}; valid: main, baselines, flips, lam, stochastic")
+    if name == "design-c":  # exactly the runs of docs/results/lm.md, design C (with --samples 4)
+        return [
+            *(f"dpo:0.0:{s}" for s in (0, 1)), *(f"dpo:0.3:{s}" for s in (0, 1, 2)),
+            "r3m:0.3:0", *(f"r3m:0.3:{s}:0.1" for s in (0, 1, 2)),
+            *(f"{m}:0.3:0" for m in ("rdpo", "cdpo", "ipo", "slic", "filter")),
+            *(f"{m}:{f}:0{lam}" for f in (0.1, 0.4) for m, lam in (("dpo", ""), ("r3m", ":0.1"))),
+            "r3m:0.3:0:0.3", "r3m:0.3:0:0.7", "dpo:0.3:0:lr=0.0125",
+            "dpo:st0.25:0", "r3m:st0.25:0:0.1",
+        ]  # fmt: skip
+    raise SystemExit(
+        f"unknown plan {name!r}; valid: main, baselines, flips, lam, stochastic, design-c"
+    )
 
 
 def build_data(
@@ -324,7 +339,9 @@ def report(results: Path, dest: Path, figure_lam: float = LAM) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--plan", nargs="*", default=[], help="main, baselines, flips, lam")
+    parser.add_argument(
+        "--plan", nargs="*", default=[], help="main, baselines, flips, lam, stochastic, design-c"
+    )
     parser.add_argument(
         "--runs", nargs="*", default=[], help="method:flip:seed[:lam][:lr=LR] specs"
     )

@@ -295,7 +295,7 @@ def report(results: Path, dest: Path, figure_lam: float = LAM) -> None:
         )  # fmt: skip
     (dest / "table.md").write_text("\n".join(lines) + "\n")
 
-    fig, ax = plt.subplots(figsize=(5, 3.5))
+    fig, ax = plt.subplots(figsize=(6.5, 3.5))
     for method in sorted({k[0] for k in groups}):
         points = sorted(
             (k[2], _score(g))
@@ -311,7 +311,7 @@ def report(results: Path, dest: Path, figure_lam: float = LAM) -> None:
             ax.plot([f for f, _ in points], [v for _, (v, _) in points], "x", label=method)
     ax.axhline(1.0, color="grey", lw=0.8, ls=":")
     ax.set(xlabel="share of flipped labels", ylabel="gold winning score vs reference")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))  # beside the points
     fig.tight_layout()
     fig.savefig(dest / "winning_score_vs_flips.png", dpi=120)
     plt.close(fig)

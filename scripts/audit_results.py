@@ -57,6 +57,22 @@ VARIANTS = {
         f"flip10-smollm2-layer{layer}": ["--inject-flips", "0.1", "--encoder", f"smollm2@{layer}"]
         for layer in (10, 15, 20, 25)
     },
+    "flip10-smollm2-layer20-ensemble5": [
+        "--inject-flips",
+        "0.1",
+        "--encoder",
+        "smollm2@20",
+        "--ensemble",
+        "5",
+    ],  # fmt: skip
+    "flip10-both-layer20-ensemble5": [
+        "--inject-flips",
+        "0.1",
+        "--encoder",
+        "minilm+smollm2@20",
+        "--ensemble",
+        "5",
+    ],  # fmt: skip
 }
 WARM_LAYERS = (10, 15, 20, 25)
 """SmolLM2 layers ``--warm-layers`` encodes in one pass (one forward a batch for all)."""

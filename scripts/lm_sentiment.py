@@ -66,7 +66,7 @@ def plan(name: str) -> list[str]:
         return [f"r3m:0.3:0:{lam}" for lam in (0.3, 0.7, 0.9, 0.1)]
     if name == "design-c":  # exactly the runs of docs/results/lm.md, design C (with --samples 4)
         return [
-            *(f"dpo:0.0:{s}" for s in (0, 1)), *(f"dpo:0.3:{s}" for s in (0, 1, 2)),
+            *(f"dpo:0.0:{s}" for s in (0, 1, 2)), *(f"dpo:0.3:{s}" for s in (0, 1, 2)),
             "r3m:0.3:0", *(f"r3m:0.3:{s}:0.1" for s in (0, 1, 2)),
             *(f"{m}:0.3:0" for m in ("rdpo", "cdpo", "ipo", "slic", "filter")),
             *(f"{m}:{f}:0{lam}" for f in (0.1, 0.4) for m, lam in (("dpo", ""), ("r3m", ":0.1"))),

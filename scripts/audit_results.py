@@ -64,7 +64,7 @@ VARIANTS = {
         "smollm2@20",
         "--ensemble",
         "5",
-    ],  # fmt: skip
+    ],
     "flip10-both-layer20-ensemble5": [
         "--inject-flips",
         "0.1",
@@ -72,7 +72,7 @@ VARIANTS = {
         "minilm+smollm2@20",
         "--ensemble",
         "5",
-    ],  # fmt: skip
+    ],
 }
 WARM_LAYERS = (10, 15, 20, 25)
 """SmolLM2 layers ``--warm-layers`` encodes in one pass (one forward a batch for all)."""

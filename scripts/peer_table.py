@@ -1,5 +1,5 @@
 """The peer-comparison table of docs/results/control.md: CE, R^3M (lam 0.7), R^3M with
-``--lam auto`` and R^3M with front-loaded labels, each normalized by the same three oracle
+``--lam auto`` and R^3M with front-loaded labels, each normalized by the mean of the same oracle
 runs (docs/results/control/peer).
 
 Run: ``python scripts/peer_table.py`` (after ``scripts/control_results.py peer|auto|front``).

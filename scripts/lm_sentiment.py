@@ -184,7 +184,7 @@ def run_one(
         shutil.rmtree(run)  # an unfinished run restarts from scratch
     pairs_file, rate, stochastic_flips = data / "pairs.jsonl", 0.0, None
     if flip.startswith("st"):  # the stochastic teacher: P(gold order) = sigmoid(gap / tau)
-        pairs_file, stochastic_flips = stochastic_labels(data, float(flip[2:]), int(seed))
+        pairs_file, stochastic_flips = stochastic_labels(data, float(flip[2:]), seed)
         true_rate = len(stochastic_flips) / len(pairs_file.read_text().splitlines())
     else:
         rate = true_rate = float(flip)
@@ -192,12 +192,12 @@ def run_one(
         beta=args.beta, lam=lam, flip_rate=true_rate if method == "rdpo" else 0.1,
         cdpo_eps=true_rate if method == "cdpo" else 0.1,  # cDPO and rDPO are told the true rate
         filter_threshold=0.0, epochs=args.epochs, lr=lr, batch_size=8, max_length=256,
-        lora=True, lora_top_layers=args.lora_top_layers, precompute_ref=True, seed=int(seed),
+        lora=True, lora_top_layers=args.lora_top_layers, precompute_ref=True, seed=seed,
         cpu=args.device == "cpu",
     )  # fmt: skip
     config = LMRunConfig(
         model=str(model), data=str(pairs_file), format="trl", method=method,
-        flip_labels=rate, flip_seed=int(seed), settings=settings,
+        flip_labels=rate, flip_seed=seed, settings=settings,
     )  # fmt: skip
     start = time.time()
     summary = train_lm_run(config, run)

@@ -163,11 +163,11 @@ def encode_jointly(
     import torch
 
     lead = encoders[0]
-    keys = [[enc._key(t) for t in texts] for enc in encoders]
+    key_of = [{t: enc._key(t) for t in texts} for enc in encoders]  # hashed once per text
     unique: dict[str, str] = {}  # a text any encoder lacks, by the lead encoder's key
-    for index, text in enumerate(texts):
-        if any(k[index] not in enc.cache.vectors for enc, k in zip(encoders, keys, strict=True)):
-            unique[keys[0][index]] = text
+    for text in texts:
+        if any(k[text] not in enc.cache.vectors for enc, k in zip(encoders, key_of, strict=True)):
+            unique[key_of[0][text]] = text
     # batches of similar length: padding to the longest text of a random batch of HH
     # transcripts wastes most of the encoder's work
     missing = sorted(unique.items(), key=lambda item: (len(item[1]), item[0]))
@@ -181,10 +181,10 @@ def encode_jointly(
                 return_tensors="pt",
             )  # fmt: skip
             outputs = lead.model(**batch, output_hidden_states=all_layers)
-            for enc in encoders:
+            for enc, keys in zip(encoders, key_of, strict=True):
                 pooled = enc._pool(enc._hidden(outputs), batch["attention_mask"])
                 for text, vector in zip(chunk, pooled.float().numpy(), strict=True):
-                    enc.cache.vectors[enc._key(text)] = vector.astype(np.float32)
+                    enc.cache.vectors[keys[text]] = vector.astype(np.float32)
             if time.monotonic() - saved > lead.save_every_s:  # a killed run keeps most
                 for enc in encoders:
                     enc.cache.save()
@@ -195,8 +195,8 @@ def encode_jointly(
     if not texts:
         return [np.zeros((0, enc.dim), np.float32) for enc in encoders]
     return [
-        np.stack([enc.cache.vectors[k] for k in enc_keys])
-        for enc, enc_keys in zip(encoders, keys, strict=True)
+        np.stack([enc.cache.vectors[keys[t]] for t in texts])
+        for enc, keys in zip(encoders, key_of, strict=True)
     ]
 
 

@@ -24,6 +24,9 @@ DATA = ROOT.parent / "shared" / "data" / "hh-rlhf-harmless-base" / "test.jsonl.g
 DOCS = ROOT / "docs" / "results" / "audit"
 RUNS = ROOT / "runs" / "audit"
 CACHE = ROOT / "runs" / "cache"
+LAYER20 = ["--inject-flips", "0.1", "--encoder", "smollm2@20"]
+RIDGE = ["--head", "linear", "--weight-decay", "1.0", "--epochs", "40"]
+"""A linear head with strong L2 (ridge-like), trained twice as long as the default."""
 VARIANTS = {
     "real": [],
     "real-lam0.7": ["--lam", "0.7"],
@@ -73,6 +76,27 @@ VARIANTS = {
         "--ensemble",
         "5",
     ],
+    # a ridge head (session 5): linear, strong L2, longer training; seeds 1-2 re-draw the
+    # folds, the injected flips and the heads (for the MLP layer-20 row too)
+    **{f"flip10-smollm2-layer20-seed{seed}": [*LAYER20, "--seed", seed] for seed in "12"},
+    "flip10-ridge": ["--inject-flips", "0.1", *RIDGE],
+    "flip10-smollm2-layer20-ridge": [*LAYER20, *RIDGE],
+    **{
+        f"flip10-smollm2-layer20-ridge-seed{seed}": [*LAYER20, *RIDGE, "--seed", seed]
+        for seed in "12"
+    },
+    "flip10-both-layer20-ridge": [*LAYER20[:3], "minilm+smollm2@20", *RIDGE],
+    "real-smollm2-layer20-ridge": ["--encoder", "smollm2@20", *RIDGE],
+    "real-ridge": RIDGE,
+    # does cross-fitting still matter when the head is too constrained to memorize?
+    "flip10-ridge-in-sample": ["--inject-flips", "0.1", *RIDGE, "--folds", "1"],
+    "flip10-smollm2-layer20-ridge-in-sample": [*LAYER20, *RIDGE, "--folds", "1"],
+}
+SESSION4_HEAD = ["--head", "mlp", "--weight-decay", "0.01", "--epochs", "20"]
+"""The head defaults before session 5 (later flags override), pinned for the rows made then."""
+VARIANTS = {
+    name: flags if "--weight-decay" in flags else [*SESSION4_HEAD, *flags]
+    for name, flags in VARIANTS.items()
 }
 WARM_LAYERS = (10, 15, 20, 25)
 """SmolLM2 layers ``--warm-layers`` encodes in one pass (one forward a batch for all)."""
@@ -155,6 +179,10 @@ def main() -> None:
         encoder = flags.get("--encoder", "minilm")
         c, d = s["config"], s.get("detection")
         head = c["head"] + (f" x{c['ensemble']}" if c["ensemble"] > 1 else "")
+        if (c["weight_decay"], c["epochs"]) != (0.01, 20):  # the defaults before session 5
+            head += f" (L2 {c['weight_decay']:g}, {c['epochs']} ep)"
+        if c["seed"]:
+            head += f", seed {c['seed']}"
         quality = (
             f"{d['auroc']:.3f} | {d['precision_at_k']:.3f} | "
             f"{d['flagged_precision']:.2f} / {d['flagged_recall']:.2f}"

@@ -88,7 +88,9 @@ def audit(seeds: int) -> None:
                 swap = (a @ weights) < (b @ weights)
                 chosen = np.where(swap[:, None], b, a)
                 rejected = np.where(swap[:, None], a, b)
-                config = AuditConfig(inject_flips=eps, lam=lam, seed=seed)
+                config = AuditConfig(
+                    inject_flips=eps, lam=lam, seed=seed, head="mlp", weight_decay=0.01, epochs=20
+                )  # the MLP head docs/lam.md reports
                 result = audit_features(chosen, rejected, config)
                 d = detection(result)
                 p, r = d["flagged_precision"], d["flagged_recall"]

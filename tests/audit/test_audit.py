@@ -56,11 +56,14 @@ def test_auto_lam_matches_the_corruption_rate_at_any_margin_scale() -> None:
 
 def test_cross_fitting_beats_in_sample_on_memorizable_features() -> None:
     """With more features than a pair count can pin down, an in-sample head memorizes the
-    flipped labels and stops seeing them; held-out margins still do."""
+    flipped labels and stops seeing them; held-out margins still do. (A head that can
+    memorize: the MLP with weak L2; the default ridge-like head resists it, which is what it
+    is for, but cross-fitting must not rely on that.)"""
     chosen, rejected = _linear_pairs(n=300, d=64, seed=2)
-    crossfit = detection(audit_features(chosen, rejected, AuditConfig(inject_flips=0.1)))
+    flexible = {"head": "mlp", "weight_decay": 0.01, "inject_flips": 0.1}
+    crossfit = detection(audit_features(chosen, rejected, AuditConfig(epochs=20, **flexible)))
     in_sample = detection(
-        audit_features(chosen, rejected, AuditConfig(inject_flips=0.1, folds=1, epochs=200))
+        audit_features(chosen, rejected, AuditConfig(folds=1, epochs=200, **flexible))
     )
     assert crossfit["auroc"] > in_sample["auroc"] + 0.05, (crossfit, in_sample)
 

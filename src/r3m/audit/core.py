@@ -51,18 +51,21 @@ class AuditConfig:
     """Cross-fitting folds; 1 scores every pair with a model trained on it (not advised)."""
     lam: str = "auto"
     """R^3M lambda in (0, 1), or auto: set from an estimate of the corruption rate."""
-    head: Literal["linear", "mlp"] = "mlp"
-    """Reward head on the features: linear, or the paper's MLP with two hidden layers of 64."""
+    head: Literal["linear", "mlp"] = "linear"
+    """Reward head on the features: linear (default: with the strong L2 below, a ridge-like
+    head; best on HH-RLHF, docs/results/audit.md), or the paper's MLP with two hidden layers
+    of 64."""
     ensemble: int = 1
     """Heads per fold with different seeds; their margins are averaged."""
-    epochs: int = 20
+    epochs: int = 40
     """Training epochs of each head."""
     lr: float = 1e-3
     """Adam learning rate of the heads."""
     batch_size: int = 64
     """Pairs per Adam step."""
-    weight_decay: float = 1e-2
-    """Adam L2 weight decay of the heads."""
+    weight_decay: float = 1.0
+    """Adam L2 weight decay of the heads (on standardized features; 1.0 suits a linear head
+    on a few thousand pairs of 384-2,304 features; an MLP needs far less, e.g. 0.01)."""
     inject_flips: float = 0.0
     """Swap this share of pairs before auditing, in [0, 0.5), and score the ranking."""
     seed: int = 0

@@ -127,6 +127,43 @@ def test_decoder_encoder_reads_the_layer_after_at(tiny_policy: Path, tmp_path: P
             encoder_for(bad, cache, tmp_path)
 
 
+def test_intermediate_layers_skip_the_blocks_above(tiny_policy: Path, tmp_path: Path) -> None:
+    """Reading layers 1 and 2 of a 4-block model runs 2 blocks, with the features of a full
+    pass (hidden_states[L] of the whole model)."""
+    import torch
+    from transformers import AutoModel, AutoTokenizer, LlamaConfig, LlamaForCausalLM
+
+    from r3m.audit.features import encode_jointly, encoder_for
+
+    config = LlamaConfig.from_pretrained(tiny_policy)
+    config.num_hidden_layers = 4
+    torch.manual_seed(1)
+    folder = tmp_path / "deep"
+    LlamaForCausalLM(config).save_pretrained(folder)
+    AutoTokenizer.from_pretrained(tiny_policy).save_pretrained(folder)
+    encoders = [encoder_for(f"{folder}@{layer}", None, tmp_path) for layer in (1, 2)]
+    ran: list[int] = []
+    for block in encoders[0].model.layers:  # type: ignore[union-attr]
+        block.register_forward_hook(lambda *_: ran.append(1))
+    for encoder in encoders[1:]:
+        encoder.model = encoders[0].model  # type: ignore[union-attr]
+    texts = ["the answer is good", "bad", "kind good answer"]
+    joint = encode_jointly(encoders, texts)  # type: ignore[arg-type]
+    assert len(ran) == 2  # one batch, blocks 0 and 1 only
+    assert encoders[0].model.config.num_hidden_layers == 4  # type: ignore[union-attr]
+    full = AutoModel.from_pretrained(folder).eval()
+    tokenizer = encoders[0].tokenizer  # type: ignore[union-attr]
+    for encoder, features in zip(encoders, joint, strict=True):
+        expected = []
+        for text in texts:
+            batch = tokenizer([text], return_tensors="pt")
+            with torch.no_grad():
+                hidden = full(**batch, output_hidden_states=True).hidden_states
+            layer = encoder.layer  # type: ignore[union-attr]
+            expected.append(encoder._pool(hidden[layer], batch["attention_mask"])[0].numpy())
+        np.testing.assert_allclose(features, np.stack(expected), rtol=1e-4, atol=1e-5)
+
+
 def test_encoders_join_with_plus(tiny_policy: Path, tmp_path: Path) -> None:
     from r3m.audit.features import ConcatEncoder, encoder_for
 

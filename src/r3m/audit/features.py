@@ -13,11 +13,12 @@ second audit of the same file encodes nothing.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -172,15 +173,19 @@ def encode_jointly(
     # transcripts wastes most of the encoder's work
     missing = sorted(unique.items(), key=lambda item: (len(item[1]), item[0]))
     all_layers = any(enc._needs_all_layers() for enc in encoders)
+    forward_kwargs: dict[str, Any] = {"output_hidden_states": all_layers}
+    blocks = _blocks_needed(encoders)
+    if blocks is not None:  # the blocks above the deepest layer read would be wasted work
+        forward_kwargs.update(tie_last_hidden_states=False, use_cache=False)
     saved = time.monotonic()
-    with torch.no_grad():
+    with torch.no_grad(), _first_blocks(lead.model, blocks):
         for start in range(0, len(missing), lead.batch_size):
             chunk = [text for _, text in missing[start : start + lead.batch_size]]
             batch = lead.tokenizer(
                 chunk, padding=True, truncation=True, max_length=lead.max_length,
                 return_tensors="pt",
             )  # fmt: skip
-            outputs = lead.model(**batch, output_hidden_states=all_layers)
+            outputs = lead.model(**batch, **forward_kwargs)
             for enc, keys in zip(encoders, key_of, strict=True):
                 pooled = enc._pool(enc._hidden(outputs), batch["attention_mask"])
                 for text, vector in zip(chunk, pooled.float().numpy(), strict=True):
@@ -198,6 +203,37 @@ def encode_jointly(
         np.stack([enc.cache.vectors[keys[t]] for t in texts])
         for enc, keys in zip(encoders, key_of, strict=True)
     ]
+
+
+def _blocks_needed(encoders: Sequence[MiniLMEncoder]) -> int | None:
+    """How many blocks of the shared model a pass must run: the deepest intermediate layer
+    the encoders read, or None when one reads the last layer (run the whole model)."""
+    layers = [getattr(enc, "layer", None) for enc in encoders]
+    config = getattr(encoders[0].model, "config", None)  # no model: everything is cached
+    total = getattr(config, "num_hidden_layers", None)
+    if total is None or any(layer is None or layer >= total for layer in layers):
+        return None
+    return max(1, *layers)  # type: ignore[type-var]  # hidden states are recorded by blocks
+
+
+@contextlib.contextmanager
+def _first_blocks(model: Any, blocks: int | None) -> Iterator[None]:
+    """Run only the first ``blocks`` blocks of ``model`` inside the block (None: all).
+
+    Hugging Face decoders loop over ``layers[: config.num_hidden_layers]``, so lowering the
+    config's count for the duration skips the rest; ``hidden_states[L]`` for ``L <= blocks``
+    is unchanged (tested against a full pass). A model that ignores the count just runs in
+    full, which gives the same features.
+    """
+    if blocks is None:
+        yield
+        return
+    total = model.config.num_hidden_layers
+    model.config.num_hidden_layers = blocks
+    try:
+        yield
+    finally:
+        model.config.num_hidden_layers = total
 
 
 class DecoderEncoder(MiniLMEncoder):

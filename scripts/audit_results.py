@@ -26,7 +26,7 @@ RUNS = ROOT / "runs" / "audit"
 CACHE = ROOT / "runs" / "cache"
 LAYER20 = ["--inject-flips", "0.1", "--encoder", "smollm2@20"]
 RIDGE = ["--head", "linear", "--weight-decay", "1.0", "--epochs", "40"]
-"""A linear head with strong L2 (ridge-like), trained twice as long as the default."""
+"""A linear head with strong L2 (ridge-like), 40 epochs: the audit default since session 5."""
 VARIANTS = {
     "real": [],
     "real-lam0.7": ["--lam", "0.7"],

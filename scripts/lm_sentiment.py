@@ -21,8 +21,8 @@ or named plans:
   gold order with probability sigmoid(gold gap / 0.25)), seed 0;
 - ``design-c``: exactly the runs behind design C of docs/results/lm.md (R^3M-DPO at lambda
   0.1 where the page says so, a DPO run at 2.5x the learning rate, the 20% flip rate, and
-  the learning-rate check of clean DPO, DPO, R^3M-DPO, IPO and rDPO at 2.5e-3 and 1e-2, and the
-  lrs picked at seed 0 rerun at seeds 1-2).
+  the learning-rate check of clean DPO, DPO, R^3M-DPO, IPO, rDPO, cDPO and SLiC-HF at 2.5e-3
+  and/or 1e-2, and the lrs picked at seed 0 rerun at seeds 1-2).
 
 Everything lands in ``--out`` (default runs/lm-sentiment): ``data/`` (pairs, reference eval
 samples), one folder per run and ``results.jsonl`` (one row per finished run, appended as
@@ -81,6 +81,7 @@ def plan(name: str) -> list[str]:
             "dpo:0.0:0:lr=0.01",
             # then the seed-0 picks at seeds 1-2 (R^3M's pick is the shared lr)
             "dpo:0.3:1:lr=0.0025", "dpo:0.3:2:lr=0.0025", "dpo:0.0:1:lr=0.01", "dpo:0.0:2:lr=0.01",
+            "cdpo:0.3:0:lr=0.01", "slic:0.3:0:lr=0.01", "ipo:0.3:0:lr=0.01",
         ]  # fmt: skip
     raise SystemExit(
         f"unknown plan {name!r}; valid: main, baselines, flips, lam, stochastic, design-c"

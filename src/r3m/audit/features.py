@@ -82,6 +82,8 @@ class MiniLMEncoder:
 
     dim = 384
     name = "minilm"
+    layer: int | None = None
+    """Hidden layer the features come from (None: the model's output)."""
     save_every_s = 120.0
     """Seconds between cache writes during a long encoding (and once at its end)."""
 
@@ -143,7 +145,7 @@ class MiniLMEncoder:
         return encode_jointly([self], texts)[0]
 
     def _needs_all_layers(self) -> bool:
-        return False
+        return self.layer is not None
 
 
 def encode_jointly(
@@ -208,9 +210,9 @@ def encode_jointly(
 def _blocks_needed(encoders: Sequence[MiniLMEncoder]) -> int | None:
     """How many blocks of the shared model a pass must run: the deepest intermediate layer
     the encoders read, or None when one reads the last layer (run the whole model)."""
-    layers = [getattr(enc, "layer", None) for enc in encoders]
     config = getattr(encoders[0].model, "config", None)  # no model: everything is cached
     total = getattr(config, "num_hidden_layers", None)
+    layers = [enc.layer for enc in encoders]
     if total is None or any(layer is None or layer >= total for layer in layers):
         return None
     return max(1, *layers)  # type: ignore[type-var]  # hidden states are recorded by blocks
@@ -268,9 +270,6 @@ class DecoderEncoder(MiniLMEncoder):
 
     def _id_suffix(self) -> str:
         return "" if self.layer is None else f":layer{self.layer}"
-
-    def _needs_all_layers(self) -> bool:
-        return self.layer is not None
 
     def _hidden(self, outputs: Any) -> Any:
         if self.layer is None:

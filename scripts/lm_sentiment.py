@@ -9,8 +9,8 @@ the gold reward against the reference's samples on the held-out prompts (win rat
 score, KL to the reference); R^3M runs also report which labels got delta > 0 (flipped share
 among delta > 0 vs delta = 0).
 
-Runs are ``method:flip:seed[:lam][:lr=LR]`` specs (flip ``st<tau>``: a stochastic teacher),
-or named plans:
+Runs are ``method:flip:seed[:lam][:lr=LR][:beta=B]`` specs (flip ``st<tau>``: a stochastic
+teacher), or named plans:
 
 - ``main``: the issue's goal at 30% flips: DPO on clean labels, DPO and R^3M-DPO on corrupted
   labels, seeds 0-2;
@@ -43,12 +43,13 @@ import shutil
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_LR = 5e-3  # every run before rows recorded "lr" used it
+DEFAULT_BETA = 0.5  # every run before rows recorded "beta" used it
 LAM = 0.5  # threshold log(1/lam - 1) = 0: caps exactly the pairs the policy disagrees with
 
 
@@ -138,24 +139,37 @@ def flip_identification(run: Path) -> dict[str, float]:
     }
 
 
-def parse_spec(spec: str) -> tuple[str, str, int, float | None, float | None]:
-    """``method:flip:seed[:lam][:lr=LR]`` -> ``(method, flip, seed, lam, lr)`` (``None``: the
-    default of the script)."""
+class Spec(NamedTuple):
+    """One parsed run spec; ``None``: the script's default (``--lr``, ``--beta``, :data:`LAM`)."""
+
+    method: str
+    flip: str
+    seed: int
+    lam: float | None
+    lr: float | None
+    beta: float | None
+
+
+def parse_spec(spec: str) -> Spec:
+    """``method:flip:seed[:lam][:lr=LR][:beta=B]`` -> :class:`Spec`."""
     method, flip, seed, *rest = spec.split(":")
-    lam = lr = None
+    lam = lr = beta = None
     for field in rest:
         if field.startswith("lr="):
             lr = float(field[3:])
+        elif field.startswith("beta="):
+            beta = float(field[5:])
         else:
             lam = float(field)
-    return method, flip, int(seed), lam, lr
+    return Spec(method, flip, int(seed), lam, lr, beta)
 
 
 def spec_name(spec: str) -> str:
-    """Run folder (and results row) name of a ``method:flip:seed[:lam][:lr=LR]`` spec."""
-    method, flip, seed, lam, lr = parse_spec(spec)
+    """Run folder (and results row) name of a spec (``-lrX`` / ``-betaY`` only when given)."""
+    method, flip, seed, lam, lr, beta = parse_spec(spec)
     name = f"{method}-f{flip}-s{seed}" + (f"-lam{lam}" if lam is not None else "")
-    return name + (f"-lr{lr:g}" if lr is not None else "")
+    name += f"-lr{lr:g}" if lr is not None else ""
+    return name + (f"-beta{beta:g}" if beta is not None else "")
 
 
 def stochastic_labels(data: Path, tau: float, seed: int) -> tuple[Path, list[int]]:
@@ -185,9 +199,10 @@ def run_one(
     from r3m.lm.baselines import DPOSettings
     from r3m.lm.run import LMRunConfig, train_lm_run, write_flipped
 
-    method, flip, seed, lam_given, lr_given = parse_spec(spec)
+    method, flip, seed, lam_given, lr_given, beta_given = parse_spec(spec)
     lam = LAM if lam_given is None else lam_given
     lr = args.lr if lr_given is None else lr_given
+    beta = args.beta if beta_given is None else beta_given
     name = spec_name(spec)
     run = out / name
     if run.exists():
@@ -199,7 +214,7 @@ def run_one(
     else:
         rate = true_rate = float(flip)
     settings = DPOSettings(
-        beta=args.beta, lam=lam, flip_rate=true_rate if method == "rdpo" else 0.1,
+        beta=beta, lam=lam, flip_rate=true_rate if method == "rdpo" else 0.1,
         cdpo_eps=true_rate if method == "cdpo" else 0.1,  # cDPO and rDPO are told the true rate
         filter_threshold=0.0, epochs=args.epochs, lr=lr, batch_size=8, max_length=256,
         lora=True, lora_top_layers=args.lora_top_layers, precompute_ref=True, seed=seed,
@@ -230,6 +245,7 @@ def run_one(
         "name": name, "method": method, "flip": true_rate, "noise": "stochastic" if
         stochastic_flips is not None else "random", "tau": float(flip[2:]) if stochastic_flips
         is not None else None, "seed": seed, "lam": lam, "lr": lr,
+        "beta": beta,
         **dataclasses.asdict(result), "train_s": round(trained, 1),
         "total_s": round(time.time() - start, 1), "pairs": summary["pairs"],
         "kept": summary.get("kept"),
@@ -253,9 +269,10 @@ Key = tuple[str, str, float, float | None]  # method, noise, flip rate, lam (R^3
 def _key(row: dict[str, Any]) -> Key:
     noise = row.get("noise", "random")
     label = "random" if noise == "random" else f"stochastic tau={row['tau']:g}"
-    method = row["method"] + (
-        f" (lr {row['lr']:g})" if row.get("lr", DEFAULT_LR) != DEFAULT_LR else ""
-    )
+    settings = [f"lr {row['lr']:g}"] if row.get("lr", DEFAULT_LR) != DEFAULT_LR else []
+    if row.get("beta", DEFAULT_BETA) != DEFAULT_BETA:
+        settings.append(f"beta {row['beta']:g}")
+    method = row["method"] + (f" ({', '.join(settings)})" if settings else "")
     return method, label, row["flip"], row["lam"] if row["method"] == "r3m" else None
 
 
@@ -353,7 +370,7 @@ def main(argv: list[str] | None = None) -> int:
         "--plan", nargs="*", default=[], help="main, baselines, flips, lam, stochastic, design-c"
     )
     parser.add_argument(
-        "--runs", nargs="*", default=[], help="method:flip:seed[:lam][:lr=LR] specs"
+        "--runs", nargs="*", default=[], help="method:flip:seed[:lam][:lr=LR][:beta=B] specs"
     )
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "lm-sentiment")
     parser.add_argument(
@@ -366,7 +383,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--epochs", type=float, default=3.0)
     parser.add_argument("--lr", type=float, default=DEFAULT_LR)
-    parser.add_argument("--beta", type=float, default=0.5)
+    parser.add_argument("--beta", type=float, default=DEFAULT_BETA)
     parser.add_argument("--lora-top-layers", type=int, default=8)
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     parser.add_argument("--threads", type=int, default=2)

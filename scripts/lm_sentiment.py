@@ -280,6 +280,54 @@ def _score(group: list[dict[str, Any]], field: str = "winning_score") -> tuple[f
     return _mean_se([r[field] for r in group])
 
 
+# The issue's goal: (robust - corrupted) / (clean - corrupted) at 30% flips, seeds paired.
+GOAL_COMPARISONS: dict[str, tuple[Key, Key, Key]] = {
+    "shared lr 5e-3": (
+        ("dpo", "random", 0.0, None),
+        ("dpo", "random", 0.3, None),
+        ("r3m", "random", 0.3, 0.1),
+    ),
+    "each method's seed-0 lr": (
+        ("dpo (lr 0.01)", "random", 0.0, None),
+        ("dpo (lr 0.0025)", "random", 0.3, None),
+        ("r3m", "random", 0.3, 0.1),
+    ),
+}
+
+
+def gap_recovered(groups: dict[Key, list[dict[str, Any]]], keys: tuple[Key, Key, Key]) -> str:
+    """One markdown paragraph: per-seed winning scores of clean-label DPO, corrupted-label DPO
+    and the robust method on the seeds all three have, the paired difference robust - DPO
+    (mean ± SE), the share of the gap recovered with its delta-method standard error, and a
+    bootstrap over seeds (20,000 resamples, generator seed 0) of that share."""
+    by_seed = [{r["seed"]: r["winning_score"] for r in groups.get(k, [])} for k in keys]
+    seeds = sorted(set(by_seed[0]) & set(by_seed[1]) & set(by_seed[2]))
+    if len(seeds) < 2:
+        return "fewer than two seeds with all three runs"
+    clean, corrupted, robust = (np.array([b[s] for s in seeds]) for b in by_seed)
+    gain, gap = robust - corrupted, clean - corrupted
+    share = gain.mean() / gap.mean()
+    jacobian = np.array([1.0 / gap.mean(), -gain.mean() / gap.mean() ** 2])
+    share_se = float(np.sqrt(jacobian @ (np.cov(np.stack([gain, gap])) / len(seeds)) @ jacobian))
+    rng = np.random.default_rng(0)
+    picks = rng.integers(0, len(seeds), size=(20_000, len(seeds)))
+    shares = gain[picks].mean(axis=1) / gap[picks].mean(axis=1)
+    low68, high68, low90, high90 = np.percentile(shares, [16, 84, 5, 95])
+    gain_mean, gain_se = _mean_se(list(gain))
+
+    def listed(values: np.ndarray) -> str:
+        return " / ".join(f"{v:.3f}" for v in values)
+
+    return (
+        f"seeds {', '.join(map(str, seeds))}: clean {listed(clean)}, corrupted "
+        f"{listed(corrupted)}, robust {listed(robust)}; robust - corrupted {gain_mean:+.3f} ± "
+        f"{gain_se:.3f} (ahead on {int((gain > 0).sum())} of {len(seeds)}); share of the gap "
+        f"recovered {share:.2f} ± {share_se:.2f} (delta method), bootstrap over seeds 68%: "
+        f"{low68:.2f}-{high68:.2f}, 90%: {low90:.2f}-{high90:.2f}, P(share >= 0.5) "
+        f"{float((shares >= 0.5).mean()):.2f}"
+    )
+
+
 def report(results: Path, dest: Path, figure_lam: float = LAM) -> None:
     """``table.md``, ``results.jsonl`` and two figures (winning score vs flip rate, with R^3M-DPO
     at ``figure_lam``; lambda sensitivity at 30% flips) in ``dest``, from the finished runs."""
@@ -320,6 +368,9 @@ def report(results: Path, dest: Path, figure_lam: float = LAM) -> None:
             f"| {method} | {noise} | {flip:.2f} | {lam_cell} | {len(group)} | "
             + " | ".join(cells) + f" | {ident} | {sparsity} |"
         )  # fmt: skip
+    lines.append("\nThe goal at 30% flips (R^3M-DPO lam 0.1 against DPO, clean-label DPO):\n")
+    lines += [f"- {label}: {gap_recovered(groups, keys)}" for label, keys in
+              GOAL_COMPARISONS.items()]  # fmt: skip
     (dest / "table.md").write_text("\n".join(lines) + "\n")
 
     fig, ax = plt.subplots(figsize=(6.5, 3.5))

@@ -289,6 +289,8 @@ def _score(group: list[dict[str, Any]], field: str = "winning_score") -> tuple[f
     return _mean_se([r[field] for r in group])
 
 
+METHOD_COLORS = ("dpo clean", "dpo", "r3m", "ipo", "rdpo", "cdpo", "slic", "filter")  # C0-C7
+
 # The issue's goal: (robust - corrupted) / (clean - corrupted) at 30% flips, seeds paired.
 GOAL_COMPARISONS: dict[str, tuple[Key, Key, Key]] = {
     "shared lr 5e-3": (
@@ -338,8 +340,9 @@ def gap_recovered(groups: dict[Key, list[dict[str, Any]]], keys: tuple[Key, Key,
 
 
 def report(results: Path, dest: Path, figure_lam: float = LAM) -> None:
-    """``table.md``, ``results.jsonl`` and two figures (winning score vs flip rate, with R^3M-DPO
-    at ``figure_lam``; lambda sensitivity at 30% flips) in ``dest``, from the finished runs."""
+    """``table.md``, ``results.jsonl`` and three figures (winning score vs flip rate, with
+    R^3M-DPO at ``figure_lam``; lambda sensitivity at 30% flips; winning score vs KL at 0 and
+    30% flips) in ``dest``, from the finished runs."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -422,6 +425,28 @@ def report(results: Path, dest: Path, figure_lam: float = LAM) -> None:
         fig.tight_layout()
         fig.savefig(dest / "lambda_sensitivity.png", dpi=120)
         plt.close(fig)
+
+    # every run with random flips at 0 or 30%: winning score against KL to the reference (the
+    # gold judge rewards drift as long as it is towards positive words)
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    for (method, noise, flip, _), group in sorted(groups.items()):
+        if noise == "random" and flip in (0.0, 0.3):
+            base = method.split(" ")[0] + (" clean" if flip == 0.0 else "")
+            marker = "o" if "beta 0.1" in method else ("s" if "beta 2" in method else "x")
+            ax.scatter([r["kl"] for r in group], [r["winning_score"] for r in group], s=18,
+                       marker=marker, color=f"C{METHOD_COLORS.index(base)}"
+                       if base in METHOD_COLORS else "grey")  # fmt: skip
+    handles = [plt.Line2D([], [], ls="", marker="x", color=f"C{i}", label=name)
+               for i, name in enumerate(METHOD_COLORS)]  # fmt: skip
+    handles += [plt.Line2D([], [], ls="", marker=m, color="k", label=f"beta {b}")
+                for m, b in (("o", "0.1"), ("x", "0.5"), ("s", "2"))]  # fmt: skip
+    ax.set(xscale="log", xlabel="KL(policy || reference), log scale",
+           ylabel="gold winning score vs reference")  # fmt: skip
+    ax.axhline(1.0, color="grey", lw=0.8, ls=":")
+    ax.legend(handles=handles, fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
+    fig.tight_layout()
+    fig.savefig(dest / "score_vs_kl.png", dpi=120)
+    plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> int:

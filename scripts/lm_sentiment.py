@@ -303,6 +303,11 @@ GOAL_COMPARISONS: dict[str, tuple[Key, Key, Key]] = {
         ("dpo (lr 0.0025)", "random", 0.3, None),
         ("r3m", "random", 0.3, 0.1),
     ),
+    "beta 0.1, each method's seed-0 lr": (
+        ("dpo (lr 0.01, beta 0.1)", "random", 0.0, None),
+        ("dpo (beta 0.1)", "random", 0.3, None),
+        ("r3m (beta 0.1)", "random", 0.3, 0.1),
+    ),
 }
 
 

@@ -23,7 +23,8 @@ teacher), or named plans:
   0.1 where the page says so, a DPO run at 2.5x the learning rate, the 20% flip rate, and
   the learning-rate check of clean DPO, DPO, R^3M-DPO, IPO, rDPO, cDPO and SLiC-HF at 2.5e-3
   and/or 1e-2, the lrs picked at seed 0 rerun at seeds 1-4, beta 0.1 and 2 for clean DPO,
-  DPO and R^3M-DPO at those lrs, and IPO and rDPO at seeds 1-2).
+  DPO and R^3M-DPO at those lrs, corrupted DPO's lr again at beta 0.1, and the beta-0.1
+  picks at seeds 1-2).
 
 Everything lands in ``--out`` (default runs/lm-sentiment): ``data/`` (pairs, reference eval
 samples), one folder per run and ``results.jsonl`` (one row per finished run, appended as
@@ -84,14 +85,15 @@ def plan(name: str) -> list[str]:
             # then the seed-0 picks at seeds 1-2 (R^3M's pick is the shared lr)
             "dpo:0.3:1:lr=0.0025", "dpo:0.3:2:lr=0.0025", "dpo:0.0:1:lr=0.01", "dpo:0.0:2:lr=0.01",
             "cdpo:0.3:0:lr=0.01", "slic:0.3:0:lr=0.01", "ipo:0.3:0:lr=0.01",
-            # session 6: the seed-0 lr picks at seeds 3-4, beta 0.1 and 2 at those lrs (seed
-            # 0), IPO and rDPO at seeds 1-2, the rest of the lr check
+            # session 6: the seed-0 lr picks at seeds 3-4; beta 0.1 and 2 at those lrs (seed
+            # 0); corrupted DPO's lr again at beta 0.1; the beta-0.1 picks at seeds 1-2
             *(spec for s in (3, 4) for spec in
               (f"r3m:0.3:{s}:0.1", f"dpo:0.3:{s}:lr=0.0025", f"dpo:0.0:{s}:lr=0.01")),
             *(f"{m}:beta={b}" for b in (0.1, 2) for m in
               ("dpo:0.3:0:lr=0.0025", "r3m:0.3:0:0.1", "dpo:0.0:0:lr=0.01")),
-            "ipo:0.3:1", "rdpo:0.3:1", "ipo:0.3:2", "rdpo:0.3:2",
-            "rdpo:0.3:0:lr=0.01", "cdpo:0.3:0:lr=0.0025", "slic:0.3:0:lr=0.0025",
+            "dpo:0.3:0:lr=0.005:beta=0.1", "dpo:0.3:0:lr=0.01:beta=0.1",
+            *(spec for s in (1, 2) for spec in (f"r3m:0.3:{s}:0.1:beta=0.1",
+              f"dpo:0.3:{s}:lr=0.005:beta=0.1", f"dpo:0.0:{s}:lr=0.01:beta=0.1")),
         ]  # fmt: skip
     raise SystemExit(
         f"unknown plan {name!r}; valid: main, baselines, flips, lam, stochastic, design-c"

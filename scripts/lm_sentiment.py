@@ -23,8 +23,8 @@ teacher), or named plans:
   0.1 where the page says so, a DPO run at 2.5x the learning rate, the 20% flip rate, and
   the learning-rate check of clean DPO, DPO, R^3M-DPO, IPO, rDPO, cDPO and SLiC-HF at 2.5e-3
   and/or 1e-2, the lrs picked at seed 0 rerun at seeds 1-4, beta 0.1 and 2 for clean DPO,
-  DPO and R^3M-DPO at those lrs, corrupted DPO's lr again at beta 0.1, and the beta-0.1
-  picks at seeds 1-2).
+  DPO and R^3M-DPO at those lrs, corrupted DPO's lr again at beta 0.1, the beta-0.1
+  picks at seeds 1-2, and IPO and rDPO at beta 0.1).
 
 Everything lands in ``--out`` (default runs/lm-sentiment): ``data/`` (pairs, reference eval
 samples), one folder per run and ``results.jsonl`` (one row per finished run, appended as
@@ -94,6 +94,7 @@ def plan(name: str) -> list[str]:
             "dpo:0.3:0:lr=0.005:beta=0.1", "dpo:0.3:0:lr=0.01:beta=0.1",
             *(spec for s in (1, 2) for spec in (f"r3m:0.3:{s}:0.1:beta=0.1",
               f"dpo:0.3:{s}:lr=0.005:beta=0.1", f"dpo:0.0:{s}:lr=0.01:beta=0.1")),
+            "ipo:0.3:0:beta=0.1", "rdpo:0.3:0:beta=0.1",
         ]  # fmt: skip
     raise SystemExit(
         f"unknown plan {name!r}; valid: main, baselines, flips, lam, stochastic, design-c"

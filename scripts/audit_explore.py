@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from r3m.audit.core import AuditConfig, _cross_fit, auroc, injected_flips
+from r3m.audit.core import AuditConfig, _cross_fit, auroc, with_injected_flips
 from r3m.audit.features import encoder_for, pair_features
 from r3m.data import load_pairs
 
@@ -44,9 +44,7 @@ def explore(spec: str, pairs: list[Any]) -> dict[str, Any]:
         )
     chosen, rejected = pair_features(pairs, encoder_for(name, CACHE, CACHE / "models"))
     config = AuditConfig(inject_flips=0.1, **settings)
-    truth = injected_flips(len(chosen), config)
-    first = np.where(truth[:, None], rejected, chosen)
-    second = np.where(truth[:, None], chosen, rejected)
+    first, second, truth = with_injected_flips(chosen, rejected, config)
     start = time.perf_counter()
     margin = _cross_fit(first, second, config, "ce", 0.5)
     return {

@@ -227,12 +227,7 @@ def audit_features(chosen: FloatArray, rejected: FloatArray, config: AuditConfig
     n = len(chosen)
     if n < max(2, config.folds):
         raise ValueError(f"need at least {max(2, config.folds)} pairs, got {n}")
-    injected = injected_flips(n, config)
-    if config.inject_flips > 0:
-        chosen, rejected = (
-            np.where(injected[:, None], rejected, chosen),
-            np.where(injected[:, None], chosen, rejected),
-        )
+    chosen, rejected, injected = with_injected_flips(chosen, rejected, config)
     ce_margin = _cross_fit(chosen, rejected, config, "ce", 0.5)
     estimate = auto_lam(ce_margin)
     lam = estimate[0] if config.lam == "auto" else float(config.lam)
@@ -247,6 +242,20 @@ def injected_flips(n: int, config: AuditConfig) -> NDArray[np.bool_]:
         rng = np.random.default_rng([config.seed, 1])
         injected[rng.choice(n, size=round(config.inject_flips * n), replace=False)] = True
     return injected
+
+
+def with_injected_flips(
+    chosen: FloatArray, rejected: FloatArray, config: AuditConfig
+) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """``(chosen, rejected)`` features, ``(n, d)`` each, with the pairs ``inject_flips`` picks
+    swapped, and which those are (:func:`injected_flips`)."""
+    injected = injected_flips(len(chosen), config)
+    if config.inject_flips > 0:
+        chosen, rejected = (
+            np.where(injected[:, None], rejected, chosen),
+            np.where(injected[:, None], chosen, rejected),
+        )
+    return chosen, rejected, injected
 
 
 def audit_margins(margin: NDArray[np.floating], config: AuditConfig) -> AuditResult:

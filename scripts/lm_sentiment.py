@@ -24,7 +24,9 @@ teacher), or named plans:
   the learning-rate check of clean DPO, DPO, R^3M-DPO, IPO, rDPO, cDPO and SLiC-HF at 2.5e-3
   and/or 1e-2, the lrs picked at seed 0 rerun at seeds 1-4, beta 0.1 and 2 for clean DPO,
   DPO and R^3M-DPO at those lrs, corrupted DPO's lr again at beta 0.1, the beta-0.1
-  picks at seeds 1-2, and IPO and rDPO at beta 0.1).
+  picks at seeds 1-2, IPO and rDPO at beta 0.1; session 7: rDPO at 1e-2, cDPO and SLiC-HF at
+  2.5e-3, filtering at both, cDPO, SLiC-HF and filtering at beta 0.1, IPO and rDPO at seeds
+  1-2 at beta 0.5 and 0.1).
 
 Everything lands in ``--out`` (default runs/lm-sentiment): ``data/`` (pairs, reference eval
 samples), one folder per run and ``results.jsonl`` (one row per finished run, appended as
@@ -95,6 +97,12 @@ def plan(name: str) -> list[str]:
             *(spec for s in (1, 2) for spec in (f"r3m:0.3:{s}:0.1:beta=0.1",
               f"dpo:0.3:{s}:lr=0.005:beta=0.1", f"dpo:0.0:{s}:lr=0.01:beta=0.1")),
             "ipo:0.3:0:beta=0.1", "rdpo:0.3:0:beta=0.1",
+            # session 7: the baselines' missing lrs and beta 0.1; IPO and rDPO at seeds 1-2
+            "rdpo:0.3:0:lr=0.01", "cdpo:0.3:0:lr=0.0025", "slic:0.3:0:lr=0.0025",
+            *(f"{m}:0.3:0:beta=0.1" for m in ("cdpo", "slic", "filter")),
+            *(f"{m}:0.3:{s}{b}" for b in (":beta=0.1", "") for s in (1, 2)
+              for m in ("ipo", "rdpo")),
+            "filter:0.3:0:lr=0.0025", "filter:0.3:0:lr=0.01",
         ]  # fmt: skip
     raise SystemExit(
         f"unknown plan {name!r}; valid: main, baselines, flips, lam, stochastic, design-c"

@@ -286,12 +286,18 @@ def _mean_se(values: list[float]) -> tuple[float, float]:
 Key = tuple[str, str, float, float | None]  # method, noise, flip rate, lam (R^3M only)
 
 
-def _key(row: dict[str, Any]) -> Key:
-    noise = row.get("noise", "random")
-    label = "random" if noise == "random" else f"stochastic tau={row['tau']:g}"
+def _settings(row: dict[str, Any]) -> list[str]:
+    """The run's lr and beta where they differ from the shared ones (empty: shared)."""
     settings = [f"lr {row['lr']:g}"] if row.get("lr", DEFAULT_LR) != DEFAULT_LR else []
     if row.get("beta", DEFAULT_BETA) != DEFAULT_BETA:
         settings.append(f"beta {row['beta']:g}")
+    return settings
+
+
+def _key(row: dict[str, Any]) -> Key:
+    noise = row.get("noise", "random")
+    label = "random" if noise == "random" else f"stochastic tau={row['tau']:g}"
+    settings = _settings(row)
     method = row["method"] + (f" ({', '.join(settings)})" if settings else "")
     return method, label, row["flip"], row["lam"] if row["method"] == "r3m" else None
 
@@ -402,9 +408,9 @@ def report(results: Path, dest: Path, figure_lam: float = LAM) -> None:
     (dest / "table.md").write_text("\n".join(lines) + "\n")
 
     fig, ax = plt.subplots(figsize=(6.5, 3.5))
-    # the shared lr and beta only: a tuning run's method label names its lr or beta ("dpo (lr
-    # 0.01)"), and the lr and beta checks have their own tables
-    for method in sorted({k[0] for k in groups if " " not in k[0]}):
+    # the shared lr and beta only: the lr and beta checks have their own tables (every row
+    # of a group shares its method, lr and beta, so the first row speaks for the group)
+    for method in sorted({k[0] for k, g in groups.items() if not _settings(g[0])}):
         points = sorted(
             (k[2], _score(g))
             for k, g in groups.items()
@@ -448,10 +454,10 @@ def report(results: Path, dest: Path, figure_lam: float = LAM) -> None:
     # every run with random flips at 0 or 30%: winning score against KL to the reference (the
     # gold judge rewards drift as long as it is towards positive words)
     fig, ax = plt.subplots(figsize=(6.5, 3.8))
-    for (method, noise, flip, _), group in sorted(groups.items()):
+    for (_, noise, flip, _), group in sorted(groups.items()):
         if noise == "random" and flip in (0.0, 0.3):
-            base = method.split(" ")[0] + (" clean" if flip == 0.0 else "")
-            marker = "o" if "beta 0.1" in method else ("s" if "beta 2" in method else "x")
+            base = group[0]["method"] + (" clean" if flip == 0.0 else "")
+            marker = {0.1: "o", 2.0: "s"}.get(group[0].get("beta", DEFAULT_BETA), "x")
             ax.scatter([r["kl"] for r in group], [r["winning_score"] for r in group], s=18,
                        marker=marker, color=f"C{METHOD_COLORS.index(base)}"
                        if base in METHOD_COLORS else "grey")  # fmt: skip

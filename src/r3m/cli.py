@@ -8,6 +8,7 @@ is instant.
 from __future__ import annotations
 
 import argparse
+import errno
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -15,6 +16,7 @@ from typing import Any
 
 from r3m import __version__
 from r3m.config import UsageError, add_config_arguments, config_from_args
+from r3m.errors import InputError
 
 __all__ = ["main"]
 
@@ -27,6 +29,9 @@ def _bandit_config_class() -> type:
     return BanditConfig
 
 
+BANDIT_LEGACY = ("results.json",)
+"""What marks a bandit run folder written before manifests existed."""
+
 QUICK_BANDIT = {"sizes": (250, 1000, 4000), "seeds": 2, "theorem_max_n": 1000}
 """What ``r3m bandit --quick`` overrides: three sample sizes, two seeds."""
 
@@ -34,10 +39,13 @@ QUICK_BANDIT = {"sizes": (250, 1000, 4000), "seeds": 2, "theorem_max_n": 1000}
 def _cmd_bandit(args: argparse.Namespace) -> int:
     from r3m.bandit.experiment import BanditConfig, run_experiment, summarize
     from r3m.bandit.report import format_table, read_results, write_results
-    from r3m.runs import RunDir
+    from r3m.runs import RunDir, claim_output
 
     if args.from_results is not None:
         config, rows = read_results(args.from_results)
+        if not rows:
+            raise InputError(f"{args.from_results}/results.json: holds no rows to summarize")
+        claim_output(args.from_results, "bandit", legacy=BANDIT_LEGACY)
         summary = summarize(rows)
         print(format_table(summary))
         written = write_results(args.from_results, config, rows, summary)
@@ -46,8 +54,12 @@ def _cmd_bandit(args: argparse.Namespace) -> int:
     overrides: dict[str, Any] = dict(QUICK_BANDIT) if args.quick else {}
     config = config_from_args(BanditConfig, args, **overrides)
 
-    run = RunDir(args.out) if args.out else None
-    if run is not None:
+    run = None
+    if args.out:
+        run = RunDir(
+            claim_output(args.out, "bandit", overwrite=args.overwrite, legacy=BANDIT_LEGACY)
+        )
+        run.metrics_path.unlink(missing_ok=True)  # r3m's own rows of an earlier run here
         run.save_config(config)
 
     def log_cell(cell: list[dict[str, Any]]) -> None:
@@ -88,7 +100,7 @@ def _cmd_control(args: argparse.Namespace) -> int:
 
     ppo = config_from_args(PPOConfig, args, prefix="ppo")
     config = config_from_args(ControlConfig, args, ppo=ppo, oracle=args.oracle_run)
-    summary = train_control(config, args.out, resume=args.resume)
+    summary = train_control(config, args.out, resume=args.resume, overwrite=args.overwrite)
     width = max(len(k) for k in summary)
     for key, value in summary.items():
         shown = f"{value:.4g}" if isinstance(value, float) else value
@@ -103,16 +115,22 @@ def _cmd_control_demo(args: argparse.Namespace) -> int:
     from r3m.control.demo import DEMO, run_demo
 
     base = dataclasses.replace(DEMO, timesteps=args.timesteps, seed=args.seed)
-    written = run_demo(args.out, base, workers=args.workers, resume=args.resume)
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    written = run_demo(
+        args.out, base, workers=args.workers, resume=args.resume, overwrite=args.overwrite
+    )
     print("\nwrote " + ", ".join(str(p) for p in written))
     return 0
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from r3m.runs import atomic_write_text
+    from r3m.runs import atomic_write_text, claim_output
     from r3m.sweep.grid import load_spec
     from r3m.sweep.runner import estimate_cost, run_sweep
 
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
     spec = load_spec(args.spec)
     out = args.out if args.out is not None else Path("runs") / "sweeps" / spec.name
     if args.dry_run:
@@ -129,8 +147,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                 f"{speed['eval_steps_per_s']} evaluation steps/s (1 thread)"
             )
         return 0
-    out.mkdir(parents=True, exist_ok=True)
-    spec_text = Path(args.spec).read_text("utf-8") if Path(args.spec).exists() else args.spec
+    claim_output(
+        out, "sweep", overwrite=args.overwrite, writes=SWEEP_WRITES, legacy=("sweep.json",)
+    )
+    spec_text = spec.source
     atomic_write_text(
         out / "spec.yaml", spec_text if spec_text.endswith("\n") else spec_text + "\n"
     )
@@ -150,10 +170,14 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+SWEEP_WRITES = ("spec.yaml", "sweep.json", "runs")
+"""Top-level names ``r3m sweep`` writes into its folder."""
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from r3m.sweep.report import write_report
 
-    markdown, written = write_report(args.sweep_dir, args.out)
+    markdown, written = write_report(args.sweep_dir, args.out, overwrite=args.overwrite)
     print(markdown)
     print("wrote " + ", ".join(str(p) for p in written))
     return 0
@@ -171,6 +195,8 @@ def _cmd_audit(args: argparse.Namespace) -> int:
 
     config = config_from_args(AuditConfig, args)
     out = args.out if args.out is not None else Path("runs") / "audit" / Path(args.data).stem
+    if args.threads < 1:
+        raise UsageError(f"--threads must be >= 1, got {args.threads}")
     if (args.policy is None) != (args.reference is None):
         raise UsageError("--policy and --reference go together (a DPO policy and its reference)")
     dpo_pair = (args.policy, args.reference) if args.policy is not None else None
@@ -185,6 +211,7 @@ def _cmd_audit(args: argparse.Namespace) -> int:
         dpo_pair=dpo_pair,
         beta=args.beta,
         encoder=args.encoder,
+        overwrite=args.overwrite,
     )
     print((out / "report.md").read_text("utf-8").split("![delta")[0].rstrip())
     print(f"\nwrote {out}/report.md, suspects.jsonl, suspects.csv, delta_hist.png, summary.json")
@@ -202,15 +229,26 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         return 0
     from r3m.control.report import format_table, load_runs, summarize_groups
     from r3m.plots import plot_control
-    from r3m.runs import atomic_write_text
+    from r3m.runs import atomic_write_text, claim_output
 
     runs = load_runs(list(args.runs))
     out = args.out if args.out is not None else args.runs[0] / "figures"
+    claim_output(out, "plot", overwrite=args.overwrite, legacy=("table.md",))
     table = format_table(summarize_groups(runs))
     print(table)
     written = [*plot_control(runs, out), atomic_write_text(out / "table.md", table + "\n")]
     print("\nwrote " + ", ".join(str(p) for p in written))
     return 0
+
+
+def add_overwrite(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """``--overwrite``: write into an --out folder that is not this command's output."""
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="write into an existing --out folder that is not this command's output; r3m "
+        "never replaces or removes files it did not write",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -239,6 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="run folder for config.json, metrics.jsonl, results.json, results.csv and rates.png",
     )
+    add_overwrite(bandit)
     bandit.add_argument(
         "--from-results",
         type=Path,
@@ -275,6 +314,7 @@ def build_parser() -> argparse.ArgumentParser:
         add_config_arguments(action, control_config, skip=("ppo", "oracle"))
         add_config_arguments(action.add_argument_group("PPO"), ppo_config, prefix="ppo")
         action.add_argument("--out", type=Path, required=True, help="run folder")
+        add_overwrite(action)
         action.add_argument(
             "--resume",
             action="store_true",
@@ -286,6 +326,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="oracle vs CE vs R^3M on HalfCheetah-v5, stochastic teacher (what make demo runs)",
     )
     demo.add_argument("--out", type=Path, default=Path("runs/demo"), help="demo folder")
+    add_overwrite(demo)
     demo.add_argument("--timesteps", type=int, default=200_000, help="per run")
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
@@ -304,6 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     audit.add_argument("data", type=Path, help="JSONL(.gz): TRL prompt/chosen/rejected or HH")
     audit.add_argument("--out", type=Path, default=None, help="default: runs/audit/NAME")
+    add_overwrite(audit)
     audit.add_argument("--format", choices=["auto", "trl", "hh", "tldr"], default="auto")
     audit.add_argument(
         "--cache", type=Path, default=None, help="embedding cache folder (default: ~/.cache/r3m)"
@@ -342,6 +384,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sweep.add_argument("spec", help="sweep YAML file or preset name")
     sweep.add_argument("--out", type=Path, default=None, help="default: runs/sweeps/NAME")
+    add_overwrite(sweep)
     sweep.add_argument("--workers", type=int, default=None, help="parallel runs (default: cores)")
     sweep.add_argument("--ray", action="store_true", help="run the tasks on Ray")
     sweep.add_argument("--ray-address", default=None, help="an existing Ray cluster (with --ray)")
@@ -357,6 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     report.add_argument("sweep_dir", type=Path, metavar="SWEEP_DIR")
     report.add_argument("--out", type=Path, default=None, help="default: SWEEP_DIR/report")
+    add_overwrite(report)
     report.set_defaults(handler=_cmd_report)
 
     plot = sub.add_parser(
@@ -369,6 +413,7 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument(
         "--out", type=Path, default=None, help="figure folder (default: RUN_DIR/figures)"
     )
+    add_overwrite(plot)
     plot.add_argument(
         "--loss-shape",
         type=Path,
@@ -380,17 +425,33 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+ENVIRONMENT_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EROFS, errno.EPERM)
+"""OS errors that are the machine's state, not r3m's bug: reported in one line, exit 1."""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the CLI; returns the exit code (2 for bad input, with one line on stderr)."""
+    """Run the CLI; returns the exit code: 2 for bad input (:class:`r3m.errors.InputError`,
+    one line on stderr), 1 for a full disk or a permission refused (one line). Any other
+    exception is a bug and propagates with its traceback."""
     parser = build_parser()
     args = parser.parse_args(argv)
     handler: Callable[[argparse.Namespace], int] = args.handler
     try:
         return handler(args)
-    except (ValueError, KeyError, OSError) as err:
-        message = err.args[0] if isinstance(err, KeyError) and err.args else err
-        print(f"r3m: error: {message}", file=sys.stderr)
+    except InputError as err:
+        print(f"r3m: error: {_one_line(str(err))}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except OSError as err:
+        if err.errno not in ENVIRONMENT_ERRNOS:
+            raise
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"r3m: error: {where}{err.strerror or err}", file=sys.stderr)
+        return 1
+
+
+def _one_line(message: str) -> str:
+    """Messages that quote other tools' multi-line errors are folded onto one line."""
+    return " ".join(message.split())
 
 
 if __name__ == "__main__":

@@ -20,12 +20,14 @@ import types
 import typing
 from typing import Any, TypeVar
 
+from r3m.errors import InputError
+
 __all__ = ["UsageError", "add_config_arguments", "config_from_args", "field_docs"]
 
 C = TypeVar("C")
 
 
-class UsageError(ValueError):
+class UsageError(InputError):
     """Bad command-line input that argparse itself cannot see (exit code 2)."""
 
 

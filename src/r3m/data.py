@@ -27,6 +27,8 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from r3m.errors import InputError
+
 __all__ = [
     "DataError",
     "PairStore",
@@ -43,7 +45,7 @@ TLDR_PROMPT = "POST: {post}\n\nTL;DR:"
 """The paper's summarization prompt."""
 
 
-class DataError(ValueError):
+class DataError(InputError):
     """Bad preference data; the message names the file and line and what is wrong."""
 
 
@@ -126,7 +128,7 @@ def split_hh_transcripts(chosen: str, rejected: str) -> tuple[str, str, str]:
     common = os.path.commonprefix([chosen, rejected])  # noqa: RUF071 - strings, not paths
     cut = common.rfind(ASSISTANT_TAG)
     if cut < 0:
-        raise ValueError(f"no shared {ASSISTANT_TAG.strip()!r} turn in chosen and rejected")
+        raise InputError(f"no shared {ASSISTANT_TAG.strip()!r} turn in chosen and rejected")
     cut += len(ASSISTANT_TAG)
     return chosen[:cut], chosen[cut:].removeprefix(" "), rejected[cut:].removeprefix(" ")
 

@@ -29,6 +29,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from r3m.errors import InputError
+
 __all__ = [
     "PreferenceLoss",
     "available_losses",
@@ -61,9 +63,12 @@ def check_lam(lam: float) -> float:
         ValueError: unless ``0 < lam < 1`` (at ``lam >= 1`` delta is always 0, at
             ``lam <= 0`` it is unbounded).
     """
-    value = float(lam)
-    if not (0.0 < value < 1.0) or math.isnan(value):
-        raise ValueError(f"lam must lie in the open interval (0, 1), got {lam!r}")
+    try:
+        value = float(lam)
+    except (TypeError, ValueError):
+        value = math.nan
+    if isinstance(lam, bool) or not (0.0 < value < 1.0) or math.isnan(value):
+        raise InputError(f"lam must lie in the open interval (0, 1), got {lam!r}")
     return value
 
 
@@ -163,7 +168,7 @@ def segment_return(rewards: Tensor, gamma: float = 1.0) -> Tensor:
         ValueError: if ``gamma`` is outside (0, 1].
     """
     if not 0.0 < gamma <= 1.0:
-        raise ValueError(f"gamma must lie in (0, 1], got {gamma!r}")
+        raise InputError(f"gamma must lie in (0, 1], got {gamma!r}")
     if gamma == 1.0:
         return rewards.sum(dim=-1)
     steps = torch.arange(rewards.shape[-1], dtype=rewards.dtype, device=rewards.device)
@@ -204,7 +209,7 @@ def cdpo_loss(margin: Tensor, eps: float) -> Tensor:
         ``(n,)`` loss, no reduction.
     """
     if not 0.0 <= eps < 0.5:
-        raise ValueError(f"eps must lie in [0, 0.5), got {eps!r}")
+        raise InputError(f"eps must lie in [0, 0.5), got {eps!r}")
     return (1 - eps) * bt_loss(margin) + eps * bt_loss(-margin)
 
 
@@ -273,8 +278,8 @@ def make_loss(name: str, **params: Any) -> PreferenceLoss:
         factory = _REGISTRY[name]
     except KeyError:
         valid = ", ".join(available_losses())
-        raise ValueError(f"unknown loss {name!r}; valid: {valid}") from None
+        raise InputError(f"unknown loss {name!r}; valid: {valid}") from None
     try:
         return factory(**params)
     except TypeError as err:
-        raise ValueError(f"bad parameters {params} for loss {name!r}: {err}") from None
+        raise InputError(f"bad parameters {params} for loss {name!r}: {err}") from None

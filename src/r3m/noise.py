@@ -31,6 +31,8 @@ from typing import ClassVar, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from r3m.errors import InputError
+
 __all__ = [
     "Compose",
     "Equal",
@@ -54,7 +56,7 @@ BoolArray = NDArray[np.bool_]
 Rewards = NDArray[np.floating]
 
 
-class NoiseSpecError(ValueError):
+class NoiseSpecError(InputError):
     """A noise spec string that names an unknown model or gives a bad value."""
 
 

@@ -21,6 +21,7 @@ from torch import Tensor, nn
 from tqdm.auto import tqdm
 
 from r3m.data import PairStore
+from r3m.errors import InputError
 from r3m.losses import PreferenceLoss, check_lam, make_loss, segment_return
 
 __all__ = [
@@ -110,19 +111,19 @@ class RewardTrainerConfig:
 
     def __post_init__(self) -> None:
         if self.loss not in ("ce", "r3m"):
-            raise ValueError(f"loss must be 'ce' or 'r3m', got {self.loss!r}")
+            raise InputError(f"loss must be 'ce' or 'r3m', got {self.loss!r}")
         if self.loss == "r3m":
             check_lam(self.lam)
         for name in ("epochs", "batch_size"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+                raise InputError(f"{name} must be a positive integer, got {value!r}")
         if not (self.lr > 0 and math.isfinite(self.lr)):
-            raise ValueError(f"lr must be > 0, got {self.lr!r}")
+            raise InputError(f"lr must be > 0, got {self.lr!r}")
         if self.weight_decay < 0:
-            raise ValueError(f"weight_decay must be >= 0, got {self.weight_decay!r}")
+            raise InputError(f"weight_decay must be >= 0, got {self.weight_decay!r}")
         if not 0.0 < self.gamma <= 1.0:
-            raise ValueError(f"gamma must lie in (0, 1], got {self.gamma!r}")
+            raise InputError(f"gamma must lie in (0, 1], got {self.gamma!r}")
 
     def make_loss(self) -> PreferenceLoss:
         """The per-pair loss this config names."""

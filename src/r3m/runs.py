@@ -1,34 +1,197 @@
-"""Run folders: ``config.json``, ``metrics.jsonl`` (appended and flushed), atomic writes.
+"""Run folders: ``config.json``, ``metrics.jsonl`` (appended and flushed), atomic writes,
+and the rule that r3m never deletes or moves what it did not create.
 
 Every file a run leaves is written to a temporary name in the same folder and renamed into
 place, so a killed process never leaves a half-written result behind.
+
+Output folders are claimed with :func:`claim_output` before anything is written. A claimed
+folder holds a manifest, ``.r3m-manifest.json``, naming the command that made it and the
+entries r3m created in it. A folder that exists and is not an output of the same command is
+refused (:class:`~r3m.errors.InputError`) unless ``overwrite`` is given; even then the
+entries that were there before are recorded as foreign, and every atomic write into the
+folder refuses to replace one of them.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import os
 import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from r3m.errors import InputError
+
 __all__ = [
+    "MANIFEST",
     "RunDir",
     "atomic_write_bytes",
     "atomic_write_json",
     "atomic_write_text",
+    "claim_output",
     "config_to_dict",
+    "file_sha256",
+    "read_json",
     "read_metrics",
+    "record_output",
     "to_jsonable",
 ]
+
+
+MANIFEST = ".r3m-manifest.json"
+"""The file that marks a folder as r3m's output and lists what r3m created in it."""
+
+_CLAIMS: dict[Path, dict[str, Any]] = {}
+"""Folders claimed by this process: resolved path -> manifest."""
+
+
+def _manifest_path(folder: Path) -> Path:
+    return folder / MANIFEST
+
+
+def read_json(path: str | os.PathLike[str], what: str = "file") -> Any:
+    """Parse a JSON file r3m wrote (a state or config file), naming it on failure.
+
+    Raises:
+        InputError: ``path: cannot read`` or ``path: torn or invalid JSON (...)``.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(f"{path}: cannot read this {what} ({err})") from None
+    try:
+        return json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as err:
+        raise InputError(f"{path}: torn or invalid JSON in this {what} ({err})") from None
+
+
+def _read_manifest(folder: Path) -> dict[str, Any] | None:
+    path = _manifest_path(folder)
+    if not path.is_file():
+        return None
+    data = read_json(path, "r3m manifest")
+    if not isinstance(data, dict) or not isinstance(data.get("command"), str):
+        raise InputError(f"{path}: not an r3m manifest (needs a 'command' string)")
+    data.setdefault("files", [])
+    data.setdefault("foreign", [])
+    return data
+
+
+def _write_manifest(folder: Path, manifest: dict[str, Any]) -> None:
+    text = json.dumps(manifest, indent=2, sort_keys=True) + "\n"
+    _atomic_replace(_manifest_path(folder), text.encode("utf-8"))
+
+
+def claim_output(
+    path: str | os.PathLike[str],
+    command: str,
+    *,
+    overwrite: bool = False,
+    writes: Sequence[str] = (),
+    legacy: Sequence[str] = (),
+    create: bool = True,
+) -> Path:
+    """Make ``path`` an output folder of ``command`` before anything is written to it.
+
+    A missing or empty folder is created and claimed. A folder whose manifest names the
+    same ``command`` (or, with no manifest, that holds every name in ``legacy``: an output
+    of an older r3m) is taken as it is. Anything else is refused unless ``overwrite``: a
+    file, another command's output, a folder of someone else's files. With ``overwrite``
+    the entries already there are recorded as foreign and never replaced or removed.
+
+    Args:
+        path: the folder.
+        command: the command's name as the manifest records it, e.g. ``"audit"``.
+        overwrite: write into a folder that is not this command's output.
+        writes: top-level names the command will write; checked against foreign entries
+            here, so a conflict is refused before anything is written.
+        legacy: names that mark an output of this command made before manifests existed.
+        create: create the folder and write the manifest; ``False`` only checks (call it
+            again with ``True`` once the input is validated and results are ready).
+
+    Raises:
+        InputError: naming the folder and what to do.
+    """
+    folder = Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise InputError(f"{folder}: exists and is not a folder; choose another output path")
+    entries = sorted(p.name for p in folder.iterdir()) if folder.is_dir() else []
+    manifest = _read_manifest(folder) if folder.is_dir() else None
+    others = [name for name in entries if name != MANIFEST]
+    if manifest is None and others and legacy and all(name in others for name in legacy):
+        manifest = {"command": command, "files": others, "foreign": []}
+    if manifest is not None and manifest["command"] != command:
+        if not overwrite:
+            raise InputError(
+                f"{folder}: holds the output of 'r3m {manifest['command']}', not of "
+                f"'r3m {command}'; choose another folder or pass --overwrite"
+            )
+        manifest = {"command": command, "files": manifest["files"], "foreign": manifest["foreign"]}
+    if manifest is None:
+        if others and not overwrite:
+            raise InputError(
+                f"{folder}: exists and holds files r3m did not write ({', '.join(others[:3])}"
+                f"{', ...' if len(others) > 3 else ''}); choose another folder or pass "
+                "--overwrite (r3m then writes beside them and never replaces them)"
+            )
+        manifest = {"command": command, "files": [], "foreign": others}
+    clash = sorted(set(writes) & set(manifest["foreign"]))
+    if clash:
+        raise InputError(
+            f"{folder}: would replace {', '.join(clash)}, which r3m did not write; "
+            "choose another folder"
+        )
+    if create:
+        folder.mkdir(parents=True, exist_ok=True)
+        _write_manifest(folder, manifest)
+        _CLAIMS[folder.resolve()] = manifest
+    return folder
+
+
+def _guard(path: Path) -> None:
+    """Refuse to replace a foreign entry of a claimed folder; record new entries."""
+    if not _CLAIMS:
+        return
+    target = path.resolve()
+    for folder, manifest in _CLAIMS.items():
+        if target.parent != folder and folder not in target.parents:
+            continue
+        top = target.relative_to(folder).parts[0]
+        if top in manifest["foreign"]:
+            raise InputError(f"{folder / top}: r3m did not write this and will not replace it")
+        if top != MANIFEST and top not in manifest["files"]:
+            manifest["files"] = sorted([*manifest["files"], top])
+            _write_manifest(folder, manifest)
+
+
+def record_output(path: str | os.PathLike[str]) -> None:
+    """Check and record an entry about to be written by other means than the atomic writers
+    (an appended log, a folder a library fills)."""
+    _guard(Path(path))
+
+
+def file_sha256(path: str | os.PathLike[str]) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temporary file and an atomic rename."""
     path = Path(path)
+    _guard(path)
+    return _atomic_replace(path, data)
+
+
+def _atomic_replace(path: Path, data: bytes) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
@@ -111,6 +274,7 @@ class RunDir:
 
     def log(self, row: Mapping[str, Any]) -> None:
         """Append one metrics row and flush it to disk."""
+        record_output(self.metrics_path)
         with open(self.metrics_path, "a", encoding="utf-8") as handle:
             handle.write(json.dumps(to_jsonable(row)) + "\n")
             handle.flush()

@@ -26,6 +26,7 @@ import torch
 from numpy.typing import NDArray
 
 from r3m.data import PairStore
+from r3m.errors import InputError
 from r3m.lam import auto_lam
 from r3m.losses import r3m_delta
 from r3m.reward import RewardMLP, RewardTrainer, RewardTrainerConfig
@@ -75,28 +76,28 @@ class AuditConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.folds, int) or self.folds < 1:
-            raise ValueError(f"folds must be a positive integer, got {self.folds!r}")
+            raise InputError(f"folds must be a positive integer, got {self.folds!r}")
         if self.lam != "auto":
             try:
                 value = float(self.lam)
             except ValueError:
-                raise ValueError(
+                raise InputError(
                     f"lam must be 'auto' or a number in (0, 1), got {self.lam!r}"
                 ) from None
             if not 0.0 < value < 1.0:
-                raise ValueError(f"lam must be 'auto' or lie in (0, 1), got {self.lam!r}")
+                raise InputError(f"lam must be 'auto' or lie in (0, 1), got {self.lam!r}")
         if self.head not in ("linear", "mlp"):
-            raise ValueError(f"head must be 'linear' or 'mlp', got {self.head!r}")
+            raise InputError(f"head must be 'linear' or 'mlp', got {self.head!r}")
         for name in ("ensemble", "epochs", "batch_size", "top"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+                raise InputError(f"{name} must be a positive integer, got {value!r}")
         if not (self.lr > 0 and math.isfinite(self.lr)):
-            raise ValueError(f"lr must be > 0, got {self.lr!r}")
+            raise InputError(f"lr must be > 0, got {self.lr!r}")
         if self.weight_decay < 0:
-            raise ValueError(f"weight_decay must be >= 0, got {self.weight_decay!r}")
+            raise InputError(f"weight_decay must be >= 0, got {self.weight_decay!r}")
         if not 0.0 <= self.inject_flips < 0.5:
-            raise ValueError(f"inject_flips must lie in [0, 0.5), got {self.inject_flips!r}")
+            raise InputError(f"inject_flips must lie in [0, 0.5), got {self.inject_flips!r}")
 
 
 @dataclass
@@ -226,7 +227,7 @@ def audit_features(chosen: FloatArray, rejected: FloatArray, config: AuditConfig
         raise ValueError(f"chosen {chosen.shape} and rejected {rejected.shape} must be (n, d)")
     n = len(chosen)
     if n < max(2, config.folds):
-        raise ValueError(f"need at least {max(2, config.folds)} pairs, got {n}")
+        raise InputError(f"need at least {max(2, config.folds)} pairs, got {n}")
     chosen, rejected, injected = with_injected_flips(chosen, rejected, config)
     ce_margin = _cross_fit(chosen, rejected, config, "ce", 0.5)
     estimate = auto_lam(ce_margin)

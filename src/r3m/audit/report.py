@@ -13,8 +13,6 @@ import dataclasses
 import io
 import json
 import os
-import shutil
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -23,7 +21,7 @@ import numpy as np
 
 from r3m.audit.core import AuditConfig, AuditResult, audit_features, audit_margins, detection
 from r3m.data import DataError, TextPair, load_pairs
-from r3m.runs import to_jsonable
+from r3m.runs import atomic_write_json, atomic_write_text, claim_output
 
 __all__ = ["default_cache_dir", "run_audit"]
 
@@ -168,6 +166,10 @@ def _histogram(result: AuditResult, path: Path) -> None:
     _save(fig, path)
 
 
+AUDIT_FILES = ("suspects.jsonl", "suspects.csv", "delta_hist.png", "report.md", "summary.json")
+"""What an audit writes into its folder."""
+
+
 def run_audit(
     data: Path,
     out: Path,
@@ -179,8 +181,11 @@ def run_audit(
     dpo_pair: tuple[Path, Path] | None = None,
     beta: float = 0.1,
     encoder: str = "minilm",
+    overwrite: bool = False,
 ) -> dict[str, Any]:
-    """Audit ``data`` into folder ``out`` (replaced only when everything is written).
+    """Audit ``data`` into folder ``out``: an audit folder is updated file by file; any
+    other existing folder is refused unless ``overwrite`` (and even then only r3m's files
+    are replaced).
 
     Raises:
         DataError / ValueError: for unreadable data, missing fields, duplicate ids, or bad
@@ -192,6 +197,12 @@ def run_audit(
     if reward_model is None and dpo_pair is None:
         from r3m.audit.features import encoder_for, pair_features
     start = time.perf_counter()
+    claim: dict[str, Any] = {
+        "overwrite": overwrite,
+        "writes": AUDIT_FILES,
+        "legacy": AUDIT_FILES[:1],
+    }
+    claim_output(out, "audit", create=False, **claim)  # refuse a foreign folder up front
     pairs = load_pairs(data, fmt=fmt)  # type: ignore[arg-type]
     if len(pairs) < max(2, config.folds):
         raise DataError(
@@ -233,28 +244,17 @@ def run_audit(
     }
     if result.injected.size:
         summary["detection"] = detection(result)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        with open(staging / "suspects.jsonl", "w", encoding="utf-8") as handle:
-            handle.writelines(json.dumps(row, ensure_ascii=False) + "\n" for row in rows)
-        buffer = io.StringIO()
-        writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-        (staging / "suspects.csv").write_text(buffer.getvalue(), encoding="utf-8")
-        _histogram(result, staging / "delta_hist.png")
-        (staging / "summary.json").write_text(json.dumps(to_jsonable(summary), indent=2) + "\n")
-        (staging / "report.md").write_text(_markdown(summary, rows, config.top), encoding="utf-8")
-        if out.exists():
-            old = out.with_name(f".{out.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
-            os.replace(out, old)
-            os.replace(staging, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(staging, out)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
+    claim_output(out, "audit", **claim)
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    # each file lands by an atomic rename; summary.json, written last, marks a complete audit
+    atomic_write_text(
+        out / "suspects.jsonl", "".join(json.dumps(row, ensure_ascii=False) + "\n" for row in rows)
+    )
+    atomic_write_text(out / "suspects.csv", buffer.getvalue())
+    _histogram(result, out / "delta_hist.png")
+    atomic_write_text(out / "report.md", _markdown(summary, rows, config.top))
+    atomic_write_json(out / "summary.json", summary)
     return summary

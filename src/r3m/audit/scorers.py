@@ -12,13 +12,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from r3m.data import TextPair
+from r3m.errors import InputError
 
 __all__ = ["implicit_reward_margins", "reward_model_margins"]
 
 
 def _check(path: str | os.PathLike[str]) -> str:
     if not Path(path).is_dir():
-        raise ValueError(f"{path}: not a local model folder (no hub downloads)")
+        raise InputError(f"{path}: not a local model folder (no hub downloads)")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     return str(path)
 

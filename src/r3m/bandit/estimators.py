@@ -30,6 +30,7 @@ import torch
 from numpy.typing import NDArray
 
 from r3m.bandit.instance import BanditData
+from r3m.errors import InputError
 from r3m.losses import bt_loss, check_lam, r3m_loss
 
 __all__ = [
@@ -188,7 +189,7 @@ def fit_joint(
         max_iter: iteration cap.
     """
     if lam_total < 0:
-        raise ValueError(f"lam_total must be >= 0, got {lam_total}")
+        raise InputError(f"lam_total must be >= 0, got {lam_total}")
     n = len(data)
     sign = _observed_sign(data)
     lmax = 4.0 * _lipschitz(data, dim)

@@ -26,6 +26,7 @@ from tqdm.auto import tqdm
 
 from r3m.bandit.estimators import fit_joint, fit_profiled, sigma0_error
 from r3m.bandit.instance import BanditData, make_instance, outlier_count, sample_pairs
+from r3m.errors import InputError
 from r3m.losses import check_lam
 
 __all__ = ["BanditConfig", "detection", "run_experiment", "summarize"]
@@ -66,21 +67,21 @@ class BanditConfig:
 
     def __post_init__(self) -> None:
         if self.n_states < 1 or self.n_actions < 2:
-            raise ValueError("n_states must be >= 1 and n_actions >= 2")
+            raise InputError("n_states must be >= 1 and n_actions >= 2")
         if not 0 < self.reward_norm2 <= self.bound:
-            raise ValueError(
+            raise InputError(
                 f"need 0 < reward_norm2 <= bound, got {self.reward_norm2} and {self.bound}"
             )
         if self.magnitude < 0:
-            raise ValueError(f"magnitude must be >= 0, got {self.magnitude}")
+            raise InputError(f"magnitude must be >= 0, got {self.magnitude}")
         if not self.sizes or min(self.sizes) < 2:
-            raise ValueError(f"sizes must be integers >= 2, got {self.sizes}")
+            raise InputError(f"sizes must be integers >= 2, got {self.sizes}")
         for level in self.levels:
             outlier_count(10, level)
         for lam in self.lams:
             check_lam(lam)
         if self.seeds < 1:
-            raise ValueError(f"seeds must be >= 1, got {self.seeds}")
+            raise InputError(f"seeds must be >= 1, got {self.seeds}")
 
 
 def detection(delta: np.ndarray, outliers: np.ndarray) -> tuple[float, float]:

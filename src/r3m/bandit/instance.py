@@ -21,6 +21,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from r3m.errors import InputError
+
 __all__ = ["BanditData", "BanditInstance", "make_instance", "outlier_count", "sample_pairs"]
 
 OutlierMode = Literal["adversarial", "random"]
@@ -81,9 +83,9 @@ def make_instance(
         ValueError: for sizes < 1 (actions < 2) or ``reward_norm2 > bound``.
     """
     if n_states < 1 or n_actions < 2:
-        raise ValueError(f"need n_states >= 1 and n_actions >= 2, got {n_states}, {n_actions}")
+        raise InputError(f"need n_states >= 1 and n_actions >= 2, got {n_states}, {n_actions}")
     if not 0 < reward_norm2 <= bound:
-        raise ValueError(f"need 0 < reward_norm2 <= bound, got {reward_norm2} and {bound}")
+        raise InputError(f"need 0 < reward_norm2 <= bound, got {reward_norm2} and {bound}")
     reward = rng.standard_normal(n_states * n_actions)
     reward -= reward.mean()
     reward *= np.sqrt(reward_norm2) / np.linalg.norm(reward)
@@ -98,7 +100,7 @@ def outlier_count(n: int, level: str) -> int:
         return round(n / 10)
     if level not in exponents:
         valid = ", ".join([*exponents, "n/10"])
-        raise ValueError(f"unknown outlier level {level!r}; valid: {valid}")
+        raise InputError(f"unknown outlier level {level!r}; valid: {valid}")
     return 0 if level == "0" else round(n ** exponents[level])
 
 
@@ -116,9 +118,9 @@ def sample_pairs(
     (the clearest pairs, as the paper's irrational model); ``"random"`` picks them uniformly.
     """
     if not 0 <= n_outliers <= n:
-        raise ValueError(f"need 0 <= n_outliers <= n, got {n_outliers} and {n}")
+        raise InputError(f"need 0 <= n_outliers <= n, got {n_outliers} and {n}")
     if magnitude < 0:
-        raise ValueError(f"magnitude C must be >= 0, got {magnitude}")
+        raise InputError(f"magnitude C must be >= 0, got {magnitude}")
     states = rng.integers(instance.n_states, size=n)
     a1 = rng.integers(instance.n_actions, size=n)
     a2 = (a1 + rng.integers(1, instance.n_actions, size=n)) % instance.n_actions
@@ -132,7 +134,7 @@ def sample_pairs(
         elif mode == "random":
             chosen = rng.choice(n, size=n_outliers, replace=False)
         else:
-            raise ValueError(f"unknown outlier mode {mode!r}; valid: adversarial, random")
+            raise InputError(f"unknown outlier mode {mode!r}; valid: adversarial, random")
         outliers[chosen] = True
     delta_star = np.where(outliers, -magnitude * np.sign(gap), 0.0)
     uniform = rng.random(n)

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from r3m.bandit.experiment import BanditConfig
+from r3m.errors import InputError
 from r3m.runs import atomic_write_json, atomic_write_text, config_to_dict
 
 __all__ = ["format_table", "read_results", "summary_rows", "write_results"]
@@ -95,7 +96,7 @@ def read_results(folder: Path) -> tuple[BanditConfig, list[dict[str, Any]]]:
         config = BanditConfig(**values)
         rows: list[dict[str, Any]] = stored["rows"]
     except (OSError, json.JSONDecodeError, KeyError, TypeError) as err:
-        raise ValueError(f"{path}: not a readable bandit results file ({err})") from None
+        raise InputError(f"{path}: not a readable bandit results file ({err})") from None
     # strict JSON stored NaN as null; the summary expects floats
     for row in rows:
         for key in ("precision", "recall"):

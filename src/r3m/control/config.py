@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+from r3m.errors import InputError
 from r3m.losses import check_lam
 from r3m.noise import parse_noise
 from r3m.reward import RewardTrainerConfig
@@ -22,14 +23,34 @@ def _positive_ints(obj: object, names: tuple[str, ...]) -> None:
     for name in names:
         value = getattr(obj, name)
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+            raise InputError(f"{name} must be a positive integer, got {value!r}")
 
 
 def _positive_floats(obj: object, names: tuple[str, ...]) -> None:
     for name in names:
         value = getattr(obj, name)
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-            raise ValueError(f"{name} must be > 0, got {value!r}")
+        if not (_is_number(value) and math.isfinite(value) and value > 0):
+            raise InputError(f"{name} must be a finite number > 0, got {value!r}")
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _finite(obj: object, names: tuple[str, ...], low: float | None = None) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not (_is_number(value) and math.isfinite(value)):
+            raise InputError(f"{name} must be a finite number, got {value!r}")
+        if low is not None and value < low:
+            raise InputError(f"{name} must be >= {low:g}, got {value!r}")
+
+
+def _booleans(obj: object, names: tuple[str, ...]) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not isinstance(value, bool):
+            raise InputError(f"{name} must be true or false, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -68,15 +89,33 @@ class PPOConfig:
     def __post_init__(self) -> None:
         _positive_ints(self, ("n_envs", "n_steps", "n_epochs", "batch_size"))
         _positive_floats(self, ("learning_rate", "clip_range", "max_grad_norm"))
+        _finite(self, ("gamma", "gae_lambda"))
         for name in ("gamma", "gae_lambda"):
             value = getattr(self, name)
             if not 0.0 < value <= 1.0:
-                raise ValueError(f"{name} must lie in (0, 1], got {value!r}")
-        for name in ("ent_coef", "vf_coef"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
-        if not self.hidden or any(h < 1 for h in self.hidden):
-            raise ValueError(f"hidden must be positive widths, got {self.hidden!r}")
+                raise InputError(f"{name} must lie in (0, 1], got {value!r}")
+        _finite(self, ("ent_coef", "vf_coef"), low=0.0)
+        _finite(self, ("log_std_init",))
+        _booleans(self, ("normalize_advantage",))
+        if (
+            not isinstance(self.hidden, tuple)
+            or not self.hidden
+            or any(not isinstance(h, int) or isinstance(h, bool) or h < 1 for h in self.hidden)
+        ):
+            raise InputError(f"hidden must be positive integer widths, got {self.hidden!r}")
+        if self.rollout_steps < 2:
+            raise InputError(
+                f"n_envs * n_steps must be >= 2 (one rollout), got {self.n_envs} * {self.n_steps}"
+            )
+        if self.normalize_advantage and self.batch_size < 2:
+            raise InputError(
+                f"batch_size must be >= 2 when advantages are normalized, got {self.batch_size}"
+            )
+        if self.batch_size > self.rollout_steps:
+            raise InputError(
+                f"batch_size {self.batch_size} is larger than a rollout "
+                f"(n_envs * n_steps = {self.rollout_steps})"
+            )
 
     @property
     def rollout_steps(self) -> int:
@@ -145,7 +184,7 @@ class ControlConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.env_id, str) or not self.env_id:
-            raise ValueError(f"env_id must be a gymnasium id, got {self.env_id!r}")
+            raise InputError(f"env_id must be a gymnasium id, got {self.env_id!r}")
         _positive_ints(
             self,
             (
@@ -160,21 +199,31 @@ class ControlConfig:
                 "torch_threads",
             ),
         )
-        if not isinstance(self.initial_pairs, int) or self.initial_pairs < 0:
-            raise ValueError(f"initial_pairs must be >= 0, got {self.initial_pairs!r}")
+        _positive_ints(self, ("initial_pairs",))
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            raise InputError(f"seed must be an integer >= 0, got {self.seed!r}")
+        _booleans(self, ("oracle", "normalize_reward", "tensorboard", "progress"))
+        if not isinstance(self.noise, str):
+            raise InputError(f"noise must be a noise spec string, got {self.noise!r}")
+        if not isinstance(self.ppo, PPOConfig):
+            raise InputError(f"ppo must be a PPOConfig, got {self.ppo!r}")
         if self.segment_length is not None:
             _positive_ints(self, ("segment_length",))
+            if not self.oracle and self.segment_length > self.ppo.n_steps:
+                raise InputError(
+                    f"segment_length {self.segment_length} is longer than a rollout per "
+                    f"environment (ppo n_steps {self.ppo.n_steps}); no pair could be cut"
+                )
         if self.loss not in ("ce", "r3m"):
-            raise ValueError(f"loss must be 'ce' or 'r3m', got {self.loss!r}")
+            raise InputError(f"loss must be 'ce' or 'r3m', got {self.loss!r}")
         if self.lam != "auto":
             check_lam(self.lam)
         _positive_floats(self, ("reward_lr",))
-        if not (math.isfinite(self.reward_weight_decay) and self.reward_weight_decay >= 0):
-            raise ValueError(f"reward_weight_decay must be >= 0, got {self.reward_weight_decay!r}")
+        _finite(self, ("reward_weight_decay", "test_fraction"), low=0.0)
         if not 0.0 < self.test_fraction < 1.0:
-            raise ValueError(f"test_fraction must lie in (0, 1), got {self.test_fraction!r}")
+            raise InputError(f"test_fraction must lie in (0, 1), got {self.test_fraction!r}")
         if self.preset not in ("none", "paper"):
-            raise ValueError(f"preset must be 'none' or 'paper', got {self.preset!r}")
+            raise InputError(f"preset must be 'none' or 'paper', got {self.preset!r}")
         parse_noise(self.noise)  # raises NoiseSpecError (a ValueError) naming the bad part
 
     @property

@@ -51,15 +51,20 @@ def _run_one(item: tuple[ControlConfig, Path, bool]) -> dict[str, Any]:
 
 
 def run_demo(
-    out: Path, base: ControlConfig = DEMO, workers: int | None = None, resume: bool = False
+    out: Path,
+    base: ControlConfig = DEMO,
+    workers: int | None = None,
+    resume: bool = False,
+    overwrite: bool = False,
 ) -> list[Path]:
     """Run the three demo runs (or resume them) and write table.md and figures to
     ``out/figures``; returns the written paths."""
     from r3m.control.report import format_table, load_runs, summarize_groups
     from r3m.plots import plot_control
-    from r3m.runs import atomic_write_text
+    from r3m.runs import atomic_write_text, claim_output
 
     configs = demo_configs(base)
+    claim_output(out, "control-demo", overwrite=overwrite, writes=(*configs, "figures"))
     items = [(c, out / name, resume) for name, c in configs.items()]
     workers = workers or min(len(items), os.cpu_count() or 1)
     print(

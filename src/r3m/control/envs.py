@@ -12,7 +12,9 @@ from typing import Any
 import gymnasium as gym
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
-__all__ = ["PAPER_ENVS", "check_env_id", "make_vec_env"]
+from r3m.errors import InputError
+
+__all__ = ["PAPER_ENVS", "check_env_id", "check_segment_length", "make_vec_env"]
 
 PAPER_ENVS = ("HalfCheetahBulletEnv-v0", "AntBulletEnv-v0", "HopperBulletEnv-v0")
 """The paper's PyBullet tasks."""
@@ -25,7 +27,7 @@ def _register_pybullet(env_id: str) -> None:
         try:
             import pybullet_envs_gymnasium  # noqa: F401  (import registers the ids)
         except ImportError as err:  # pragma: no cover - the control extra has it
-            raise ValueError(
+            raise InputError(
                 f"environment {env_id!r} needs pybullet-envs-gymnasium ({err})"
             ) from None
 
@@ -35,12 +37,12 @@ def _check_registered(env_id: str) -> None:
     try:
         gym.spec(env_id)
     except gym.error.Error:
-        raise ValueError(f"unknown environment {env_id!r}; e.g. {_EXAMPLES}") from None
+        raise InputError(f"unknown environment {env_id!r}; e.g. {_EXAMPLES}") from None
 
 
 def _check_action_space(env_id: str, space: gym.Space[Any]) -> None:
     if not isinstance(space, gym.spaces.Box):
-        raise ValueError(
+        raise InputError(
             f"environment {env_id!r} has a {type(space).__name__} action space; "
             "r3m control needs a Box (continuous) action space"
         )
@@ -61,6 +63,20 @@ def check_env_id(env_id: str) -> None:
         env.close()
 
 
+def check_segment_length(env_id: str, length: int) -> None:
+    """Refuse segments longer than the environment's episodes (no pair could be cut).
+
+    Raises:
+        InputError: naming the length and the episode limit.
+    """
+    limit = gym.spec(env_id).max_episode_steps
+    if limit is not None and length > limit:
+        raise InputError(
+            f"segment_length {length} is longer than an episode of {env_id} "
+            f"({limit} steps); choose 1 to {limit}"
+        )
+
+
 def make_vec_env(env_id: str, n_envs: int, seed: int) -> VecEnv:
     """A seeded ``DummyVecEnv`` of ``n_envs`` copies of ``env_id``, validated as in
     :func:`check_env_id` on the environments it builds (no extra instance).
@@ -68,12 +84,12 @@ def make_vec_env(env_id: str, n_envs: int, seed: int) -> VecEnv:
     DummyVecEnv, not SubprocVecEnv: on 2 cores the processes cost more than they save.
     """
     if n_envs < 1:
-        raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+        raise InputError(f"n_envs must be >= 1, got {n_envs}")
     _check_registered(env_id)
     venv = DummyVecEnv([lambda: gym.make(env_id) for _ in range(n_envs)])
     try:
         _check_action_space(env_id, venv.action_space)
-    except ValueError:
+    except InputError:
         venv.close()
         raise
     venv.seed(seed)

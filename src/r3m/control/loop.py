@@ -36,16 +36,17 @@ from stable_baselines3.common.utils import set_random_seed
 from tqdm.auto import tqdm
 
 from r3m.control.config import ControlConfig, resolve_preset
-from r3m.control.envs import check_env_id, make_vec_env
+from r3m.control.envs import check_env_id, check_segment_length, make_vec_env
 from r3m.control.evaluation import EvalCallback, evaluate_policy
 from r3m.control.segments import Segments, cut_segments, label_pairs, sample_pair_indices
 from r3m.control.wrapper import LearnedRewardVecEnv, TransitionBuffer
 from r3m.data import PairStore
+from r3m.errors import InputError
 from r3m.lam import auto_lam, lam_for_share
 from r3m.losses import make_loss
 from r3m.noise import parse_noise, rational_labels
 from r3m.reward import RewardMLP, RewardTrainer
-from r3m.runs import RunDir, atomic_write_json, atomic_write_text, read_metrics
+from r3m.runs import RunDir, atomic_write_json, atomic_write_text, claim_output, read_metrics
 
 __all__ = ["ControlRun", "LearnedReward", "train_control"]
 
@@ -106,20 +107,26 @@ def _pearson(x: NDArray[np.floating], y: NDArray[np.floating]) -> float:
 class ControlRun:
     """One run folder: config.json, metrics.jsonl, checkpoints/, eval.csv, stages.csv, tb/."""
 
-    def __init__(self, config: ControlConfig, out: str | Path, resume: bool = False) -> None:
+    def __init__(
+        self, config: ControlConfig, out: str | Path, resume: bool = False, overwrite: bool = False
+    ) -> None:
         """Set up (or, with ``resume``, restore) a run of ``config`` in folder ``out``.
 
         Raises:
-            ValueError: for a bad environment, a folder that already holds a run (without
-                ``resume``), or a resume whose config differs from the saved one.
+            InputError: for a bad environment, a segment longer than an episode, a folder
+                that already holds a run (without ``resume``) or someone else's files
+                (without ``overwrite``), or a resume whose config differs from the saved one.
         """
         config = resolve_preset(config)
         check_env_id(config.env_id)
+        check_segment_length(config.env_id, config.segment_steps)
         self.config = config
-        self.run_dir = RunDir(out)
+        self.run_dir = RunDir(
+            claim_output(out, "control", overwrite=overwrite, legacy=("config.json",))
+        )
         latest = self.run_dir.path / CHECKPOINTS / LATEST
         if not resume and (latest.exists() or self.run_dir.metrics_path.exists()):
-            raise ValueError(
+            raise InputError(
                 f"{self.run_dir.path} already holds a run; pass --resume to continue it "
                 "or choose another --out"
             )
@@ -380,7 +387,7 @@ class ControlRun:
             mine.pop(key, None)
         if saved != mine:
             diff = sorted(k for k in mine if saved.get(k) != mine[k])
-            raise ValueError(
+            raise InputError(
                 f"{self.run_dir.path}/config.json differs from this command in {diff}; "
                 "resume with the same options"
             )
@@ -446,6 +453,8 @@ class ControlRun:
         return summary
 
 
-def train_control(config: ControlConfig, out: str | Path, resume: bool = False) -> dict[str, Any]:
+def train_control(
+    config: ControlConfig, out: str | Path, resume: bool = False, overwrite: bool = False
+) -> dict[str, Any]:
     """Run (or resume) one control run in folder ``out``; returns its summary."""
-    return ControlRun(config, out, resume=resume).run()
+    return ControlRun(config, out, resume=resume, overwrite=overwrite).run()

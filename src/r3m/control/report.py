@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from r3m.errors import InputError
 from r3m.runs import read_metrics
 
 __all__ = ["ControlRunData", "GroupSummary", "format_table", "load_runs", "summarize_groups"]
@@ -81,7 +82,7 @@ def load_runs(paths: list[Path]) -> list[ControlRunData]:
         candidates = [path, *sorted(path.glob("*")), *sorted(path.glob("*/*"))]
         folders = [p for p in candidates if (p / "config.json").is_file()]
         if not folders:
-            raise ValueError(f"{path}: no run folder (config.json) in it or below it")
+            raise InputError(f"{path}: no run folder (config.json) in it or below it")
         for folder in folders:
             config = json.loads((folder / "config.json").read_text("utf-8"))
             if config.get("_type") != "ControlConfig":
@@ -100,7 +101,7 @@ def load_runs(paths: list[Path]) -> list[ControlRunData]:
                 )
             )
     if not found:
-        raise ValueError(f"no control runs with evaluations under {', '.join(map(str, paths))}")
+        raise InputError(f"no control runs with evaluations under {', '.join(map(str, paths))}")
     return found
 
 

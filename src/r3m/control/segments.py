@@ -13,6 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from r3m.data import PairStore
+from r3m.errors import InputError
 from r3m.noise import NoiseModel
 
 __all__ = ["Segments", "cut_segments", "label_pairs", "sample_pair_indices"]
@@ -51,7 +52,7 @@ def cut_segments(
         ValueError: for ``length < 1``.
     """
     if length < 1:
-        raise ValueError(f"segment length must be >= 1, got {length}")
+        raise InputError(f"segment length must be >= 1, got {length}")
     features, rewards = [], []
     for steps, true in runs:
         count = len(true) // length
@@ -76,7 +77,7 @@ def sample_pair_indices(
         ValueError: with fewer than two segments.
     """
     if n_segments < 2:
-        raise ValueError(f"need at least 2 segments to make pairs, got {n_segments}")
+        raise InputError(f"need at least 2 segments to make pairs, got {n_segments}")
     first = rng.integers(n_segments, size=n_pairs)
     second = (first + rng.integers(1, n_segments, size=n_pairs)) % n_segments
     return np.stack([first, second], axis=1).astype(np.int64)

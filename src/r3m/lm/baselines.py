@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from r3m.errors import InputError
 from r3m.losses import check_lam
 from r3m.runs import atomic_write_json, atomic_write_text
 
@@ -75,11 +76,11 @@ class DPOSettings:
         check_lam(self.lam)
         for name in ("cdpo_eps", "flip_rate"):
             if not 0.0 <= getattr(self, name) < 0.5:
-                raise ValueError(f"{name} must lie in [0, 0.5), got {getattr(self, name)!r}")
+                raise InputError(f"{name} must lie in [0, 0.5), got {getattr(self, name)!r}")
         if self.beta <= 0 or self.lr <= 0 or self.epochs <= 0 or self.batch_size < 1:
-            raise ValueError("beta, lr, epochs must be > 0 and batch_size >= 1")
+            raise InputError("beta, lr, epochs must be > 0 and batch_size >= 1")
         if self.lora_top_layers < 0:
-            raise ValueError(f"lora_top_layers must be >= 0, got {self.lora_top_layers!r}")
+            raise InputError(f"lora_top_layers must be >= 0, got {self.lora_top_layers!r}")
 
 
 def _common(settings: DPOSettings, out: Path) -> dict[str, Any]:
@@ -194,10 +195,10 @@ def train_dpo(
         ValueError: for an unknown method (listing the valid ones) or a missing model folder.
     """
     if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
+        raise InputError(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
     model_path, out = Path(model_path), Path(out)
     if not model_path.is_dir():
-        raise ValueError(f"--model {model_path}: not a local model folder (no hub downloads)")
+        raise InputError(f"--model {model_path}: not a local model folder (no hub downloads)")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     summary: dict[str, Any] = {
         "method": method,
@@ -221,7 +222,7 @@ def train_dpo(
             margins[row["id"]] = row["margin"]
         kept = [r for r in rows if margins.get(r["id"], float("-inf")) > settings.filter_threshold]
         if not kept:
-            raise ValueError(f"filter kept no pair above margin {settings.filter_threshold}")
+            raise InputError(f"filter kept no pair above margin {settings.filter_threshold}")
         if first.accelerator.is_main_process:
             atomic_write_text(
                 out / "kept.jsonl", "".join(json.dumps({"id": r["id"]}) + "\n" for r in kept)

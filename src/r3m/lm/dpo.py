@@ -24,6 +24,7 @@ import torch
 from trl.trainer.dpo_config import DPOConfig
 from trl.trainer.dpo_trainer import DPOTrainer
 
+from r3m.errors import InputError
 from r3m.lm.deltas import log_r3m_metrics, write_delta_file
 from r3m.losses import check_lam, make_loss
 
@@ -43,11 +44,11 @@ class R3MDPOConfig(DPOConfig):
     def __post_init__(self) -> None:
         super().__post_init__()  # type: ignore[no-untyped-call]
         if self.r3m_loss not in ("r3m", "cdpo"):
-            raise ValueError(f"r3m_loss must be 'r3m' or 'cdpo', got {self.r3m_loss!r}")
+            raise InputError(f"r3m_loss must be 'r3m' or 'cdpo', got {self.r3m_loss!r}")
         if self.r3m_loss == "r3m":
             check_lam(self.r3m_lambda)
         elif not 0.0 <= self.cdpo_eps < 0.5:
-            raise ValueError(f"cdpo_eps must lie in [0, 0.5), got {self.cdpo_eps!r}")
+            raise InputError(f"cdpo_eps must lie in [0, 0.5), got {self.cdpo_eps!r}")
 
 
 class R3MDPOTrainer(DPOTrainer):
@@ -61,7 +62,7 @@ class R3MDPOTrainer(DPOTrainer):
         if not isinstance(self.args, R3MDPOConfig):
             raise ValueError("R3MDPOTrainer needs args=R3MDPOConfig(...)")
         if self.f_divergence_type != "reverse_kl" or self.ld_alpha is not None:
-            raise ValueError(
+            raise InputError(
                 "R3MDPOTrainer supports standard DPO scores only "
                 "(f_divergence_type='reverse_kl', ld_alpha=None)"
             )

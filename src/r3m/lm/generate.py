@@ -6,6 +6,8 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
+from r3m.errors import InputError
+
 __all__ = ["generate"]
 
 
@@ -21,7 +23,7 @@ def generate(
         ValueError: for a path that is not a local model folder (no hub downloads).
     """
     if not Path(model_path).is_dir():
-        raise ValueError(f"{model_path}: not a local model folder (no hub downloads)")
+        raise InputError(f"{model_path}: not a local model folder (no hub downloads)")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     import torch
     from transformers import AutoModelForCausalLM, AutoTokenizer

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Protocol
 
+from r3m.errors import InputError
 from r3m.runs import atomic_write_text
 
 __all__ = [
@@ -131,7 +132,7 @@ class HTTPJudge:
         self.base_url = (base_url or os.environ.get("R3M_JUDGE_BASE_URL", "")).rstrip("/")
         self.model = model or os.environ.get("R3M_JUDGE_MODEL", "")
         if not self.base_url or not self.model:
-            raise ValueError("the HTTP judge needs R3M_JUDGE_BASE_URL and R3M_JUDGE_MODEL")
+            raise InputError("the HTTP judge needs R3M_JUDGE_BASE_URL and R3M_JUDGE_MODEL")
         self._key = os.environ.get("R3M_JUDGE_API_KEY", "")
         self.cache_dir = Path(cache_dir)
         self.retries, self.backoff, self.timeout = retries, backoff, timeout

@@ -20,6 +20,7 @@ import torch
 from trl.trainer.reward_config import RewardConfig
 from trl.trainer.reward_trainer import RewardTrainer
 
+from r3m.errors import InputError
 from r3m.lm.deltas import log_r3m_metrics, write_delta_file
 from r3m.losses import check_lam, make_loss
 
@@ -36,7 +37,7 @@ class R3MRewardConfig(RewardConfig):
     def __post_init__(self) -> None:
         super().__post_init__()  # type: ignore[no-untyped-call]
         if self.r3m_loss not in ("r3m", "ce"):
-            raise ValueError(f"r3m_loss must be 'r3m' or 'ce', got {self.r3m_loss!r}")
+            raise InputError(f"r3m_loss must be 'r3m' or 'ce', got {self.r3m_loss!r}")
         if self.r3m_loss == "r3m":
             check_lam(self.r3m_lambda)
 

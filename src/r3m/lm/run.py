@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from r3m.errors import InputError
 from r3m.lm.baselines import METHODS, DPOSettings
 
 __all__ = ["LMRunConfig", "read_flipped", "train_lm_run", "write_flipped"]
@@ -34,13 +35,13 @@ class LMRunConfig:
 
     def __post_init__(self) -> None:
         if not self.model or not self.data:
-            raise ValueError("an lm run needs model and data")
+            raise InputError("an lm run needs model and data")
         if self.method not in METHODS:
-            raise ValueError(f"unknown method {self.method!r}; valid: {', '.join(METHODS)}")
+            raise InputError(f"unknown method {self.method!r}; valid: {', '.join(METHODS)}")
         if self.format not in ("auto", "trl", "hh", "tldr"):
-            raise ValueError(f"format must be auto, trl, hh or tldr, got {self.format!r}")
+            raise InputError(f"format must be auto, trl, hh or tldr, got {self.format!r}")
         if not 0.0 <= self.flip_labels < 0.5:
-            raise ValueError(f"flip_labels must lie in [0, 0.5), got {self.flip_labels!r}")
+            raise InputError(f"flip_labels must lie in [0, 0.5), got {self.flip_labels!r}")
 
 
 def write_flipped(out: Path, ids: list[int]) -> None:

@@ -8,6 +8,8 @@ import os
 from pathlib import Path
 from typing import Any
 
+from r3m.errors import InputError
+
 __all__ = ["train_sft"]
 
 
@@ -29,7 +31,7 @@ def train_sft(
         ValueError: for a path that is not a local model folder.
     """
     if not Path(model_path).is_dir():
-        raise ValueError(f"--model {model_path}: not a local model folder (no hub downloads)")
+        raise InputError(f"--model {model_path}: not a local model folder (no hub downloads)")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     from datasets import Dataset
     from transformers import AutoModelForCausalLM, AutoTokenizer

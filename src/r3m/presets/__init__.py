@@ -14,6 +14,7 @@ from typing import Any
 
 import yaml
 
+from r3m.errors import InputError
 from r3m.reward import RewardTrainerConfig
 
 __all__ = ["paper_reward_config", "paper_reward_rows", "task_family"]
@@ -61,7 +62,7 @@ def paper_reward_config(
     options = sorted(
         {f"{task_family(r['task'])}/{r['noise']}:{r['rate']}" for r in paper_reward_rows()}
     )
-    raise ValueError(
+    raise InputError(
         f"no paper preset for {family}/{noise}:{rate} with loss {loss!r}; "
         f"the table has: {', '.join(options)} (losses ce, r3m)"
     )

@@ -31,6 +31,7 @@ from typing import Any
 import yaml
 
 from r3m.control.config import ControlConfig, PPOConfig, resolve_preset
+from r3m.errors import InputError
 
 __all__ = ["SweepRun", "SweepSpec", "expand", "load_spec", "run_key"]
 
@@ -54,7 +55,7 @@ REWARD_FIELDS = (
 """Fields an oracle run ignores (set to their defaults so oracle runs deduplicate)."""
 
 
-class SweepSpecError(ValueError):
+class SweepSpecError(InputError):
     """A bad sweep file; the message names the file, the place and what is allowed."""
 
 
@@ -78,6 +79,8 @@ class SweepSpec:
     """The expanded, deduplicated runs, in grid order."""
     retries: int = 2
     """Extra attempts of a failing run before it is reported as failed."""
+    source: str = ""
+    """The YAML text the spec was read from (saved as the sweep's spec.yaml)."""
 
 
 def _canonical(config: Any) -> dict[str, Any]:
@@ -117,7 +120,7 @@ def _build(values: dict[str, Any], where: str) -> ControlConfig:
     ppo = values.pop("ppo", None) or {}
     try:
         if not isinstance(ppo, dict):
-            raise ValueError(f"ppo must be a mapping of PPOConfig fields, got {ppo!r}")
+            raise InputError(f"ppo must be a mapping of PPOConfig fields, got {ppo!r}")
         if "hidden" in ppo:
             ppo["hidden"] = tuple(ppo["hidden"])
         return ControlConfig(**values, ppo=PPOConfig(**ppo))
@@ -209,12 +212,23 @@ def load_spec(path: str | os.PathLike[str]) -> SweepSpec:
 
         shipped = resources.files("r3m.presets").joinpath(f"{path.stem}.yaml")
         if (path.parent == Path(".") or path.parent.name == "presets") and shipped.is_file():
-            return expand(yaml.safe_load(shipped.read_text("utf-8")), f"presets/{path.stem}")
+            text = shipped.read_text("utf-8")
+            return dataclasses.replace(
+                expand(yaml.safe_load(text), f"presets/{path.stem}"), source=text
+            )
         raise SweepSpecError(
             f"{path}: no such sweep file (shipped presets: paper-robotics, paper-chosen, reduced)"
         )
     try:
-        data = yaml.safe_load(path.read_text("utf-8"))
+        text = path.read_text("utf-8")
+        data = yaml.safe_load(text)
+    except (OSError, UnicodeDecodeError) as err:
+        raise SweepSpecError(f"{path}: cannot read ({err})") from None
     except yaml.YAMLError as err:
-        raise SweepSpecError(f"{path}: not valid YAML ({err})") from None
-    return expand(data, str(path))
+        mark = getattr(err, "problem_mark", None)
+        where = f"{path}:{mark.line + 1}" if mark is not None else str(path)
+        problem = getattr(err, "problem", None) or "not valid YAML"
+        raise SweepSpecError(f"{where}: not valid YAML ({problem})") from None
+    except RecursionError:
+        raise SweepSpecError(f"{path}: nested too deeply to be a sweep file") from None
+    return dataclasses.replace(expand(data, str(path)), source=text)

@@ -20,7 +20,8 @@ import numpy as np
 
 from r3m.control.config import noise_name_and_rate
 from r3m.control.report import ControlRunData, GroupSummary, load_runs, summarize_groups
-from r3m.runs import atomic_write_text
+from r3m.errors import InputError
+from r3m.runs import atomic_write_text, claim_output, read_json
 
 __all__ = ["Selection", "select", "write_report"]
 
@@ -90,7 +91,9 @@ def _cell(group: GroupSummary | None) -> str:
     return f"{values.mean():.2f} ± {values.std():.2f}"
 
 
-def write_report(sweep_dir: Path, out: Path | None = None) -> tuple[str, list[Path]]:
+def write_report(
+    sweep_dir: Path, out: Path | None = None, overwrite: bool = False
+) -> tuple[str, list[Path]]:
     """Select, tabulate (Markdown in the paper's layout, CSV long form) and draw the figures
     of the selected settings; every file is written atomically. Returns the Markdown and
     the written paths.
@@ -104,8 +107,13 @@ def write_report(sweep_dir: Path, out: Path | None = None) -> tuple[str, list[Pa
     runs = load_runs([sweep_dir / "runs" if (sweep_dir / "runs").is_dir() else sweep_dir])
     status = sweep_dir / "sweep.json"
     if status.exists():  # only the sweep's own runs, not stale folders of an older grid
-        keys = {row["key"] for row in json.loads(status.read_text("utf-8"))["runs"]}
+        stored = read_json(status, "sweep status file")
+        try:
+            keys = {row["key"] for row in stored["runs"]}
+        except (KeyError, TypeError):
+            raise InputError(f"{status}: not a sweep status file (needs runs[].key)") from None
         runs = [r for r in runs if r.path.name in keys]
+    claim_output(out, "report", overwrite=overwrite, legacy=("table.md",))
     selections, oracles = select(runs)
     chosen = [r for s in selections for r in s.runs]
     groups = {(g.env_id, g.noise, g.method): g for g in summarize_groups(chosen + oracles)}

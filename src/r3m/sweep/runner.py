@@ -23,6 +23,7 @@ from typing import Any
 from tqdm.auto import tqdm
 
 from r3m.control.config import ControlConfig
+from r3m.errors import InputError
 from r3m.runs import atomic_write_json, config_to_dict
 from r3m.sweep.grid import SweepSpec
 
@@ -96,7 +97,7 @@ def _ray(
     try:
         import ray
     except ImportError:
-        raise ValueError("--ray needs Ray: pip install 'r3m-rlhf[sweep]'") from None
+        raise InputError("--ray needs Ray: pip install 'r3m-rlhf[sweep]'") from None
     started_here = not ray.is_initialized()
     if started_here:
         if address is None:

@@ -1,0 +1,16 @@
+"""The one error type for bad input.
+
+Everything r3m checks about what a user hands it (a config value, a file, a spec string, a
+folder) raises :class:`InputError` or a subclass at the edge, before anything is written.
+``r3m``'s ``main`` turns exactly these into one line on stderr and exit code 2; any other
+exception is a bug and keeps its traceback. ``InputError`` subclasses ``ValueError`` so
+library callers that catch ``ValueError`` keep working.
+"""
+
+from __future__ import annotations
+
+__all__ = ["InputError"]
+
+
+class InputError(ValueError):
+    """Bad input; the message names the file:line or field, the value and what is allowed."""

@@ -6,8 +6,8 @@ temperature-1 stochastic teacher, all pairs refit after each stage with the give
 learning rate and weight decay. Prints the held-out correlation of r_hat with the true
 reward after stages 0, 4, 8, 12, 16 and 20, for two seeds.
 
-Run: ``python scripts/reward_schedule.py --policy runs/results/peer/oracle-s0/checkpoints/\
-*/ppo.zip`` (any PPO checkpoint of HalfCheetah-v5).
+Run: ``python scripts/reward_schedule.py --run runs/results/peer/oracle-s0`` (any control run
+folder of HalfCheetah-v5; its newest checkpoint's policy is used).
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ import argparse
 import gymnasium as gym
 import numpy as np
 import torch
-from stable_baselines3 import PPO
 
+from r3m.control.loop import load_policy
 from r3m.control.segments import Segments, label_pairs
 from r3m.control.wrapper import step_features
 from r3m.data import PairStore
@@ -31,10 +31,10 @@ SETTINGS = [(5, 5e-3, 0.0), (5, 5e-3, 3e-3), (5, 5e-3, 1e-2), (5, 5e-3, 3e-2)]
 def main() -> None:
     """Print one line per (loss, epochs, lr, weight decay)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--policy", required=True, help="a PPO checkpoint (ppo.zip)")
+    parser.add_argument("--run", required=True, help="a control run folder (HalfCheetah-v5)")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    model = PPO.load(args.policy, device="cpu")
+    model = load_policy(args.run)
     env = gym.make("HalfCheetah-v5")
     obs, _ = env.reset(seed=0)
     steps, rewards = [], []

@@ -23,10 +23,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import random
-import shutil
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -35,6 +34,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.utils import set_random_seed
 from tqdm.auto import tqdm
 
+from r3m.checkpoint import latest_stage, load_checkpoint, save_checkpoint
 from r3m.control.config import ControlConfig, resolve_preset
 from r3m.control.envs import check_env_id, check_segment_length, make_vec_env
 from r3m.control.evaluation import EvalCallback, evaluate_policy
@@ -46,12 +46,19 @@ from r3m.lam import auto_lam, lam_for_share
 from r3m.losses import make_loss
 from r3m.noise import parse_noise, rational_labels
 from r3m.reward import RewardMLP, RewardTrainer
-from r3m.runs import RunDir, atomic_write_json, atomic_write_text, claim_output, read_metrics
+from r3m.runs import (
+    RunDir,
+    atomic_write_json,
+    atomic_write_text,
+    claim_output,
+    read_json,
+    read_metrics,
+    to_jsonable,
+)
 
-__all__ = ["ControlRun", "LearnedReward", "train_control"]
+__all__ = ["ControlRun", "LearnedReward", "load_policy", "train_control"]
 
 CHECKPOINTS = "checkpoints"
-LATEST = "latest.json"
 
 
 class LearnedReward:
@@ -82,20 +89,34 @@ class LearnedReward:
         self.scale = float(max(values.std(), 1e-8))
 
 
-def _rng_states(rng: np.random.Generator) -> dict[str, Any]:
-    return {
-        "generator": rng.bit_generator.state,
-        "numpy": np.random.get_state(),
-        "python": random.getstate(),
-        "torch": torch.get_rng_state(),
+def _build_ppo(config: ControlConfig, env: Any) -> PPO:
+    """SB3's PPO with the run's settings (the paper's table by default) on ``env``."""
+    ppo = config.ppo
+    policy_kwargs = {
+        "net_arch": {"pi": list(ppo.hidden), "vf": list(ppo.hidden)},
+        "activation_fn": torch.nn.Tanh,
+        "ortho_init": True,
+        "log_std_init": ppo.log_std_init,
     }
-
-
-def _restore_rng_states(rng: np.random.Generator, states: dict[str, Any]) -> None:
-    rng.bit_generator.state = states["generator"]
-    np.random.set_state(states["numpy"])
-    random.setstate(states["python"])
-    torch.set_rng_state(states["torch"])
+    return PPO(
+        "MlpPolicy",
+        env,
+        learning_rate=ppo.learning_rate,
+        n_steps=ppo.n_steps,
+        batch_size=ppo.batch_size,
+        n_epochs=ppo.n_epochs,
+        gamma=ppo.gamma,
+        gae_lambda=ppo.gae_lambda,
+        clip_range=ppo.clip_range,
+        ent_coef=ppo.ent_coef,
+        vf_coef=ppo.vf_coef,
+        max_grad_norm=ppo.max_grad_norm,
+        normalize_advantage=ppo.normalize_advantage,
+        policy_kwargs=policy_kwargs,
+        seed=config.seed,
+        device="cpu",
+        verbose=0,
+    )
 
 
 def _pearson(x: NDArray[np.floating], y: NDArray[np.floating]) -> float:
@@ -124,8 +145,8 @@ class ControlRun:
         self.run_dir = RunDir(
             claim_output(out, "control", overwrite=overwrite, legacy=("config.json",))
         )
-        latest = self.run_dir.path / CHECKPOINTS / LATEST
-        if not resume and (latest.exists() or self.run_dir.metrics_path.exists()):
+        checkpointed = latest_stage(self.run_dir.path / CHECKPOINTS) is not None
+        if not resume and (checkpointed or self.run_dir.metrics_path.exists()):
             raise InputError(
                 f"{self.run_dir.path} already holds a run; pass --resume to continue it "
                 "or choose another --out"
@@ -152,8 +173,8 @@ class ControlRun:
         self.lam: float | None = None  # the lam of the last refit under --lam auto
         self.auto_margins: list[NDArray[np.float64]] = []  # held-out margins, last stages
         self.callback = EvalCallback(self._evaluate, config.eval_every, self._log_eval)
-        if resume and latest.exists():
-            self._restore(json.loads(latest.read_text(encoding="utf-8")))
+        if resume and checkpointed:
+            self._restore()
         else:
             if self.run_dir.metrics_path.exists():  # killed before its first checkpoint
                 self.run_dir.metrics_path.unlink()
@@ -164,32 +185,7 @@ class ControlRun:
 
     # -- building blocks ------------------------------------------------------------------
     def _new_ppo(self) -> PPO:
-        ppo = self.config.ppo
-        policy_kwargs = {
-            "net_arch": {"pi": list(ppo.hidden), "vf": list(ppo.hidden)},
-            "activation_fn": torch.nn.Tanh,
-            "ortho_init": True,
-            "log_std_init": ppo.log_std_init,
-        }
-        return PPO(
-            "MlpPolicy",
-            self.wrapped,
-            learning_rate=ppo.learning_rate,
-            n_steps=ppo.n_steps,
-            batch_size=ppo.batch_size,
-            n_epochs=ppo.n_epochs,
-            gamma=ppo.gamma,
-            gae_lambda=ppo.gae_lambda,
-            clip_range=ppo.clip_range,
-            ent_coef=ppo.ent_coef,
-            vf_coef=ppo.vf_coef,
-            max_grad_norm=ppo.max_grad_norm,
-            normalize_advantage=ppo.normalize_advantage,
-            policy_kwargs=policy_kwargs,
-            seed=self.config.seed,
-            device="cpu",
-            verbose=0,
-        )
+        return _build_ppo(self.config, self.wrapped)
 
     def _tensorboard(self) -> Any:
         if not self.config.tensorboard:
@@ -349,37 +345,52 @@ class ControlRun:
 
     # -- checkpoints ---------------------------------------------------------------------
     def _checkpointed(self) -> bool:
-        return (self.run_dir.path / CHECKPOINTS / LATEST).exists()
+        return latest_stage(self.run_dir.path / CHECKPOINTS) is not None
 
     def _checkpoint(self) -> None:
-        """Save everything for an exact resume, then point latest.json at it atomically."""
-        root = self.run_dir.path / CHECKPOINTS
-        name = f"stage-{self.stage:06d}"
-        folder = root / name
-        if folder.exists():
-            shutil.rmtree(folder)
-        folder.mkdir(parents=True)
-        self.model.save(folder / "ppo.zip")
+        """Save everything for an exact resume (tensors and plain data only, hashed), then
+        point latest.json at it atomically."""
+        policy = self.model.policy
+        legacy_numpy = cast(tuple[Any, ...], np.random.get_state())
+        tensors = {
+            "policy": policy.state_dict(),
+            "policy_optimizer": policy.optimizer.state_dict(),
+            "reward": self.trainer.state_dict(),
+            "store": {k: torch.from_numpy(np.asarray(v)) for k, v in self._store_arrays().items()},
+            "auto_margins": [torch.from_numpy(m) for m in self.auto_margins],
+            "rng_torch": torch.get_rng_state(),
+            "rng_numpy_keys": torch.from_numpy(legacy_numpy[1].astype(np.int64)),
+        }
         state = {
             "stage": self.stage,
+            "num_timesteps": int(self.model.num_timesteps),
             "callback": self.callback.state(),
-            "reward": self.trainer.state_dict(),
-            "reward_scale": (self.reward.shift, self.reward.scale),
-            "auto": {"lam": self.lam, "margins": self.auto_margins},
-            "store": self.store.state_dict(),
-            "rng": _rng_states(self.rng),
+            "reward_scale": [self.reward.shift, self.reward.scale],
+            "lam": self.lam,
+            "store": {
+                "feature_shape": list(self.store.feature_shape),
+                "next_id": self.store.next_id,
+            },
+            "rng": {
+                "generator": self.rng.bit_generator.state,
+                "numpy": [legacy_numpy[0], *(to_jsonable(v) for v in legacy_numpy[2:])],
+                "python": to_jsonable(random.getstate()),
+            },
             "metrics_rows": len(self.run_dir.metrics()),
         }
-        torch.save(state, folder / "state.pt")
-        previous = root / LATEST
-        old = json.loads(previous.read_text("utf-8"))["folder"] if previous.exists() else None
-        atomic_write_json(previous, {"folder": name, "stage": self.stage})
-        if old is not None and old != name:
-            shutil.rmtree(root / old, ignore_errors=True)
+        save_checkpoint(
+            self.run_dir.path / CHECKPOINTS, f"stage-{self.stage:06d}", tensors, state, self.stage
+        )
         self._write_tables()
 
-    def _restore(self, latest: dict[str, Any]) -> None:
-        saved = json.loads((self.run_dir.path / "config.json").read_text("utf-8"))
+    def _store_arrays(self) -> dict[str, NDArray[Any]]:
+        state = self.store.state_dict()
+        return {k: state[k] for k in ("ids", "first", "second", "labels", "corrupted", "delta")}
+
+    def _restore(self) -> None:
+        saved = read_json(self.run_dir.path / "config.json", "run config")
+        if not isinstance(saved, dict):
+            raise InputError(f"{self.run_dir.path}/config.json: not a run config")
         saved.pop("_type", None)
         mine = json.loads(json.dumps(dataclasses.asdict(self.config)))
         for key in ("progress", "tensorboard", "timesteps"):  # a resume may extend the budget
@@ -391,23 +402,52 @@ class ControlRun:
                 f"{self.run_dir.path}/config.json differs from this command in {diff}; "
                 "resume with the same options"
             )
+        checkpoint = load_checkpoint(self.run_dir.path / CHECKPOINTS)
+        if checkpoint.fell_back:
+            print(
+                f"r3m: {self.run_dir.path}: the newest checkpoint is torn; resuming from "
+                f"{checkpoint.name}",
+                file=sys.stderr,
+            )
+        try:
+            self._load_state(checkpoint.tensors, checkpoint.state)
+        except (KeyError, TypeError, IndexError, ValueError, RuntimeError) as err:
+            if isinstance(err, InputError):
+                raise
+            folder = self.run_dir.path / CHECKPOINTS / checkpoint.name
+            raise InputError(
+                f"{folder}: not a checkpoint of this run ({type(err).__name__}: {err})"
+            ) from None
         self.run_dir.save_config(self.config)
-        folder = self.run_dir.path / CHECKPOINTS / latest["folder"]
-        state = torch.load(folder / "state.pt", weights_only=False)
-        self.model = PPO.load(folder / "ppo.zip", env=self.wrapped, device="cpu")
+        rows = self.run_dir.metrics()[: int(checkpoint.state["metrics_rows"])]
+        atomic_write_text(self.run_dir.metrics_path, "".join(json.dumps(r) + "\n" for r in rows))
+
+    def _load_state(self, tensors: dict[str, Any], state: dict[str, Any]) -> None:
+        self.model = self._new_ppo()
+        self.model.policy.load_state_dict(tensors["policy"])
+        self.model.policy.optimizer.load_state_dict(tensors["policy_optimizer"])
+        self.model.num_timesteps = int(state["num_timesteps"])
         self.stage = int(state["stage"])
         self.callback.next_at = int(state["callback"]["next_at"])
-        self.trainer.load_state_dict(state["reward"])
-        self.reward.shift, self.reward.scale = state["reward_scale"]
-        self.lam, self.auto_margins = state["auto"]["lam"], list(state["auto"]["margins"])
+        self.trainer.load_state_dict(tensors["reward"])
+        self.reward.shift, self.reward.scale = (float(v) for v in state["reward_scale"])
+        self.lam = None if state["lam"] is None else float(state["lam"])
+        self.auto_margins = [m.numpy() for m in tensors["auto_margins"]]
         if self.lam is not None:
             self.trainer.set_loss(make_loss("r3m", lam=self.lam))
         elif self.config.lam == "auto" and self.config.loss == "r3m":
             self.trainer.set_loss(make_loss("ce"))
-        self.store = PairStore.from_state_dict(state["store"])
-        _restore_rng_states(self.rng, state["rng"])
-        rows = self.run_dir.metrics()[: int(state["metrics_rows"])]
-        atomic_write_text(self.run_dir.metrics_path, "".join(json.dumps(r) + "\n" for r in rows))
+        self.store = PairStore.from_state_dict(
+            {**state["store"], **{k: v.numpy() for k, v in tensors["store"].items()}}
+        )
+        rng = state["rng"]
+        self.rng.bit_generator.state = rng["generator"]
+        numpy_state = rng["numpy"]
+        keys = tensors["rng_numpy_keys"].numpy().astype(np.uint32)
+        np.random.set_state((numpy_state[0], keys, *numpy_state[1:]))
+        python = rng["python"]
+        random.setstate((python[0], tuple(python[1]), python[2]))
+        torch.set_rng_state(tensors["rng_torch"])
 
     # -- outputs -------------------------------------------------------------------------
     def _write_tables(self) -> None:
@@ -451,6 +491,32 @@ class ControlRun:
         atomic_write_json(self.run_dir.path / "summary.json", summary)
         self._write_tables()
         return summary
+
+
+def load_policy(run: str | Path) -> PPO:
+    """The PPO policy of a control run folder's newest checkpoint, for evaluation or
+    analysis (built from the run's config.json; the checkpoint holds only tensors).
+
+    Raises:
+        InputError: for a folder without a control config or an intact checkpoint.
+    """
+    from r3m.control.config import PPOConfig
+
+    folder = Path(run)
+    saved = read_json(folder / "config.json", "run config")
+    if not isinstance(saved, dict) or saved.get("_type") != "ControlConfig":
+        raise InputError(f"{folder}/config.json: not a control run config")
+    values = {k: v for k, v in saved.items() if k != "_type"}
+    ppo = dict(values.pop("ppo"))
+    ppo["hidden"] = tuple(ppo["hidden"])
+    config = ControlConfig(
+        **{**values, "progress": False, "tensorboard": False}, ppo=PPOConfig(**ppo)
+    )
+    checkpoint = load_checkpoint(folder / CHECKPOINTS)
+    venv = make_vec_env(config.env_id, config.ppo.n_envs, config.seed)
+    model = _build_ppo(config, venv)
+    model.policy.load_state_dict(checkpoint.tensors["policy"])
+    return model
 
 
 def train_control(

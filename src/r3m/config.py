@@ -15,6 +15,7 @@ import ast
 import dataclasses
 import functools
 import inspect
+import math
 import textwrap
 import types
 import typing
@@ -22,13 +23,71 @@ from typing import Any, TypeVar
 
 from r3m.errors import InputError
 
-__all__ = ["UsageError", "add_config_arguments", "config_from_args", "field_docs"]
+__all__ = [
+    "UsageError",
+    "add_config_arguments",
+    "check_booleans",
+    "check_finite",
+    "check_positive_floats",
+    "check_positive_ints",
+    "check_seed",
+    "config_from_args",
+    "field_docs",
+    "is_number",
+]
 
 C = TypeVar("C")
 
 
 class UsageError(InputError):
     """Bad command-line input that argparse itself cannot see (exit code 2)."""
+
+
+def check_positive_ints(obj: object, names: tuple[str, ...]) -> None:
+    """Each named field of ``obj`` is an integer >= 1 (not a bool)."""
+    for name in names:
+        value = getattr(obj, name)
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise InputError(f"{name} must be a positive integer, got {value!r}")
+
+
+def check_positive_floats(obj: object, names: tuple[str, ...]) -> None:
+    """Each named field of ``obj`` is a finite number > 0."""
+    for name in names:
+        value = getattr(obj, name)
+        if not (is_number(value) and math.isfinite(value) and value > 0):
+            raise InputError(f"{name} must be a finite number > 0, got {value!r}")
+
+
+def is_number(value: object) -> bool:
+    """An int or float, not a bool."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def check_finite(obj: object, names: tuple[str, ...], low: float | None = None) -> None:
+    """Each named field of ``obj`` is a finite number, ``>= low`` when given."""
+    for name in names:
+        value = getattr(obj, name)
+        if not (is_number(value) and math.isfinite(value)):
+            raise InputError(f"{name} must be a finite number, got {value!r}")
+        if low is not None and value < low:
+            raise InputError(f"{name} must be >= {low:g}, got {value!r}")
+
+
+def check_booleans(obj: object, names: tuple[str, ...]) -> None:
+    """Each named field of ``obj`` is True or False."""
+    for name in names:
+        value = getattr(obj, name)
+        if not isinstance(value, bool):
+            raise InputError(f"{name} must be true or false, got {value!r}")
+
+
+def check_seed(obj: object, names: tuple[str, ...] = ("seed",)) -> None:
+    """Each named field of ``obj`` is an integer seed >= 0."""
+    for name in names:
+        value = getattr(obj, name)
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            raise InputError(f"{name} must be an integer >= 0, got {value!r}")
 
 
 @functools.cache

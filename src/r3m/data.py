@@ -19,6 +19,8 @@ import gzip
 import io
 import json
 import os
+import sys
+import zlib
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -69,41 +71,59 @@ class TextPair:
     line: int
 
 
-def _open_text(path: Path) -> io.TextIOBase:
-    with open(path, "rb") as raw:
-        magic = raw.read(2)
-    if magic == b"\x1f\x8b":
-        return io.TextIOWrapper(gzip.open(path, "rb"), encoding="utf-8")
-    return open(path, encoding="utf-8")
+def _open_binary(path: Path) -> io.BufferedReader:
+    """One binary stream over ``path`` (``-`` is standard input), gzip-decoded when its first
+    bytes are gzip's magic. The magic is peeked from the buffered stream, never by opening
+    the path twice, so pipes and process substitution work."""
+    raw: Any = sys.stdin.buffer if str(path) == "-" else open(path, "rb")  # noqa: SIM115
+    buffered = raw if isinstance(raw, io.BufferedReader) else io.BufferedReader(raw)
+    if buffered.peek(2)[:2] == b"\x1f\x8b":
+        return io.BufferedReader(gzip.GzipFile(fileobj=buffered, mode="rb"))
+    return buffered
 
 
 def read_jsonl(path: str | os.PathLike[str]) -> Iterator[tuple[int, dict[str, Any]]]:
-    """Yield ``(line_number, object)`` for each non-blank line of a JSONL file (gzip or not).
+    """Yield ``(line_number, object)`` for each non-blank line of a JSONL file (gzip or not;
+    ``-`` reads standard input).
 
     Raises:
         DataError: ``file: cannot read`` for a missing/unreadable file, ``file:line: not
-            valid JSON`` or ``file:line: expected a JSON object``.
+            valid JSON``, ``file:line: not UTF-8``, ``file:line: nested too deeply`` or
+            ``file:line: expected a JSON object``.
     """
     path = Path(path)
     try:
-        handle = _open_text(path)
+        handle = _open_binary(path)
     except OSError as err:
         raise DataError(f"{path}: cannot read ({err.strerror or err})") from None
     with handle:
+        number = 0
         try:
-            for number, line in enumerate(handle, start=1):
+            for number, raw in enumerate(handle, start=1):
+                try:
+                    line = raw.decode("utf-8")
+                except UnicodeDecodeError as err:
+                    raise DataError(
+                        f"{path}:{number}: not UTF-8 ({err.reason} at byte {err.start})"
+                    ) from None
                 if not line.strip():
                     continue
                 try:
                     record = json.loads(line)
                 except json.JSONDecodeError as err:
                     raise DataError(f"{path}:{number}: not valid JSON ({err.msg})") from None
+                except RecursionError:
+                    raise DataError(f"{path}:{number}: JSON nested too deeply") from None
                 if not isinstance(record, dict):
                     kind = type(record).__name__
                     raise DataError(f"{path}:{number}: expected a JSON object, got {kind}")
                 yield number, record
-        except (UnicodeDecodeError, EOFError, gzip.BadGzipFile) as err:
-            raise DataError(f"{path}: cannot decode ({err})") from None
+        except (EOFError, gzip.BadGzipFile, zlib.error) as err:
+            raise DataError(f"{path}:{number + 1}: cannot decode gzip ({err})") from None
+        except IsADirectoryError:
+            raise DataError(f"{path}: is a folder, not a preference file") from None
+        except OSError as err:
+            raise DataError(f"{path}: cannot read ({err.strerror or err})") from None
 
 
 def split_hh_transcripts(chosen: str, rejected: str) -> tuple[str, str, str]:
@@ -213,6 +233,7 @@ def pairs_from_records(
     """
     pairs: list[TextPair] = []
     seen: dict[int, int] = {}
+    same: list[int] = []  # lines whose chosen and rejected responses are identical
     for index, item in enumerate(records):
         if isinstance(item, tuple):
             line, record = item
@@ -234,6 +255,8 @@ def pairs_from_records(
                 )
             except ValueError as err:
                 raise DataError(f"{where}: {err}") from None
+        if chosen == rejected:
+            same.append(line)
         pair_id = _record_id(record, index, where)
         if pair_id in seen:
             raise DataError(f"{where}: duplicate id {pair_id} (first on line {seen[pair_id]})")
@@ -241,6 +264,12 @@ def pairs_from_records(
         pairs.append(TextPair(pair_id, prompt, chosen, rejected, line))
     if not pairs:
         raise DataError(f"{source}: no preference pairs (empty input)")
+    if same:
+        raise DataError(
+            f"{source}:{same[0]}: chosen and rejected are identical in {len(same)} of "
+            f"{len(pairs)} pairs (lines {', '.join(map(str, same[:5]))}"
+            f"{', ...' if len(same) > 5 else ''}); such a pair states no preference"
+        )
     return pairs
 
 

@@ -299,9 +299,14 @@ class RandomFlip(_Base):
 
 @dataclass(frozen=True)
 class Mistake(RandomFlip):
-    """B-Pref's mistake teacher: a random flip with probability ``eps``."""
+    """B-Pref's mistake teacher: a random flip with probability ``eps`` in [0, 0.5] (B-Pref's
+    teachers err less often than not; above 0.5 the labels would mostly be wrong)."""
 
     name: ClassVar[str] = "mistake"
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.eps <= 0.5:
+            raise NoiseSpecError(f"mistake: eps must lie in [0, 0.5], got {self.eps!r}")
 
 
 @dataclass(frozen=True)
@@ -376,9 +381,12 @@ def available_noise_models() -> list[str]:
 
 def _parse_number(text: str, where: str) -> float:
     try:
-        return float(Fraction(text.strip()))
-    except (ValueError, ZeroDivisionError):
-        raise NoiseSpecError(f"{where}: {text!r} is not a number") from None
+        value = float(Fraction(text.strip()))
+    except (ValueError, ZeroDivisionError, OverflowError):
+        value = math.nan
+    if not math.isfinite(value):
+        raise NoiseSpecError(f"{where}: {text.strip()!r} is not a finite number") from None
+    return value
 
 
 def _parse_one(part: str, spec: str) -> _Base:
@@ -399,6 +407,8 @@ def _parse_one(part: str, spec: str) -> _Base:
                 raise NoiseSpecError(f"{name}: too many values in spec {spec!r}")
             key, value = params[position], key
         key = key.strip()
+        if key in kwargs:
+            raise NoiseSpecError(f"{name}: parameter {key!r} given twice in {spec!r}")
         if key not in params:
             valid = ", ".join(params) or "none"
             raise NoiseSpecError(f"{name}: unknown parameter {key!r} in {spec!r}; valid: {valid}")

@@ -26,6 +26,7 @@ from tqdm.auto import tqdm
 
 from r3m.bandit.estimators import fit_joint, fit_profiled, sigma0_error
 from r3m.bandit.instance import BanditData, make_instance, outlier_count, sample_pairs
+from r3m.config import check_booleans, check_finite, check_positive_ints, check_seed
 from r3m.errors import InputError
 from r3m.losses import check_lam
 
@@ -66,6 +67,14 @@ class BanditConfig:
     """Largest n at which the Theorem's lam = 1/n is solved jointly."""
 
     def __post_init__(self) -> None:
+        check_positive_ints(self, ("n_states", "n_actions", "seeds", "theorem_max_n"))
+        check_finite(self, ("reward_norm2", "bound", "magnitude"))
+        check_seed(self)
+        check_booleans(self, ("theorem",))
+        if self.outlier_mode not in ("adversarial", "random"):
+            raise InputError(
+                f"outlier_mode must be 'adversarial' or 'random', got {self.outlier_mode!r}"
+            )
         if self.n_states < 1 or self.n_actions < 2:
             raise InputError("n_states must be >= 1 and n_actions >= 2")
         if not 0 < self.reward_norm2 <= self.bound:

@@ -7,50 +7,22 @@ validation in ``__post_init__``; a run saves the resolved :class:`ControlConfig`
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+from r3m.config import (
+    check_booleans,
+    check_finite,
+    check_positive_floats,
+    check_positive_ints,
+    check_seed,
+)
 from r3m.errors import InputError
 from r3m.losses import check_lam
 from r3m.noise import parse_noise
 from r3m.reward import RewardTrainerConfig
 
 __all__ = ["ControlConfig", "PPOConfig", "noise_name_and_rate", "resolve_preset"]
-
-
-def _positive_ints(obj: object, names: tuple[str, ...]) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-            raise InputError(f"{name} must be a positive integer, got {value!r}")
-
-
-def _positive_floats(obj: object, names: tuple[str, ...]) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        if not (_is_number(value) and math.isfinite(value) and value > 0):
-            raise InputError(f"{name} must be a finite number > 0, got {value!r}")
-
-
-def _is_number(value: object) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
-def _finite(obj: object, names: tuple[str, ...], low: float | None = None) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        if not (_is_number(value) and math.isfinite(value)):
-            raise InputError(f"{name} must be a finite number, got {value!r}")
-        if low is not None and value < low:
-            raise InputError(f"{name} must be >= {low:g}, got {value!r}")
-
-
-def _booleans(obj: object, names: tuple[str, ...]) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        if not isinstance(value, bool):
-            raise InputError(f"{name} must be true or false, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -87,16 +59,16 @@ class PPOConfig:
     """Normalize advantages per minibatch."""
 
     def __post_init__(self) -> None:
-        _positive_ints(self, ("n_envs", "n_steps", "n_epochs", "batch_size"))
-        _positive_floats(self, ("learning_rate", "clip_range", "max_grad_norm"))
-        _finite(self, ("gamma", "gae_lambda"))
+        check_positive_ints(self, ("n_envs", "n_steps", "n_epochs", "batch_size"))
+        check_positive_floats(self, ("learning_rate", "clip_range", "max_grad_norm"))
+        check_finite(self, ("gamma", "gae_lambda"))
         for name in ("gamma", "gae_lambda"):
             value = getattr(self, name)
             if not 0.0 < value <= 1.0:
                 raise InputError(f"{name} must lie in (0, 1], got {value!r}")
-        _finite(self, ("ent_coef", "vf_coef"), low=0.0)
-        _finite(self, ("log_std_init",))
-        _booleans(self, ("normalize_advantage",))
+        check_finite(self, ("ent_coef", "vf_coef"), low=0.0)
+        check_finite(self, ("log_std_init",))
+        check_booleans(self, ("normalize_advantage",))
         if (
             not isinstance(self.hidden, tuple)
             or not self.hidden
@@ -185,7 +157,7 @@ class ControlConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.env_id, str) or not self.env_id:
             raise InputError(f"env_id must be a gymnasium id, got {self.env_id!r}")
-        _positive_ints(
+        check_positive_ints(
             self,
             (
                 "timesteps",
@@ -199,16 +171,15 @@ class ControlConfig:
                 "torch_threads",
             ),
         )
-        _positive_ints(self, ("initial_pairs",))
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
-            raise InputError(f"seed must be an integer >= 0, got {self.seed!r}")
-        _booleans(self, ("oracle", "normalize_reward", "tensorboard", "progress"))
+        check_positive_ints(self, ("initial_pairs",))
+        check_seed(self)
+        check_booleans(self, ("oracle", "normalize_reward", "tensorboard", "progress"))
         if not isinstance(self.noise, str):
             raise InputError(f"noise must be a noise spec string, got {self.noise!r}")
         if not isinstance(self.ppo, PPOConfig):
             raise InputError(f"ppo must be a PPOConfig, got {self.ppo!r}")
         if self.segment_length is not None:
-            _positive_ints(self, ("segment_length",))
+            check_positive_ints(self, ("segment_length",))
             if not self.oracle and self.segment_length > self.ppo.n_steps:
                 raise InputError(
                     f"segment_length {self.segment_length} is longer than a rollout per "
@@ -218,8 +189,8 @@ class ControlConfig:
             raise InputError(f"loss must be 'ce' or 'r3m', got {self.loss!r}")
         if self.lam != "auto":
             check_lam(self.lam)
-        _positive_floats(self, ("reward_lr",))
-        _finite(self, ("reward_weight_decay", "test_fraction"), low=0.0)
+        check_positive_floats(self, ("reward_lr",))
+        check_finite(self, ("reward_weight_decay", "test_fraction"), low=0.0)
         if not 0.0 < self.test_fraction < 1.0:
             raise InputError(f"test_fraction must lie in (0, 1), got {self.test_fraction!r}")
         if self.preset not in ("none", "paper"):

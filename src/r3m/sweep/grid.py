@@ -164,19 +164,30 @@ def expand(spec: dict[str, Any], where: str = "sweep") -> SweepSpec:
             f"{where}: unknown key(s) {', '.join(extra)}; valid: {sorted(allowed)}"
         )
     base = spec.get("base") or {}
+    if not isinstance(base, dict):
+        raise SweepSpecError(f"{where}: base must be a mapping of field: value, got {base!r}")
+    grids = spec["grids"]
+    if not isinstance(grids, list) or not grids:
+        raise SweepSpecError(
+            f"{where}: grids must be a non-empty list of mappings field: [values], got {grids!r}"
+        )
+    if not isinstance(spec.get("name", "sweep"), str):
+        raise SweepSpecError(f"{where}: name must be a string, got {spec['name']!r}")
     retries = spec.get("retries", 2)
-    if not isinstance(retries, int) or retries < 0:
+    if not isinstance(retries, int) or isinstance(retries, bool) or retries < 0:
         raise SweepSpecError(f"{where}: retries must be an integer >= 0, got {retries!r}")
     pipeline = spec.get("pipeline", "control")
     if pipeline not in ("control", "lm"):
         raise SweepSpecError(f"{where}: pipeline must be 'control' or 'lm', got {pipeline!r}")
     runs: dict[str, SweepRun] = {}
-    for index, grid in enumerate(spec["grids"]):
+    for index, grid in enumerate(grids):
         place = f"{where}: grids[{index}]"
         if not isinstance(grid, dict) or not grid:
             raise SweepSpecError(f"{place}: must be a mapping of field: [values]")
         axes = {k: v if isinstance(v, list) else [v] for k, v in grid.items()}
         for name, options in axes.items():
+            if not isinstance(name, str):
+                raise SweepSpecError(f"{place}: field names must be strings, got {name!r}")
             if not options:
                 raise SweepSpecError(f"{place}: field {name!r} has no values")
         for combination in itertools.product(*axes.values()):
@@ -196,6 +207,14 @@ def expand(spec: dict[str, Any], where: str = "sweep") -> SweepSpec:
                 raise SweepSpecError(f"{place}: {err}") from None
             key = run_key(config)
             runs.setdefault(key, SweepRun(key, config))
+    if pipeline == "control":
+        from r3m.control.envs import check_env_id
+
+        for env_id in sorted({run.config.env_id for run in runs.values()}):
+            try:
+                check_env_id(env_id)
+            except InputError as err:
+                raise SweepSpecError(f"{where}: {err}") from None
     return SweepSpec(str(spec.get("name", "sweep")), tuple(runs.values()), retries)
 
 

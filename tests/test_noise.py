@@ -168,7 +168,7 @@ def test_spec_parsing() -> None:
         ("gaussian:sigma=1", r"unknown noise model 'gaussian'.*valid: equal, flip"),
         ("stochastic:tau=-1", "tau must be > 0"),
         ("stochastic:temp=1", "unknown parameter 'temp'.*valid: tau"),
-        ("stochastic:tau=abc", "'abc' is not a number"),
+        ("stochastic:tau=abc", "'abc' is not a finite number"),
         ("stochastic", "must give tau"),
         ("myopic:gamma=0", r"gamma must lie in \(0, 1\]"),
         ("irrational:p=1.5", r"p must lie in \(0, 1\)"),

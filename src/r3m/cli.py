@@ -12,7 +12,7 @@ import errno
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from r3m import __version__
 from r3m.config import UsageError, add_config_arguments, config_from_args
@@ -251,9 +251,17 @@ def add_overwrite(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> 
     )
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with r3m's error format: one line, ``r3m ACTION: error: ...``, exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        """Print one line naming the command and what is wrong, then exit 2."""
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The full argument parser (subcommands add their config options)."""
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="r3m",
         description="Robust reinforcement learning from corrupted human feedback (R^3M).",
     )

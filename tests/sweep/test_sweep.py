@@ -3,6 +3,7 @@ equality, the selection rule and the report."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -17,7 +18,7 @@ import yaml
 
 from r3m.cli import main
 from r3m.control.report import ControlRunData
-from r3m.sweep.grid import SweepSpecError, expand, load_spec, run_key
+from r3m.sweep.grid import SweepRun, SweepSpecError, expand, load_spec, run_key
 from r3m.sweep.report import select
 from r3m.sweep.runner import run_sweep
 
@@ -127,9 +128,12 @@ def test_local_sweep_finishes_and_rerun_skips(finished: Path, spec_file: Path) -
 
 
 def test_failing_run_is_retried_reported_and_does_not_stop_the_sweep(tmp_path: Path) -> None:
-    spec = expand(
-        {"retries": 2, "base": BASE, "grids": [{"env_id": ["NoSuchEnv-v0", "Pendulum-v1"]}]}
-    )
+    with pytest.raises(SweepSpecError, match="unknown environment 'NoSuchEnv-v0'"):
+        expand({"base": BASE, "grids": [{"env_id": ["NoSuchEnv-v0", "Pendulum-v1"]}]})
+    good = expand({"retries": 2, "base": BASE, "grids": [{"env_id": ["Pendulum-v1"]}]})
+    # a run that only fails when it runs (the loader refuses unknown ids, so build it here)
+    broken = dataclasses.replace(good.runs[0].config, env_id="NoSuchEnv-v0")
+    spec = dataclasses.replace(good, runs=(SweepRun(run_key(broken), broken), *good.runs))
     rows = {r["config"]["env_id"]: r for r in run_sweep(spec, tmp_path, workers=2, progress=False)}
     assert rows["NoSuchEnv-v0"]["status"] == "failed"
     assert rows["NoSuchEnv-v0"]["attempts"] == 3

@@ -6,22 +6,18 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
 from r3m.data import TextPair
-from r3m.errors import InputError
+from r3m.lm.local import check_model_folder
 
 __all__ = ["implicit_reward_margins", "reward_model_margins"]
 
 
 def _check(path: str | os.PathLike[str]) -> str:
-    if not Path(path).is_dir():
-        raise InputError(f"{path}: not a local model folder (no hub downloads)")
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    return str(path)
+    return check_model_folder(path, "model")
 
 
 def reward_model_margins(

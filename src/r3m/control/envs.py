@@ -7,6 +7,8 @@ HalfCheetah-v5, Ant-v5 and Hopper-v5 come with ``gymnasium[mujoco]``.
 
 from __future__ import annotations
 
+import functools
+import warnings
 from typing import Any
 
 import gymnasium as gym
@@ -14,12 +16,44 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from r3m.errors import InputError
 
-__all__ = ["PAPER_ENVS", "check_env_id", "check_segment_length", "make_vec_env"]
+__all__ = [
+    "PAPER_ENVS",
+    "MuJoCoWarning",
+    "check_env_id",
+    "check_segment_length",
+    "make_vec_env",
+    "route_mujoco_warnings",
+]
 
 PAPER_ENVS = ("HalfCheetahBulletEnv-v0", "AntBulletEnv-v0", "HopperBulletEnv-v0")
 """The paper's PyBullet tasks."""
 
 _EXAMPLES = "HalfCheetah-v5, Ant-v5, Hopper-v5, " + ", ".join(PAPER_ENVS)
+
+
+KNOWN_MUJOCO_WARNINGS = ("compiler attribute 'settotalmass' is deprecated",)
+"""MuJoCo warnings about gymnasium's own model files, which a user cannot act on: dropped."""
+
+
+class MuJoCoWarning(UserWarning):
+    """A warning MuJoCo raised while r3m ran an environment."""
+
+
+def _mujoco_warning(message: str) -> None:
+    if not any(known in message for known in KNOWN_MUJOCO_WARNINGS):
+        warnings.warn(message, MuJoCoWarning, stacklevel=2)
+
+
+@functools.cache
+def route_mujoco_warnings() -> None:
+    """Send MuJoCo's warnings through Python's ``warnings`` (the known ones dropped by
+    message) instead of its default handler, which prints them and appends them to
+    ``MUJOCO_LOG.TXT`` in the current folder, outside any run folder."""
+    try:
+        import mujoco
+    except ImportError:  # PyBullet-only installs
+        return
+    mujoco.set_mju_user_warning(_mujoco_warning)
 
 
 def _register_pybullet(env_id: str) -> None:
@@ -33,6 +67,7 @@ def _register_pybullet(env_id: str) -> None:
 
 
 def _check_registered(env_id: str) -> None:
+    route_mujoco_warnings()
     _register_pybullet(env_id)
     try:
         gym.spec(env_id)

@@ -27,7 +27,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from r3m.config import (
+    check_booleans,
+    check_finite,
+    check_positive_floats,
+    check_positive_ints,
+    check_seed,
+)
 from r3m.errors import InputError
+from r3m.lm.local import check_model_folder, save_trained_model
 from r3m.losses import check_lam
 from r3m.runs import atomic_write_json, atomic_write_text
 
@@ -74,12 +82,15 @@ class DPOSettings:
 
     def __post_init__(self) -> None:
         check_lam(self.lam)
+        check_finite(self, ("cdpo_eps", "flip_rate", "filter_threshold"))
         for name in ("cdpo_eps", "flip_rate"):
             if not 0.0 <= getattr(self, name) < 0.5:
                 raise InputError(f"{name} must lie in [0, 0.5), got {getattr(self, name)!r}")
-        if self.beta <= 0 or self.lr <= 0 or self.epochs <= 0 or self.batch_size < 1:
-            raise InputError("beta, lr, epochs must be > 0 and batch_size >= 1")
-        if self.lora_top_layers < 0:
+        check_positive_floats(self, ("beta", "lr", "epochs"))
+        check_positive_ints(self, ("batch_size", "max_length"))
+        check_seed(self)
+        check_booleans(self, ("lora", "precompute_ref", "cpu"))
+        if not isinstance(self.lora_top_layers, int) or self.lora_top_layers < 0:
             raise InputError(f"lora_top_layers must be >= 0, got {self.lora_top_layers!r}")
 
 
@@ -197,9 +208,7 @@ def train_dpo(
     if method not in METHODS:
         raise InputError(f"unknown method {method!r}; valid: {', '.join(METHODS)}")
     model_path, out = Path(model_path), Path(out)
-    if not model_path.is_dir():
-        raise InputError(f"--model {model_path}: not a local model folder (no hub downloads)")
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    check_model_folder(model_path)
     summary: dict[str, Any] = {
         "method": method,
         "pairs": len(rows),
@@ -231,7 +240,7 @@ def train_dpo(
         trainer = _fit("filter", model_path, kept, out, settings)
     else:
         trainer = _fit(method, model_path, rows, out, settings)
-    trainer.save_model(str(out))
+    save_trained_model(trainer, out)
     if method in ("r3m", "cdpo"):
         path = trainer.write_deltas()
         deltas = [json.loads(x)["delta"] for x in path.read_text("utf-8").splitlines()]

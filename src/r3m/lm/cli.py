@@ -6,12 +6,26 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 from pathlib import Path
 from typing import Any
 
 from r3m.config import UsageError, add_config_arguments, config_from_args
+from r3m.losses import check_lam
 
 __all__ = ["add_lm_parser"]
+
+
+def _check_training_flags(args: argparse.Namespace) -> None:
+    """The trainer flags ``lm reward`` and ``lm sft`` share."""
+    for flag in ("epochs", "lr"):
+        if not (math.isfinite(getattr(args, flag)) and getattr(args, flag) > 0):
+            raise UsageError(f"--{flag} must be a finite number > 0, got {getattr(args, flag)}")
+    for flag in ("batch_size", "max_length"):
+        if getattr(args, flag) < 1:
+            raise UsageError(f"--{flag.replace('_', '-')} must be >= 1, got {getattr(args, flag)}")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
 
 
 def _cmd_lm_reward(args: argparse.Namespace) -> int:
@@ -22,11 +36,15 @@ def _cmd_lm_reward(args: argparse.Namespace) -> int:
     from transformers import AutoModelForSequenceClassification, AutoTokenizer
 
     from r3m.data import load_pairs
+    from r3m.lm.local import HF_WRITES, check_model_folder, save_trained_model
     from r3m.lm.reward import R3MRewardConfig, R3MRewardTrainer
+    from r3m.runs import claim_output
 
-    if not Path(args.model).is_dir():
-        raise UsageError(f"--model {args.model}: not a local model folder (no hub downloads)")
+    check_model_folder(args.model)
+    _check_training_flags(args)
+    check_lam(args.lam)
     pairs = load_pairs(args.data, fmt=args.format)
+    claim_output(args.out, "lm-reward", overwrite=args.overwrite, writes=HF_WRITES)
     rows = [
         {"id": p.id, "prompt": p.prompt, "chosen": p.chosen, "rejected": p.rejected} for p in pairs
     ]
@@ -53,7 +71,7 @@ def _cmd_lm_reward(args: argparse.Namespace) -> int:
         model=model, args=config, train_dataset=Dataset.from_list(rows), processing_class=tokenizer
     )
     trainer.train()
-    trainer.save_model(str(args.out))
+    save_trained_model(trainer, args.out)
     path = trainer.write_deltas()
     deltas = [json.loads(line)["delta"] for line in path.read_text("utf-8").splitlines()]
     share = sum(d > 0 for d in deltas) / max(len(deltas), 1)
@@ -73,10 +91,11 @@ def _cmd_lm_dpo(args: argparse.Namespace) -> int:
     from r3m.lm.run import LMRunConfig, train_lm_run
 
     settings = config_from_args(DPOSettings, args)
+    from r3m.lm.local import check_model_folder
+
     if not 0.0 <= args.flip_labels < 0.5:
         raise UsageError(f"--flip-labels must lie in [0, 0.5), got {args.flip_labels}")
-    if not Path(args.model).is_dir():
-        raise UsageError(f"--model {args.model}: not a local model folder (no hub downloads)")
+    check_model_folder(args.model)
     config = LMRunConfig(
         model=str(args.model),
         data=str(args.data),
@@ -86,7 +105,7 @@ def _cmd_lm_dpo(args: argparse.Namespace) -> int:
         flip_seed=args.flip_seed,
         settings=settings,
     )
-    summary = train_lm_run(config, args.out)
+    summary = train_lm_run(config, args.out, overwrite=args.overwrite)
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -114,24 +133,30 @@ def _judge_name(args: argparse.Namespace, judge: Any) -> str:
 
 def _cmd_lm_agreement(args: argparse.Namespace) -> int:
     from r3m.data import load_pairs
+    from r3m.lm.deltas import read_delta_file
     from r3m.lm.judges import agreement_by_delta
     from r3m.lm.run import read_flipped
-    from r3m.runs import atomic_write_json
+    from r3m.runs import atomic_write_json, claim_output, read_json
 
     run = args.run
+    if args.pairs is not None and args.pairs < 1:
+        raise UsageError(f"--pairs must be >= 1, got {args.pairs}")
     for name in ("config.json", "delta.jsonl"):
         if not (run / name).is_file():
             raise UsageError(f"--run {run}: no {name} (an r3m lm dpo --loss r3m|cdpo run folder)")
-    config = json.loads((run / "config.json").read_text("utf-8"))
+    config = read_json(run / "config.json", "run config")
+    if not isinstance(config, dict) or not isinstance(config.get("data"), str):
+        raise UsageError(f"{run}/config.json: not an r3m lm dpo run config (no 'data' path)")
     flipped = read_flipped(run)
     by_id = {p.id: p for p in load_pairs(config["data"], fmt=config.get("format", "auto"))}
-    deltas = [json.loads(x) for x in (run / "delta.jsonl").read_text("utf-8").splitlines()]
+    deltas = read_delta_file(run / "delta.jsonl")
     missing = [d["id"] for d in deltas if d["id"] not in by_id]
     if missing:
         raise UsageError(f"--run {run}: delta.jsonl id {missing[0]} is not in {config['data']}")
     pairs = [by_id[d["id"]] for d in deltas][: args.pairs]
     chosen = [p.rejected if p.id in flipped else p.chosen for p in pairs]
     rejected = [p.chosen if p.id in flipped else p.rejected for p in pairs]
+    claim_output(args.out, "lm-agreement", overwrite=args.overwrite, writes=("agreement.json",))
     judge = _make_judge(args)
     result = agreement_by_delta(
         judge,
@@ -163,10 +188,20 @@ def _cmd_lm_eval(args: argparse.Namespace) -> int:
     from r3m.data import load_pairs
     from r3m.lm.generate import generate
     from r3m.lm.judges import win_rate
-    from r3m.runs import atomic_write_json, atomic_write_text
+    from r3m.lm.local import check_model_folder
+    from r3m.runs import atomic_write_json, atomic_write_text, claim_output
 
+    if args.prompts < 1 or args.max_new_tokens < 1:
+        raise UsageError(
+            f"--prompts and --max-new-tokens must be >= 1, got {args.prompts}, "
+            f"{args.max_new_tokens}"
+        )
+    check_model_folder(args.policy, "--policy")
+    check_model_folder(args.reference, "--reference")
     pairs = load_pairs(args.data, fmt=args.format)[: args.prompts]
     prompts = [p.prompt for p in pairs]
+    writes = ("winrate.json", "generations.jsonl", "judge-cache")
+    claim_output(args.out, "lm-eval", overwrite=args.overwrite, writes=writes)
     judge = _make_judge(args)
     policy = generate(args.policy, prompts, args.max_new_tokens)
     reference = generate(args.reference, prompts, args.max_new_tokens)
@@ -195,9 +230,14 @@ def _cmd_lm_eval(args: argparse.Namespace) -> int:
 
 def _cmd_lm_sft(args: argparse.Namespace) -> int:
     from r3m.data import load_pairs
+    from r3m.lm.local import HF_WRITES, check_model_folder
     from r3m.lm.sft import train_sft
+    from r3m.runs import claim_output
 
+    check_model_folder(args.model)
+    _check_training_flags(args)
     pairs = load_pairs(args.data, fmt=args.format)
+    claim_output(args.out, "lm-sft", overwrite=args.overwrite, writes=HF_WRITES)
     rows = [{"prompt": p.prompt, "chosen": p.chosen} for p in pairs]
     out = train_sft(
         args.model,
@@ -216,6 +256,8 @@ def _cmd_lm_sft(args: argparse.Namespace) -> int:
 
 def add_lm_parser(sub: Any) -> None:
     """Add ``lm`` and its actions to the top-level subparsers ``sub``."""
+    from r3m.cli import add_overwrite
+
     lm = sub.add_parser("lm", help="language models on TRL (needs the text extra)")
     lm_sub = lm.add_subparsers(dest="lm_command", required=True, metavar="ACTION")
     reward = lm_sub.add_parser(
@@ -228,6 +270,7 @@ def add_lm_parser(sub: Any) -> None:
     reward.add_argument("--data", type=Path, required=True, help="preference JSONL(.gz)")
     reward.add_argument("--format", choices=["auto", "trl", "hh", "tldr"], default="auto")
     reward.add_argument("--out", type=Path, required=True, help="output folder")
+    add_overwrite(reward)
     reward.add_argument("--loss", choices=["r3m", "ce"], default="r3m")
     reward.add_argument("--lam", type=float, default=0.5, help="R^3M lambda in (0, 1)")
     reward.add_argument("--epochs", type=float, default=1.0)
@@ -248,6 +291,7 @@ def add_lm_parser(sub: Any) -> None:
     sft.add_argument("--data", type=Path, required=True, help="preference JSONL(.gz): chosen")
     sft.add_argument("--format", choices=["auto", "trl", "hh", "tldr"], default="auto")
     sft.add_argument("--out", type=Path, required=True)
+    add_overwrite(sft)
     sft.add_argument("--epochs", type=float, default=1.0)
     sft.add_argument("--lr", type=float, default=2e-5)
     sft.add_argument("--batch-size", type=int, default=8)
@@ -267,6 +311,7 @@ def add_lm_parser(sub: Any) -> None:
     dpo.add_argument("--data", type=Path, required=True, help="preference JSONL(.gz)")
     dpo.add_argument("--format", choices=["auto", "trl", "hh", "tldr"], default="auto")
     dpo.add_argument("--out", type=Path, required=True, help="output folder")
+    add_overwrite(dpo)
     dpo.add_argument(
         "--loss",
         default="r3m",
@@ -295,6 +340,7 @@ def add_lm_parser(sub: Any) -> None:
     _add_judge_arguments(evaluate)
     evaluate.add_argument("--max-new-tokens", type=int, default=128)
     evaluate.add_argument("--out", type=Path, required=True, help="output folder")
+    add_overwrite(evaluate)
     evaluate.set_defaults(handler=_cmd_lm_eval)
 
     agreement = lm_sub.add_parser(
@@ -307,4 +353,5 @@ def add_lm_parser(sub: Any) -> None:
     agreement.add_argument("--pairs", type=int, default=None, help="first N pairs (default all)")
     _add_judge_arguments(agreement)
     agreement.add_argument("--out", type=Path, required=True, help="output folder")
+    add_overwrite(agreement)
     agreement.set_defaults(handler=_cmd_lm_agreement)

@@ -9,10 +9,11 @@ from typing import Any
 
 import torch
 
+from r3m.errors import InputError
 from r3m.losses import PreferenceLoss
 from r3m.runs import atomic_write_text
 
-__all__ = ["log_r3m_metrics", "write_delta_file"]
+__all__ = ["log_r3m_metrics", "read_delta_file", "write_delta_file"]
 
 
 @torch.no_grad()
@@ -58,3 +59,25 @@ def write_delta_file(
     if accelerator is not None:
         accelerator.wait_for_everyone()
     return path
+
+
+def read_delta_file(path: Path) -> list[dict[str, Any]]:
+    """The ``{"id", "margin", "delta"}`` rows of a ``delta.jsonl``.
+
+    Raises:
+        InputError: ``path:line: ...`` for a torn or malformed line.
+    """
+    rows = []
+    for number, line in enumerate(path.read_text("utf-8").splitlines(), start=1):
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError as err:
+            raise InputError(f"{path}:{number}: torn or invalid JSON ({err.msg})") from None
+        if not (
+            isinstance(row, dict)
+            and isinstance(row.get("id"), int)
+            and isinstance(row.get("delta"), (int, float))
+        ):
+            raise InputError(f"{path}:{number}: expected {{'id': int, 'delta': number, ...}}")
+        rows.append(row)
+    return rows

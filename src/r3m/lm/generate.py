@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from pathlib import Path
 
-from r3m.errors import InputError
+from r3m.lm.local import check_model_folder
 
 __all__ = ["generate"]
 
@@ -22,9 +21,7 @@ def generate(
     Raises:
         ValueError: for a path that is not a local model folder (no hub downloads).
     """
-    if not Path(model_path).is_dir():
-        raise InputError(f"{model_path}: not a local model folder (no hub downloads)")
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    check_model_folder(model_path, "model")
     import torch
     from transformers import AutoModelForCausalLM, AutoTokenizer
 

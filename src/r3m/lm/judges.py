@@ -109,6 +109,10 @@ class Judge(Protocol):
     def compare(self, prompt: str, a: str, b: str) -> Verdict: ...
 
 
+FINAL_HTTP_CODES = (400, 401, 403, 404)
+"""HTTP statuses a retry cannot change (bad request, credentials, permission, wrong URL)."""
+
+
 class HTTPJudge:
     """An OpenAI-compatible chat-completions judge with retries and an on-disk cache."""
 
@@ -168,6 +172,14 @@ class HTTPJudge:
                 reply = str(data["choices"][0]["message"]["content"])
                 atomic_write_text(path, json.dumps({"reply": reply}) + "\n")
                 return reply
+            except urllib.error.HTTPError as err:
+                if err.code in FINAL_HTTP_CODES:
+                    raise InputError(
+                        f"judge at {self.base_url} refused the request (HTTP {err.code} "
+                        f"{err.reason}); check R3M_JUDGE_API_KEY / R3M_JUDGE_MODEL"
+                    ) from None
+                last = err
+                time.sleep(self.backoff * 2**attempt)
             except (urllib.error.URLError, TimeoutError, KeyError, ValueError) as err:
                 last = err
                 time.sleep(self.backoff * 2**attempt)

@@ -52,22 +52,43 @@ def write_flipped(out: Path, ids: list[int]) -> None:
 
 
 def read_flipped(run: Path) -> set[int]:
-    """The swapped ids a run recorded (empty when it flipped nothing)."""
+    """The swapped ids a run recorded (empty when it flipped nothing).
+
+    Raises:
+        InputError: ``path:line: ...`` for a torn or malformed line.
+    """
     path = run / "flipped.jsonl"
     if not path.exists():
         return set()
-    return {json.loads(line)["id"] for line in path.read_text("utf-8").splitlines()}
+    ids = set()
+    for number, line in enumerate(path.read_text("utf-8").splitlines(), start=1):
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError as err:
+            raise InputError(f"{path}:{number}: torn or invalid JSON ({err.msg})") from None
+        if not isinstance(row, dict) or not isinstance(row.get("id"), int):
+            raise InputError(f"{path}:{number}: expected {{'id': int}}")
+        ids.add(row["id"])
+    return ids
 
 
-def train_lm_run(config: LMRunConfig, out: Path) -> dict[str, Any]:
-    """Load, flip, train; writes flipped.jsonl, config.json and the method's outputs."""
+def train_lm_run(config: LMRunConfig, out: Path, overwrite: bool = False) -> dict[str, Any]:
+    """Load, flip, train; writes flipped.jsonl, config.json and the method's outputs.
+
+    Raises:
+        InputError: for a model path that is not a local model folder, bad data, or an
+            --out that is not an lm-dpo folder (without ``overwrite``); before writing.
+    """
     import numpy as np
 
     from r3m.data import load_pairs
     from r3m.lm.baselines import train_dpo
-    from r3m.runs import RunDir
+    from r3m.lm.local import HF_WRITES, check_model_folder
+    from r3m.runs import RunDir, claim_output
 
+    check_model_folder(config.model)
     pairs = load_pairs(config.data, fmt=config.format)  # type: ignore[arg-type]
+    claim_output(out, "lm-dpo", overwrite=overwrite, writes=HF_WRITES, legacy=("config.json",))
     rng = np.random.default_rng(config.flip_seed)
     count = round(config.flip_labels * len(pairs))
     flipped = set(rng.choice(len(pairs), size=count, replace=False).tolist())

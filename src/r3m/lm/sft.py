@@ -8,7 +8,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from r3m.errors import InputError
+from r3m.lm.local import check_model_folder, save_trained_model
 
 __all__ = ["train_sft"]
 
@@ -30,9 +30,7 @@ def train_sft(
     Raises:
         ValueError: for a path that is not a local model folder.
     """
-    if not Path(model_path).is_dir():
-        raise InputError(f"--model {model_path}: not a local model folder (no hub downloads)")
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    check_model_folder(model_path)
     from datasets import Dataset
     from transformers import AutoModelForCausalLM, AutoTokenizer
     from trl.trainer.sft_config import SFTConfig
@@ -68,6 +66,6 @@ def train_sft(
         peft_config=peft_config,
     )
     trainer.train()
-    trainer.save_model(str(out))
+    save_trained_model(trainer, out)
     tokenizer.save_pretrained(str(out))
     return Path(out)

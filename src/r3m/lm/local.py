@@ -1,0 +1,63 @@
+"""Local model folders: the one check that a path is a model r3m can load offline, and the
+one way r3m saves a trained model (weights and plain files, no pickle)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from r3m.errors import InputError
+
+__all__ = ["HF_WRITES", "check_model_folder", "save_trained_model"]
+
+HF_WRITES = (
+    "config.json",
+    "model.safetensors",
+    "generation_config.json",
+    "tokenizer.json",
+    "tokenizer_config.json",
+    "special_tokens_map.json",
+    "chat_template.jinja",
+    "adapter_config.json",
+    "adapter_model.safetensors",
+    "README.md",
+    "delta.jsonl",
+    "summary.json",
+    "flipped.jsonl",
+    "kept.jsonl",
+    "first-pass",
+)
+"""Top-level names the LM trainers write into --out (Hugging Face's save_model and r3m's);
+checked against a folder's foreign entries before training starts."""
+
+PICKLED = ("training_args.bin",)
+"""Files Hugging Face's ``Trainer.save_model`` writes as pickles; r3m removes them (a run
+folder holds nothing executable: the settings are in config.json)."""
+
+
+def check_model_folder(path: str | os.PathLike[str], flag: str = "--model") -> str:
+    """``path`` as a string when it is a local model folder (a ``config.json`` or a GGUF
+    file in it); sets ``HF_HUB_OFFLINE`` so nothing is fetched from a hub.
+
+    Raises:
+        InputError: naming the flag and the path.
+    """
+    folder = Path(path)
+    if not folder.is_dir():
+        raise InputError(f"{flag} {folder}: not a local model folder (no hub downloads)")
+    if not (folder / "config.json").is_file() and not any(folder.glob("*.gguf")):
+        raise InputError(
+            f"{flag} {folder}: no config.json or .gguf file in it; a Hugging Face model "
+            "folder is needed (save_pretrained), no hub downloads"
+        )
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    return str(folder)
+
+
+def save_trained_model(trainer: Any, out: str | os.PathLike[str]) -> None:
+    """``trainer.save_model(out)``, then remove the pickled training arguments it leaves."""
+    trainer.save_model(str(out))
+    if trainer.accelerator.is_main_process:
+        for name in PICKLED:
+            (Path(out) / name).unlink(missing_ok=True)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import pickle
 import shutil
+import warnings
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -117,7 +118,9 @@ def _verify(folder: Path) -> str | None:
 def _read(folder: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     path = folder / TENSORS
     try:
-        tensors = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # a file of another pickle protocol is refused below
+            warnings.filterwarnings("ignore", "Detected pickle protocol", UserWarning)
+            tensors = torch.load(path, map_location="cpu", weights_only=True)
     except (pickle.UnpicklingError, RuntimeError, EOFError, zipfile.BadZipFile) as err:
         reason = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise InputError(f"{path}: refused, not a tensors-only checkpoint ({reason})") from None

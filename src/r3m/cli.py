@@ -51,7 +51,13 @@ def _cmd_bandit(args: argparse.Namespace) -> int:
         written = write_results(args.from_results, config, rows, summary)
         print("\nwrote " + ", ".join(str(p) for p in written))
         return 0
-    overrides: dict[str, Any] = dict(QUICK_BANDIT) if args.quick else {}
+    defaults = BanditConfig()
+    given = vars(args)
+    overrides: dict[str, Any] = {  # --quick changes only what the command line left as is
+        k: v
+        for k, v in (QUICK_BANDIT if args.quick else {}).items()
+        if (tuple(given[k]) if isinstance(given[k], list) else given[k]) == getattr(defaults, k)
+    }
     config = config_from_args(BanditConfig, args, **overrides)
 
     run = None
@@ -277,7 +283,7 @@ def build_parser() -> argparse.ArgumentParser:
     bandit.add_argument(
         "--quick",
         action="store_true",
-        help=f"small grid that finishes in under a minute (overrides {QUICK_BANDIT})",
+        help=f"small grid that finishes in under a minute ({QUICK_BANDIT}, where not given)",
     )
     bandit.add_argument(
         "--out",

@@ -1,0 +1,485 @@
+"""The fuzz tier: bad input a careless or hostile user hands r3m, table-driven.
+
+Every case asserts what the README promises for bad input: exit code 2, exactly one line on
+stderr that starts with the command and names the field, flag or file:line with what is
+wrong, no traceback, and the temporary folder byte-for-byte as it was before the command
+(nothing written, nothing removed). Cases run in-process through ``r3m.cli.main``.
+"""
+
+from __future__ import annotations
+
+import gzip
+import hashlib
+import json
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from r3m.cli import main
+
+TRL = '{"prompt": "p", "chosen": "a", "rejected": "b"}\n'
+"""One valid pair in TRL's format."""
+
+
+def _pairs(n: int = 12) -> str:
+    return "".join(
+        json.dumps({"prompt": f"q{i}", "chosen": f"good {i}", "rejected": f"bad {i}"}) + "\n"
+        for i in range(n)
+    )
+
+
+TINY_CONTROL = [
+    "--env-id", "Pendulum-v1", "--timesteps", "1024", "--rollouts-per-stage", "1",
+    "--eval-every", "512", "--eval-episodes", "1", "--eval-envs", "1",
+    "--initial-pairs", "20", "--pairs-per-stage", "20", "--ppo-n-envs", "2",
+    "--ppo-n-steps", "256", "--no-progress", "--no-tensorboard",
+]  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Case:
+    """One bad input: the argv (given the case's folder), text the error line must hold,
+    and files to lay out first (name -> bytes or text)."""
+
+    name: str
+    argv: Callable[[Path], list[str]]
+    message: str
+    files: tuple[tuple[str, bytes | str], ...] = ()
+    prepare: Callable[[Path], None] | None = None
+
+
+def _control(*flags: str) -> Callable[[Path], list[str]]:
+    return lambda d: ["control", "train", *TINY_CONTROL, *flags, "--out", str(d / "out")]
+
+
+def _file(*argv: str) -> Callable[[Path], list[str]]:
+    """argv with ``{d}`` replaced by the case folder."""
+    return lambda d: [a.replace("{d}", str(d)) for a in argv]
+
+
+CASES: list[Case] = []
+
+# -- control train: every numeric flag at 0, -1, nan, inf, 1e309 where it is out of range --
+for flag, values, message in [
+    ("--timesteps", ("0", "-1"), "timesteps must be a positive integer"),
+    ("--timesteps", ("nan", "1e309"), "invalid int value"),
+    ("--seed", ("-1",), "seed must be an integer >= 0, got -1"),
+    ("--reward-lr", ("0", "-1", "nan", "inf", "1e309"), "reward_lr must be a finite number > 0"),
+    ("--reward-weight-decay", ("-1", "nan", "inf"), "reward_weight_decay must be"),
+    ("--reward-epochs", ("0", "-1"), "reward_epochs must be a positive integer"),
+    ("--reward-batch-size", ("0",), "reward_batch_size must be a positive integer"),
+    ("--lam", ("0", "-1", "1", "nan", "inf", "1e309"), "lam must lie in the open interval"),
+    ("--test-fraction", ("0", "-1", "nan", "inf", "1e309", "1"), "test_fraction must"),
+    ("--initial-pairs", ("0", "-1"), "initial_pairs must be a positive integer"),
+    ("--pairs-per-stage", ("0",), "pairs_per_stage must be a positive integer"),
+    ("--rollouts-per-stage", ("0",), "rollouts_per_stage must be a positive integer"),
+    ("--eval-every", ("0",), "eval_every must be a positive integer"),
+    ("--eval-episodes", ("0",), "eval_episodes must be a positive integer"),
+    ("--eval-envs", ("0",), "eval_envs must be a positive integer"),
+    ("--torch-threads", ("0",), "torch_threads must be a positive integer"),
+    ("--segment-length", ("0",), "segment_length must be a positive integer"),
+    ("--ppo-learning-rate", ("0", "-1", "nan", "inf"), "learning_rate must be a finite number"),
+    ("--ppo-gamma", ("0", "-1", "nan", "inf", "1e309"), "gamma must"),
+    ("--ppo-gae-lambda", ("nan", "2"), "gae_lambda must"),
+    ("--ppo-clip-range", ("0", "nan"), "clip_range must be a finite number > 0"),
+    ("--ppo-ent-coef", ("nan", "-1", "inf"), "ent_coef must"),
+    ("--ppo-vf-coef", ("nan", "inf", "-1"), "vf_coef must"),
+    ("--ppo-max-grad-norm", ("0", "nan", "inf"), "max_grad_norm must be a finite number > 0"),
+    ("--ppo-log-std-init", ("nan", "inf"), "log_std_init must be a finite number"),
+    ("--ppo-n-envs", ("0", "-1"), "n_envs must be a positive integer"),
+    ("--ppo-n-epochs", ("0",), "n_epochs must be a positive integer"),
+    ("--ppo-batch-size", ("0", "-1"), "batch_size must be a positive integer"),
+    ("--ppo-batch-size", ("1",), "batch_size must be >= 2 when advantages are normalized"),
+    ("--ppo-batch-size", ("4096",), "is larger than a rollout"),
+]:
+    for value in values:
+        CASES.append(Case(f"control {flag} {value}", _control(flag, value), message))
+CASES += [
+    Case(
+        "control n_envs*n_steps = 1",
+        _control("--ppo-n-envs", "1", "--ppo-n-steps", "1", "--ppo-batch-size", "1"),
+        "n_envs * n_steps must be >= 2",
+    ),
+    Case("control segment longer than a rollout", _control("--segment-length", "5000"),
+         "segment_length 5000 is longer than a rollout"),
+    Case("control segment longer than an episode",
+         _control("--segment-length", "250", "--ppo-n-steps", "512"),
+         "longer than an episode of Pendulum-v1 (200 steps)"),
+    Case("control unknown env", _control("--env-id", "NoSuchEnv-v0"), "unknown environment"),
+    Case("control discrete env", _control("--env-id", "CartPole-v1"), "Discrete action space"),
+    Case("control unknown loss", _control("--loss", "focal"), "invalid choice: 'focal'"),
+]  # fmt: skip
+for spec, message in [
+    ("stochastic:tau=1e309", "'1e309' is not a finite number"),
+    ("stochastic:tau=nan", "'nan' is not a finite number"),
+    ("stochastic:tau=inf", "'inf' is not a finite number"),
+    ("stochastic:tau=1,tau=2", "parameter 'tau' given twice"),
+    ("stochastic:tau=-1", "tau must be > 0"),
+    ("stochastic:tau=abc", "'abc' is not a finite number"),
+    ("stochastic:tau=1/0", "'1/0' is not a finite number"),
+    ("mistake:eps=0.6", r"eps must lie in [0, 0.5], got 0.6"),
+    ("flip:eps=2", r"eps must lie in [0, 1]"),
+    ("myopic:gamma=2", "gamma must lie in (0, 1]"),
+    ("irrational:p=1", "p must lie in (0, 1)"),
+    ("gaussian:sigma=1", "unknown noise model 'gaussian'"),
+    ("", "empty noise model"),
+    ("stochastic:1+", "empty noise model"),
+    ("stochastic:tau=1,beta=2", "unknown parameter 'beta'"),
+]:
+    CASES.append(Case(f"noise {spec!r}", _control("--noise", spec), message))
+
+# -- output folders that are not r3m's: refused, left as they were -------------------------
+CASES += [
+    Case("control --out a file", lambda d: ["control", "train", *TINY_CONTROL, "--out",
+         str(d / "notes.txt")], "exists and is not a folder", files=(("notes.txt", "mine"),)),
+    Case("control --out a foreign folder", _control(), "holds files r3m did not write",
+         files=(("out/thesis.tex", "my thesis"),)),
+    Case("audit --out a foreign folder",
+         _file("audit", "{d}/pairs.jsonl", "--out", "{d}/out", "--folds", "2"),
+         "holds files r3m did not write", files=(("pairs.jsonl", _pairs()), ("out/a.txt", "x"))),
+    Case("audit --out a file", _file("audit", "{d}/pairs.jsonl", "--out", "{d}/pairs.jsonl"),
+         "exists and is not a folder", files=(("pairs.jsonl", _pairs()),)),
+    Case("audit --overwrite onto a foreign report.md",
+         _file("audit", "{d}/pairs.jsonl", "--out", "{d}/out", "--overwrite"),
+         "would replace report.md, which r3m did not write",
+         files=(("pairs.jsonl", _pairs()), ("out/report.md", "my notes"))),
+    Case("audit --out another command's folder",
+         _file("audit", "{d}/pairs.jsonl", "--out", "{d}/out"),
+         "holds the output of 'r3m bandit'",
+         files=(("pairs.jsonl", _pairs()),
+                ("out/.r3m-manifest.json", '{"command": "bandit", "files": []}'))),
+    Case("bandit --out a foreign folder", _file("bandit", "--quick", "--out", "{d}/out"),
+         "holds files r3m did not write", files=(("out/data.csv", "1,2"),)),
+    Case("sweep --out a foreign folder", _file("sweep", "reduced", "--out", "{d}/out"),
+         "holds files r3m did not write", files=(("out/keep.me", "x"),)),
+    Case("plot --out a foreign folder",
+         _file("plot", "{d}/run", "--out", "{d}/out"), "holds files r3m did not write",
+         prepare=lambda d: (shutil.copytree(FINISHED, d / "run"),
+                            (d / "out").mkdir(), (d / "out" / "x.png").write_text("x"))),
+    Case("report --out a foreign folder",
+         _file("report", "{d}/sweep", "--out", "{d}/out"), "holds files r3m did not write",
+         prepare=lambda d: (shutil.copytree(FINISHED, d / "sweep" / "runs" / "k"),
+                            (d / "out").mkdir(), (d / "out" / "x.md").write_text("x"))),
+    Case("manifest torn", _file("bandit", "--quick", "--out", "{d}/out"),
+         "torn or invalid JSON in this r3m manifest",
+         files=(("out/.r3m-manifest.json", '{"command": '),)),
+]  # fmt: skip
+
+# -- resume from folders that are torn, truncated or planted -------------------------------
+
+
+def _resume(d: Path) -> list[str]:
+    return ["control", "train", *TINY_CONTROL, "--out", str(d / "run"), "--resume"]
+
+
+def _with_run(change: Callable[[Path], None]) -> Callable[[Path], None]:
+    def prepare(d: Path) -> None:
+        shutil.copytree(FINISHED, d / "run")
+        change(d / "run")
+
+    return prepare
+
+
+def _latest(run: Path) -> Path:
+    pointer = json.loads((run / "checkpoints" / "latest.json").read_text())
+    return run / "checkpoints" / pointer["folder"]
+
+
+def _truncate_all(run: Path) -> None:
+    for folder in (run / "checkpoints").glob("stage-*"):
+        data = (folder / "tensors.pt").read_bytes()
+        (folder / "tensors.pt").write_bytes(data[: len(data) // 2])
+
+
+class _Evil:
+    def __reduce__(self) -> tuple[object, tuple[str]]:
+        import os
+
+        return (os.system, ("touch PWNED",))
+
+
+def _plant(run: Path) -> None:
+    """A tensors.pt that runs a shell command when unpickled, with hashes rewritten to match
+    (an attacker controls the whole folder)."""
+    import pickle
+
+    from r3m.runs import file_sha256
+
+    for folder in (run / "checkpoints").glob("stage-*"):
+        (folder / "tensors.pt").write_bytes(pickle.dumps({"policy": _Evil()}))
+        hashes = {"tensors.pt": file_sha256(folder / "tensors.pt"),
+                  "state.json": file_sha256(folder / "state.json")}  # fmt: skip
+        (folder / "hashes.json").write_text(json.dumps(hashes))
+
+
+CASES += [
+    Case("resume: every checkpoint truncated", _resume, "no intact checkpoint to resume from",
+         prepare=_with_run(_truncate_all)),
+    Case("resume: planted pickle", _resume, "refused, not a tensors-only checkpoint",
+         prepare=_with_run(_plant)),
+    Case("resume: torn latest.json", _resume, "torn or invalid JSON in this checkpoint pointer",
+         prepare=_with_run(lambda r: (r / "checkpoints" / "latest.json").write_text('{"fol'))),
+    Case("resume: latest.json points outside", _resume, "not a checkpoint folder of this run",
+         prepare=_with_run(lambda r: (r / "checkpoints" / "latest.json").write_text(
+             '{"folder": "../../elsewhere", "stage": 1}'))),
+    Case("resume: torn config.json", _resume, "config.json: torn or invalid JSON",
+         prepare=_with_run(lambda r: (r / "config.json").write_text('{"env_id": '))),
+    Case("resume: other options", lambda d: [*_resume(d), "--lam", "0.3"],
+         "differs from this command in ['lam']", prepare=_with_run(lambda r: None)),
+    Case("resume: state.json altered", _resume, "no intact checkpoint",
+         prepare=_with_run(lambda r: [(f / "state.json").write_text("{}")
+                                      for f in (r / "checkpoints").glob("stage-*")])),
+    Case("no --resume on a finished run", lambda d: _resume(d)[:-1], "already holds a run",
+         prepare=_with_run(lambda r: None)),
+]  # fmt: skip
+
+# -- preference files ------------------------------------------------------------------------
+DATA_CASES: list[tuple[str, bytes | str, str]] = [
+    ("empty file", "", "no preference pairs"),
+    ("blank lines only", "\n\n  \n", "no preference pairs"),
+    ("binary", bytes(range(128, 256)) * 4 + bytes(range(128)), ":1: not UTF-8"),
+    ("torn JSON", TRL + '{"prompt": "p", "cho', ":2: not valid JSON"),
+    ("deep nesting", TRL + "[" * 100_000 + "]" * 100_000 + "\n", ":2: JSON nested too deeply"),
+    ("invalid UTF-8 on line 3", (TRL * 2).encode() + b'{"prompt": "\xff"}\n', ":3: not UTF-8"),
+    ("a list, not an object", TRL + "[1, 2]\n", ":2: expected a JSON object, got list"),
+    ("a number", "5\n", ":1: expected a JSON object, got int"),
+    ("missing field", '{"prompt": "p", "chosen": "a"}\n', ":1: missing field 'rejected'"),
+    ("empty field", '{"prompt": "p", "chosen": " ", "rejected": "b"}\n', "field 'chosen' is empty"),
+    ("wrong type", '{"prompt": "p", "chosen": 5, "rejected": "b"}\n', "must be a string"),
+    ("chosen == rejected", TRL + '{"prompt": "p", "chosen": "x", "rejected": "x"}\n' * 2,
+     ":2: chosen and rejected are identical in 2 of 3 pairs (lines 2, 3)"),
+    ("duplicate id", '{"id": 1, "prompt": "p", "chosen": "a", "rejected": "b"}\n' * 2,
+     ":2: duplicate id 1"),
+    ("string id", '{"id": "x", "prompt": "p", "chosen": "a", "rejected": "b"}\n',
+     "field 'id' must be an integer"),
+    ("HH without a shared turn", '{"chosen": "\\n\\nHuman: a", "rejected": "\\n\\nHuman: b"}\n',
+     "no shared 'Assistant:' turn"),
+    ("truncated gzip", gzip.compress(TRL.encode() * 50)[:30], "cannot decode gzip"),
+]  # fmt: skip
+for label, content, message in DATA_CASES:
+    CASES.append(Case(f"data check: {label}", _file("data", "check", "{d}/pairs.jsonl"),
+                      message, files=(("pairs.jsonl", content),)))  # fmt: skip
+    if label in ("chosen == rejected", "torn JSON", "binary"):
+        CASES.append(Case(f"audit: {label}", _file("audit", "{d}/pairs.jsonl", "--out",
+                          "{d}/out"), message, files=(("pairs.jsonl", content),)))  # fmt: skip
+CASES += [
+    Case("data check: missing file", _file("data", "check", "{d}/nope.jsonl"), "cannot read"),
+    Case("data check: a folder", _file("data", "check", "{d}"), "cannot read (Is a directory)"),
+    Case("data check: unknown format", _file("data", "check", "{d}/p", "--format", "csv"),
+         "invalid choice: 'csv'"),
+]  # fmt: skip
+
+# -- audit settings --------------------------------------------------------------------------
+for flags, message in [
+    (("--threads", "0"), "--threads must be >= 1, got 0"),
+    (("--threads", "-1"), "--threads must be >= 1, got -1"),
+    (("--folds", "0"), "folds must be a positive integer"),
+    (("--lam", "1.5"), "lam must be 'auto' or lie in (0, 1)"),
+    (("--lam", "nan"), "lam must be 'auto' or lie in (0, 1)"),
+    (("--inject-flips", "0.6"), "inject_flips must lie in [0, 0.5)"),
+    (("--inject-flips", "nan"), "inject_flips must lie in [0, 0.5)"),
+    (("--epochs", "0"), "epochs must be a positive integer"),
+    (("--lr", "nan"), "lr must be > 0"),
+    (("--lr", "inf"), "lr must be > 0"),
+    (("--weight-decay", "-1"), "weight_decay must be >= 0"),
+    (("--encoder", "word2vec"), "--encoder 'word2vec'"),
+    (("--policy", "{d}"), "--policy and --reference go together"),
+    (("--folds", "50"), "an audit with 50 folds needs more"),
+]:
+    CASES.append(Case(f"audit {' '.join(flags)}", _file("audit", "{d}/pairs.jsonl", "--out",
+                      "{d}/out", *flags), message, files=(("pairs.jsonl", _pairs()),)))  # fmt: skip
+
+# -- bandit ------------------------------------------------------------------------------------
+for flags, message in [
+    (("--magnitude", "nan"), "magnitude must be a finite number"),
+    (("--magnitude", "-1"), "magnitude must be >= 0"),
+    (("--bound", "inf"), "bound must be a finite number"),
+    (("--bound", "nan"), "bound must be a finite number"),
+    (("--reward-norm2", "0"), "need 0 < reward_norm2 <= bound"),
+    (("--n-states", "0"), "n_states must be a positive integer"),
+    (("--n-actions", "1"), "n_states must be >= 1 and n_actions >= 2"),
+    (("--sizes", "1"), "sizes must be integers >= 2"),
+    (("--seeds", "0"), "seeds must be a positive integer"),
+    (("--lams", "0"), "lam must lie in the open interval"),
+    (("--lams", "nan"), "lam must lie in the open interval"),
+    (("--seed", "-1"), "seed must be an integer >= 0"),
+    (("--levels", "n^3"), "unknown outlier level"),
+]:
+    CASES.append(Case(f"bandit {' '.join(flags)}", _file("bandit", "--quick", "--out", "{d}/out",
+                      *flags), message))  # fmt: skip
+CASES += [
+    Case("bandit --from-results empty rows", _file("bandit", "--from-results", "{d}/b"),
+         "holds no rows", files=(("b/results.json", json.dumps(
+             {"config": {"_type": "BanditConfig"}, "rows": []})),)),
+    Case("bandit --from-results torn", _file("bandit", "--from-results", "{d}/b"),
+         "not a readable bandit results file", files=(("b/results.json", '{"config": '),)),
+    Case("bandit --from-results missing", _file("bandit", "--from-results", "{d}/none"),
+         "not a readable bandit results file"),
+]  # fmt: skip
+
+# -- sweep files -------------------------------------------------------------------------------
+BASE = "base: {env_id: Pendulum-v1, timesteps: 1024}\n"
+for label, text, message in [
+    ("grids: 5", "grids: 5\n", "grids must be a non-empty list"),
+    ("grids: []", "grids: []\n", "grids must be a non-empty list"),
+    ("a list at the top", "- grids\n- 5\n", "a sweep file needs 'grids'"),
+    ("noise: 5", BASE + "grids: [{noise: 5}]\n", "noise must be a noise spec string, got 5"),
+    (
+        "normalize_reward: maybe",
+        BASE + "grids: [{normalize_reward: maybe}]\n",
+        "normalize_reward must be true or false, got 'maybe'",
+    ),
+    ("seed: abc", BASE + "grids: [{seed: abc}]\n", "seed must be an integer >= 0, got 'abc'"),
+    ("seed: -3", BASE + "grids: [{seed: -3}]\n", "seed must be an integer >= 0, got -3"),
+    ("lam: x", BASE + "grids: [{lam: x}]\n", "lam must lie in the open interval"),
+    ("unknown env", "grids: [{env_id: NoSuchEnv-v0}]\n", "unknown environment 'NoSuchEnv-v0'"),
+    ("unknown field", BASE + "grids: [{learning_rate: 1}]\n", "unknown field(s) learning_rate"),
+    ("unknown key", "grid: []\n", "a sweep file needs 'grids'"),
+    ("extra key", "grids: [{seed: 0}]\nworkers: 2\n", "unknown key(s) workers"),
+    ("retries: -1", "retries: -1\ngrids: [{seed: 0}]\n", "retries must be an integer >= 0"),
+    ("base: 5", "base: 5\ngrids: [{seed: 0}]\n", "base must be a mapping"),
+    ("field without values", BASE + "grids: [{seed: []}]\n", "field 'seed' has no values"),
+    ("ppo not a mapping", BASE + "grids: [{ppo: 3}]\n", "ppo must be a mapping"),
+    ("bad YAML", "grids: [{seed: 0\n", "not valid YAML"),
+    ("deep YAML", "grids: " + "[" * 5000 + "]" * 5000 + "\n", "sweep"),
+    ("pipeline", "pipeline: robots\ngrids: [{seed: 0}]\n", "pipeline must be 'control' or 'lm'"),
+]:
+    CASES.append(Case(f"sweep {label}", _file("sweep", "{d}/s.yaml", "--out", "{d}/out"),
+                      message, files=(("s.yaml", text),)))  # fmt: skip
+CASES += [
+    Case("sweep missing file", _file("sweep", "{d}/none.yaml", "--out", "{d}/out"),
+         "no such sweep file"),
+    Case("sweep --workers -1", _file("sweep", "reduced", "--out", "{d}/out", "--workers", "-1"),
+         "--workers must be >= 1, got -1"),
+    Case("sweep --workers 0", _file("sweep", "reduced", "--out", "{d}/out", "--workers", "0"),
+         "--workers must be >= 1, got 0"),
+    Case("demo --workers 0", _file("control", "demo", "--out", "{d}/out", "--workers", "0"),
+         "--workers must be >= 1, got 0"),
+    Case("report on nothing", _file("report", "{d}/none"), "no run folder"),
+    Case("report torn sweep.json", _file("report", "{d}/sweep", "--out", "{d}/rep"),
+         "sweep.json: torn or invalid JSON",
+         prepare=lambda d: (shutil.copytree(FINISHED, d / "sweep" / "runs" / "k"),
+                            (d / "sweep" / "sweep.json").write_text('{"runs": ['))),
+    Case("plot with nothing", _file("plot"), "give run folders to plot"),
+    Case("plot a missing folder", _file("plot", "{d}/none"), "no run folder"),
+    Case("unknown command", _file("train"), "invalid choice: 'train'"),
+]  # fmt: skip
+
+# -- language models (offline: local folders only) ---------------------------------------------
+LM = ("lm", "dpo", "--model", "{d}/model", "--data", "{d}/pairs.jsonl", "--out", "{d}/out")
+MODEL = (("model/config.json", "{}"), ("pairs.jsonl", _pairs()))
+for flags, message, files in [
+    ((), "--model {d}/model: not a local model folder", (("pairs.jsonl", _pairs()),)),
+    ((), "no config.json or .gguf file in it", (("model/.keep", ""), ("pairs.jsonl", _pairs()))),
+    (("--beta", "nan"), "beta must be a finite number > 0, got nan", MODEL),
+    (("--beta", "0"), "beta must be a finite number > 0", MODEL),
+    (("--max-length", "0"), "max_length must be a positive integer", MODEL),
+    (("--lr", "inf"), "lr must be a finite number > 0", MODEL),
+    (("--batch-size", "0"), "batch_size must be a positive integer", MODEL),
+    (("--lam", "0"), "lam must lie in the open interval", MODEL),
+    (("--epochs", "-1"), "epochs must be a finite number > 0", MODEL),
+    (("--flip-labels", "0.6"), "--flip-labels must lie in [0, 0.5)", MODEL),
+    (("--cdpo-eps", "0.5"), "cdpo_eps must lie in [0, 0.5)", MODEL),
+    (("--seed", "-1"), "seed must be an integer >= 0", MODEL),
+    (("--loss", "simpo"), "invalid choice: 'simpo'", MODEL),
+]:
+    CASES.append(Case(f"lm dpo {' '.join(flags) or message[:30]}", _file(*LM, *flags),
+                      message, files=files))  # fmt: skip
+CASES += [
+    Case("lm dpo bad data", _file(*LM), ":1: not valid JSON",
+         files=(("model/config.json", "{}"), ("pairs.jsonl", "{"))),
+    Case("lm sft empty model folder", _file("lm", "sft", "--model", "{d}/model", "--data",
+         "{d}/pairs.jsonl", "--out", "{d}/out"), "no config.json or .gguf file",
+         files=(("model/.keep", ""), ("pairs.jsonl", _pairs()))),
+    Case("lm sft --lr nan", _file("lm", "sft", "--model", "{d}/model", "--data",
+         "{d}/pairs.jsonl", "--out", "{d}/out", "--lr", "nan"), "--lr must be a finite number",
+         files=MODEL),
+    Case("lm reward --lam 2", _file("lm", "reward", "--model", "{d}/model", "--data",
+         "{d}/pairs.jsonl", "--out", "{d}/out", "--lam", "2"), "lam must lie in the open",
+         files=MODEL),
+    Case("lm reward --batch-size 0", _file("lm", "reward", "--model", "{d}/model", "--data",
+         "{d}/pairs.jsonl", "--out", "{d}/out", "--batch-size", "0"),
+         "--batch-size must be >= 1", files=MODEL),
+    Case("lm eval --prompts 0", _file("lm", "eval", "--policy", "{d}/model", "--reference",
+         "{d}/model", "--data", "{d}/pairs.jsonl", "--out", "{d}/out", "--prompts", "0"),
+         "--prompts and --max-new-tokens must be >= 1", files=MODEL),
+    Case("lm eval missing policy", _file("lm", "eval", "--policy", "{d}/none", "--reference",
+         "{d}/model", "--data", "{d}/pairs.jsonl", "--out", "{d}/out"),
+         "--policy {d}/none: not a local model folder", files=MODEL),
+    Case("lm agreement --pairs -1", _file("lm", "agreement", "--run", "{d}/run", "--out",
+         "{d}/out", "--pairs", "-1", "--judge", "vader"), "--pairs must be >= 1, got -1"),
+    Case("lm agreement no delta.jsonl", _file("lm", "agreement", "--run", "{d}/run", "--out",
+         "{d}/out", "--judge", "vader"), "no delta.jsonl",
+         files=(("run/config.json", "{}"),)),
+    Case("lm agreement torn delta.jsonl", _file("lm", "agreement", "--run", "{d}/run", "--out",
+         "{d}/out", "--judge", "vader"), "delta.jsonl:2: torn or invalid JSON",
+         files=(("run/config.json", json.dumps({"data": "{d}/pairs.jsonl"})),
+                ("run/delta.jsonl", '{"id": 0, "margin": 1, "delta": 0}\n{"id": 1, "ma'),
+                ("pairs.jsonl", _pairs()))),
+    Case("lm agreement torn flipped.jsonl", _file("lm", "agreement", "--run", "{d}/run",
+         "--out", "{d}/out", "--judge", "vader"), "flipped.jsonl:1: torn or invalid JSON",
+         files=(("run/config.json", json.dumps({"data": "{d}/pairs.jsonl"})),
+                ("run/delta.jsonl", '{"id": 0, "margin": 1, "delta": 0}\n'),
+                ("run/flipped.jsonl", '{"id'), ("pairs.jsonl", _pairs()))),
+    Case("lm agreement config without data", _file("lm", "agreement", "--run", "{d}/run",
+         "--out", "{d}/out", "--judge", "vader"), "not an r3m lm dpo run config",
+         files=(("run/config.json", "[]"), ("run/delta.jsonl", ""))),
+]  # fmt: skip
+
+FINISHED: Path = Path()
+"""A finished tiny control run (set by the fixture; the resume cases copy it)."""
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _finished_run(tmp_path_factory: pytest.TempPathFactory) -> None:
+    global FINISHED
+    FINISHED = tmp_path_factory.mktemp("finished") / "run"
+    assert main(["control", "train", *TINY_CONTROL, "--out", str(FINISHED)]) == 0
+
+
+def _snapshot(folder: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        if p.is_file()
+        else "dir"
+        for p in sorted(folder.rglob("*"))
+    }
+
+
+def test_at_least_100_cases() -> None:
+    assert len(CASES) >= 100, len(CASES)
+    assert len({c.name for c in CASES}) == len(CASES), "case names must be unique"
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
+def test_bad_input_one_line_exit_2_nothing_written(
+    case: Case, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    for name, content in case.files:
+        path = tmp_path / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if isinstance(content, bytes):
+            path.write_bytes(content)
+        else:
+            path.write_text(content.replace("{d}", str(tmp_path)), encoding="utf-8")
+    if case.prepare is not None:
+        case.prepare(tmp_path)
+    before = _snapshot(tmp_path)
+    capsys.readouterr()
+    try:
+        code = main(case.argv(tmp_path))
+    except SystemExit as exit_:  # argparse's own errors
+        code = exit_.code  # type: ignore[assignment]
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert code == 2, err
+    assert len(lines) == 1, err
+    assert lines[0].startswith("r3m") and ": error: " in lines[0], lines[0]
+    assert case.message.replace("{d}", str(tmp_path)) in lines[0], lines[0]
+    assert "Traceback" not in err
+    assert _snapshot(tmp_path) == before, "the command changed the folder"
+    assert not (tmp_path / "PWNED").exists(), "a planted checkpoint ran code"

@@ -125,7 +125,7 @@ def test_valid_specs_keep_their_value_and_label_in_range(
 @given(json_values)
 def test_any_sweep_document_expands_or_raises_sweep_spec_error(document: object) -> None:
     try:
-        spec = expand({"grids": document} if isinstance(document, list) else document)  # type: ignore[arg-type]  # noqa: E501
+        spec = expand({"grids": document} if isinstance(document, list) else document)  # type: ignore[arg-type]
     except SweepSpecError:
         return
     except InputError as err:  # pragma: no cover - would be a mislabelled error

@@ -28,6 +28,7 @@ from r3m.errors import InputError
 
 __all__ = [
     "MANIFEST",
+    "TEMP_PREFIX",
     "RunDir",
     "atomic_write_bytes",
     "atomic_write_json",
@@ -41,6 +42,10 @@ __all__ = [
     "to_jsonable",
 ]
 
+
+TEMP_PREFIX = ".r3m-tmp-"
+"""Prefix of the temporary files of atomic writes; a killed write leaves one, which the next
+claim of the same output folder removes (r3m made it)."""
 
 MANIFEST = ".r3m-manifest.json"
 """The file that marks a folder as r3m's output and lists what r3m created in it."""
@@ -147,6 +152,11 @@ def claim_output(
             "choose another folder"
         )
     if create:
+        if entries:  # this command's folder: temporaries left by a killed write are r3m's
+            for stray in folder.rglob(f"{TEMP_PREFIX}*"):
+                top = stray.relative_to(folder).parts[0]
+                if stray.is_file() and top not in manifest["foreign"]:
+                    stray.unlink()
         folder.mkdir(parents=True, exist_ok=True)
         _write_manifest(folder, manifest)
         _CLAIMS[folder.resolve()] = manifest
@@ -191,14 +201,25 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
     return _atomic_replace(path, data)
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_MODE = 0o666 & ~_umask()
+"""Mode of files r3m writes: what ``open`` would give (mkstemp alone gives 0600)."""
+
+
 def _atomic_replace(path: Path, data: bytes) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f"{TEMP_PREFIX}{path.name}.", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
             handle.flush()
             os.fsync(handle.fileno())
+        os.chmod(tmp, _MODE)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -226,3 +226,34 @@ def test_cli_lm_agreement_on_a_run_folder(tmp_path: Path) -> None:
     assert summary["judge"] == "gold:vader"
     assert main(["lm", "agreement", "--run", str(tmp_path), "--judge", "vader",
                  "--out", str(out)]) == 2  # fmt: skip
+
+
+def test_http_judge_stops_at_once_on_401(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Credentials a retry cannot fix: one request, then r3m's input error naming the status."""
+    import time
+
+    from r3m.errors import InputError
+
+    hits: list[int] = []
+
+    class Handler(BaseHTTPRequestHandler):
+        def do_POST(self) -> None:
+            hits.append(1)
+            self.send_response(401, "Unauthorized")
+            self.end_headers()
+
+        def log_message(self, *args: object) -> None:
+            pass
+
+    server = HTTPServer(("127.0.0.1", 0), Handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    monkeypatch.setenv("R3M_JUDGE_BASE_URL", f"http://127.0.0.1:{server.server_port}/v1")
+    monkeypatch.setenv("R3M_JUDGE_MODEL", "stub-model")
+    judge = HTTPJudge("dialogue", tmp_path / "cache", backoff=1.0)
+    start = time.perf_counter()
+    try:
+        with pytest.raises(InputError, match=r"refused the request \(HTTP 401"):
+            judge.compare("q", "a", "b")
+    finally:
+        server.shutdown()
+    assert hits == [1] and time.perf_counter() - start < 1.0

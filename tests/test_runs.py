@@ -1,0 +1,161 @@
+"""Output folders: r3m never deletes or moves what it did not create (claim_output, the
+manifest, the write guard), atomic writes leave no temporary behind, pipes are read once."""
+
+from __future__ import annotations
+
+import gzip
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from r3m.errors import InputError
+from r3m.runs import (
+    _CLAIMS,
+    MANIFEST,
+    TEMP_PREFIX,
+    atomic_write_bytes,
+    atomic_write_text,
+    claim_output,
+)
+
+
+@pytest.fixture(autouse=True)
+def _forget_claims() -> None:
+    _CLAIMS.clear()
+
+
+def _manifest(folder: Path) -> dict[str, object]:
+    return json.loads((folder / MANIFEST).read_text())
+
+
+def test_new_and_empty_folders_are_claimed(tmp_path: Path) -> None:
+    claim_output(tmp_path / "new", "audit")
+    assert _manifest(tmp_path / "new") == {"command": "audit", "files": [], "foreign": []}
+    (tmp_path / "empty").mkdir()
+    claim_output(tmp_path / "empty", "audit")
+    atomic_write_text(tmp_path / "empty" / "report.md", "x")
+    assert _manifest(tmp_path / "empty")["files"] == ["report.md"]
+
+
+def test_check_only_creates_nothing(tmp_path: Path) -> None:
+    claim_output(tmp_path / "later", "audit", create=False)
+    assert not (tmp_path / "later").exists()
+
+
+def test_same_command_reuses_other_command_and_foreign_folders_refused(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    claim_output(out, "audit")
+    atomic_write_text(out / "report.md", "old")
+    claim_output(out, "audit")
+    atomic_write_text(out / "report.md", "new")
+    assert (out / "report.md").read_text() == "new"
+    with pytest.raises(InputError, match="holds the output of 'r3m audit'"):
+        claim_output(out, "bandit")
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("years of work")
+    with pytest.raises(InputError, match=r"holds files r3m did not write \(thesis.tex\)"):
+        claim_output(mine, "audit")
+    assert sorted(p.name for p in mine.iterdir()) == ["thesis.tex"]
+
+
+def test_overwrite_writes_beside_foreign_files_and_never_replaces_them(tmp_path: Path) -> None:
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "report.md").write_text("my notes")
+    (mine / "data").mkdir()
+    (mine / "data" / "x.csv").write_text("1")
+    with pytest.raises(InputError, match=r"would replace report\.md"):
+        claim_output(mine, "audit", overwrite=True, writes=("report.md",))
+    claim_output(mine, "audit", overwrite=True, writes=("summary.json",))
+    assert _manifest(mine)["foreign"] == ["data", "report.md"]
+    atomic_write_text(mine / "summary.json", "{}")
+    with pytest.raises(InputError, match="r3m did not write this"):
+        atomic_write_text(mine / "report.md", "replaced")
+    with pytest.raises(InputError, match="r3m did not write this"):
+        atomic_write_bytes(mine / "data" / "x.csv", b"2")
+    assert (mine / "report.md").read_text() == "my notes"
+    assert (mine / "data" / "x.csv").read_text() == "1"
+    _CLAIMS.clear()  # a later command in another process keeps the foreign list
+    claim_output(mine, "audit")
+    with pytest.raises(InputError, match="r3m did not write this"):
+        atomic_write_text(mine / "report.md", "replaced")
+
+
+def test_legacy_output_recognized_file_refused(tmp_path: Path) -> None:
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "results.json").write_text("{}")
+    claim_output(old, "bandit", legacy=("results.json",))
+    assert _manifest(old)["files"] == ["results.json"]
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(InputError, match="exists and is not a folder"):
+        claim_output(tmp_path / "f", "audit")
+
+
+def test_stray_temporaries_of_a_killed_write_are_removed_on_the_next_claim(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "out"
+    claim_output(out, "control")
+    (out / "checkpoints").mkdir()
+    stray = out / "checkpoints" / f"{TEMP_PREFIX}tensors.pt.abc123"
+    stray.write_bytes(b"half")
+    claim_output(out, "control")
+    assert not stray.exists()
+
+
+def test_failed_write_leaves_the_old_file_and_no_temporary(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import errno
+    import os
+
+    target = tmp_path / "results.json"
+    atomic_write_text(target, "old")
+
+    def full(fd: int) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", full)
+    with pytest.raises(OSError, match="No space left"):
+        atomic_write_text(target, "new")
+    assert target.read_text() == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["results.json"]
+
+
+def test_pipes_and_stdin_are_read_once(tmp_path: Path) -> None:
+    data = tmp_path / "p.jsonl.gz"
+    data.write_bytes(gzip.compress(b'{"prompt": "p", "chosen": "a", "rejected": "b"}\n'))
+    r3m = [sys.executable, "-m", "r3m.cli", "data", "check"]
+    for command in (
+        f"zcat {data} | {' '.join(r3m)} /dev/stdin",
+        f"{' '.join(r3m)} - < {data}",
+        f"{' '.join(r3m)} <(zcat {data})",
+        f"{' '.join(r3m)} <(cat {data})",
+    ):
+        result = subprocess.run(["bash", "-c", command], capture_output=True, text=True)
+        assert result.returncode == 0, (command, result.stderr)
+        assert "1 preference pairs" in result.stdout
+
+
+def test_mujoco_writes_no_log_file_and_drops_its_known_warning(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capfd: pytest.CaptureFixture[str]
+) -> None:
+    pytest.importorskip("mujoco")
+    import warnings
+
+    from r3m.control.envs import make_vec_env
+
+    monkeypatch.chdir(tmp_path)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        venv = make_vec_env("HalfCheetah-v5", 1, 0)
+        venv.reset()
+        venv.close()
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+    assert "settotalmass" not in capfd.readouterr().err
+    assert not [w for w in caught if "settotalmass" in str(w.message)]

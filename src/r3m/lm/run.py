@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from r3m.config import check_seed, is_number
 from r3m.errors import InputError
 from r3m.lm.baselines import METHODS, DPOSettings
 
@@ -34,13 +35,18 @@ class LMRunConfig:
     """Training settings."""
 
     def __post_init__(self) -> None:
+        if not isinstance(self.model, str) or not isinstance(self.data, str):
+            raise InputError(f"model and data must be paths, got {self.model!r}, {self.data!r}")
         if not self.model or not self.data:
             raise InputError("an lm run needs model and data")
+        check_seed(self, ("flip_seed",))
+        if not isinstance(self.settings, DPOSettings):
+            raise InputError(f"settings must be DPOSettings, got {self.settings!r}")
         if self.method not in METHODS:
             raise InputError(f"unknown method {self.method!r}; valid: {', '.join(METHODS)}")
         if self.format not in ("auto", "trl", "hh", "tldr"):
             raise InputError(f"format must be auto, trl, hh or tldr, got {self.format!r}")
-        if not 0.0 <= self.flip_labels < 0.5:
+        if not is_number(self.flip_labels) or not 0.0 <= self.flip_labels < 0.5:
             raise InputError(f"flip_labels must lie in [0, 0.5), got {self.flip_labels!r}")
 
 

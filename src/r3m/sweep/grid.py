@@ -32,6 +32,7 @@ import yaml
 
 from r3m.control.config import ControlConfig, PPOConfig, resolve_preset
 from r3m.errors import InputError
+from r3m.lm.local import check_model_folder
 
 __all__ = ["SweepRun", "SweepSpec", "expand", "load_spec", "run_key"]
 
@@ -196,6 +197,10 @@ def expand(spec: dict[str, Any], where: str = "sweep") -> SweepSpec:
                 values["ppo"] = {**base["ppo"], **values["ppo"]}
             if pipeline == "lm":
                 config = _build_lm(values, place)
+                try:
+                    check_model_folder(config.model, "model")
+                except InputError as err:
+                    raise SweepSpecError(f"{place}: {err}") from None
                 key = run_key(config)
                 runs.setdefault(key, SweepRun(key, config))
                 continue

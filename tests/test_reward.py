@@ -96,7 +96,7 @@ def test_config_validation() -> None:
         RewardTrainerConfig(loss="mse")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="epochs must be a positive integer"):
         RewardTrainerConfig(epochs=0)
-    with pytest.raises(ValueError, match="lr must be > 0"):
+    with pytest.raises(ValueError, match="lr must be a finite number > 0"):
         RewardTrainerConfig(lr=-1.0)
 
 

@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from torch import Tensor, nn
 from tqdm.auto import tqdm
 
+from r3m.config import check_finite, check_positive_floats, check_positive_ints
 from r3m.data import PairStore
 from r3m.errors import InputError
 from r3m.losses import PreferenceLoss, check_lam, make_loss, segment_return
@@ -114,14 +115,9 @@ class RewardTrainerConfig:
             raise InputError(f"loss must be 'ce' or 'r3m', got {self.loss!r}")
         if self.loss == "r3m":
             check_lam(self.lam)
-        for name in ("epochs", "batch_size"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
-                raise InputError(f"{name} must be a positive integer, got {value!r}")
-        if not (self.lr > 0 and math.isfinite(self.lr)):
-            raise InputError(f"lr must be > 0, got {self.lr!r}")
-        if self.weight_decay < 0:
-            raise InputError(f"weight_decay must be >= 0, got {self.weight_decay!r}")
+        check_positive_ints(self, ("epochs", "batch_size"))
+        check_positive_floats(self, ("lr",))
+        check_finite(self, ("weight_decay", "gamma"), low=0.0)
         if not 0.0 < self.gamma <= 1.0:
             raise InputError(f"gamma must lie in (0, 1], got {self.gamma!r}")
 

@@ -17,7 +17,6 @@ scored against that truth (precision@k and recall@k at k = number of flips, AURO
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -25,6 +24,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from r3m.config import check_finite, check_positive_floats, check_positive_ints, check_seed
 from r3m.data import PairStore
 from r3m.errors import InputError
 from r3m.lam import auto_lam
@@ -88,14 +88,10 @@ class AuditConfig:
                 raise InputError(f"lam must be 'auto' or lie in (0, 1), got {self.lam!r}")
         if self.head not in ("linear", "mlp"):
             raise InputError(f"head must be 'linear' or 'mlp', got {self.head!r}")
-        for name in ("ensemble", "epochs", "batch_size", "top"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
-                raise InputError(f"{name} must be a positive integer, got {value!r}")
-        if not (self.lr > 0 and math.isfinite(self.lr)):
-            raise InputError(f"lr must be > 0, got {self.lr!r}")
-        if self.weight_decay < 0:
-            raise InputError(f"weight_decay must be >= 0, got {self.weight_decay!r}")
+        check_positive_ints(self, ("ensemble", "epochs", "batch_size", "top"))
+        check_positive_floats(self, ("lr",))
+        check_finite(self, ("weight_decay", "inject_flips"), low=0.0)
+        check_seed(self)
         if not 0.0 <= self.inject_flips < 0.5:
             raise InputError(f"inject_flips must lie in [0, 0.5), got {self.inject_flips!r}")
 

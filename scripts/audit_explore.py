@@ -1,4 +1,4 @@
-"""The head/feature exploration behind the ridge default of docs/results/audit.md (session 5).
+"""The head/feature exploration behind the ridge default of docs/results/audit.md.
 
 Each argument is ``ENCODER[,key=value...]`` (AuditConfig fields, e.g.
 ``smollm2@20,head=linear,weight_decay=1.0,epochs=40``); for each it prints one JSON line with

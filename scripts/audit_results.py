@@ -26,7 +26,7 @@ RUNS = ROOT / "runs" / "audit"
 CACHE = ROOT / "runs" / "cache"
 LAYER20 = ["--inject-flips", "0.1", "--encoder", "smollm2@20"]
 RIDGE = ["--head", "linear", "--weight-decay", "1.0", "--epochs", "40"]
-"""A linear head with strong L2 (ridge-like), 40 epochs: the audit default since session 5."""
+"""A linear head with strong L2 (ridge-like), 40 epochs: the audit default."""
 VARIANTS = {
     "real": [],
     "real-lam0.7": ["--lam", "0.7"],
@@ -35,7 +35,7 @@ VARIANTS = {
     "flip10-linear": ["--inject-flips", "0.1", "--head", "linear"],
     "flip10-ensemble5": ["--inject-flips", "0.1", "--ensemble", "5"],
     "flip10-in-sample": ["--inject-flips", "0.1", "--folds", "1"],
-    # a stronger reward signal (issue 5): SmolLM2-135M-Instruct features, alone and joined
+    # a stronger reward signal: SmolLM2-135M-Instruct features, alone and joined
     "flip10-smollm2": ["--inject-flips", "0.1", "--encoder", "smollm2"],
     "flip10-smollm2-linear": ["--inject-flips", "0.1", "--encoder", "smollm2", "--head", "linear"],
     "flip10-both-linear": [
@@ -76,7 +76,7 @@ VARIANTS = {
         "--ensemble",
         "5",
     ],
-    # a ridge head (session 5): linear, strong L2, longer training; seeds 1-2 re-draw the
+    # a ridge head: linear, strong L2, longer training; seeds 1-2 re-draw the
     # folds, the injected flips and the heads (for the MLP layer-20 row too)
     **{f"flip10-smollm2-layer20-seed{seed}": [*LAYER20, "--seed", seed] for seed in "12"},
     "flip10-ridge": ["--inject-flips", "0.1", *RIDGE],
@@ -92,10 +92,10 @@ VARIANTS = {
     "flip10-ridge-in-sample": ["--inject-flips", "0.1", *RIDGE, "--folds", "1"],
     "flip10-smollm2-layer20-ridge-in-sample": [*LAYER20, *RIDGE, "--folds", "1"],
 }
-SESSION4_HEAD = ["--head", "mlp", "--weight-decay", "0.01", "--epochs", "20"]
-"""The head defaults before session 5 (later flags override), pinned for the rows made then."""
+MLP_HEAD = ["--head", "mlp", "--weight-decay", "0.01", "--epochs", "20"]
+"""The MLP head (later flags override) that the variants without their own head settings use."""
 VARIANTS = {
-    name: flags if "--weight-decay" in flags else [*SESSION4_HEAD, *flags]
+    name: flags if "--weight-decay" in flags else [*MLP_HEAD, *flags]
     for name, flags in VARIANTS.items()
 }
 WARM_LAYERS = (10, 15, 20, 25)
@@ -179,7 +179,7 @@ def main() -> None:
         encoder = flags.get("--encoder", "minilm")
         c, d = s["config"], s.get("detection")
         head = c["head"] + (f" x{c['ensemble']}" if c["ensemble"] > 1 else "")
-        if (c["weight_decay"], c["epochs"]) != (0.01, 20):  # the defaults before session 5
+        if (c["weight_decay"], c["epochs"]) != (0.01, 20):  # other than MLP_HEAD's
             head += f" (L2 {c['weight_decay']:g}, {c['epochs']} ep)"
         if c["seed"]:
             head += f", seed {c['seed']}"

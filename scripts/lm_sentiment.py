@@ -24,7 +24,7 @@ teacher), or named plans:
   the learning-rate check of clean DPO, DPO, R^3M-DPO, IPO, rDPO, cDPO and SLiC-HF at 2.5e-3
   and/or 1e-2, the lrs picked at seed 0 rerun at seeds 1-4, beta 0.1 and 2 for clean DPO,
   DPO and R^3M-DPO at those lrs, corrupted DPO's lr again at beta 0.1, the beta-0.1
-  picks at seeds 1-2, IPO and rDPO at beta 0.1; session 7: rDPO at 1e-2, cDPO and SLiC-HF at
+  picks at seeds 1-2, IPO and rDPO at beta 0.1, rDPO at 1e-2, cDPO and SLiC-HF at
   2.5e-3, filtering at both, cDPO, SLiC-HF and filtering at beta 0.1, IPO and rDPO at seeds
   1-2 at beta 0.5 and 0.1).
 
@@ -79,7 +79,7 @@ def plan(name: str) -> list[str]:
             *(f"{m}:{f}:0{lam}" for f in (0.1, 0.4) for m, lam in (("dpo", ""), ("r3m", ":0.1"))),
             "r3m:0.3:0:0.3", "r3m:0.3:0:0.7", "dpo:0.3:0:lr=0.0125",
             "dpo:st0.25:0", "r3m:st0.25:0:0.1",
-            # session 5: the 20% rate, and each main method at a smaller and larger lr
+            # the 20% rate, and each main method at a smaller and larger lr
             "dpo:0.2:0", "r3m:0.2:0:0.1",
             "dpo:0.3:0:lr=0.0025", "r3m:0.3:0:0.1:lr=0.0025", "r3m:0.3:0:0.1:lr=0.01",
             "ipo:0.3:0:lr=0.0025", "rdpo:0.3:0:lr=0.0025", "dpo:0.0:0:lr=0.0025",
@@ -87,7 +87,7 @@ def plan(name: str) -> list[str]:
             # then the seed-0 picks at seeds 1-2 (R^3M's pick is the shared lr)
             "dpo:0.3:1:lr=0.0025", "dpo:0.3:2:lr=0.0025", "dpo:0.0:1:lr=0.01", "dpo:0.0:2:lr=0.01",
             "cdpo:0.3:0:lr=0.01", "slic:0.3:0:lr=0.01", "ipo:0.3:0:lr=0.01",
-            # session 6: the seed-0 lr picks at seeds 3-4; beta 0.1 and 2 at those lrs (seed
+            # the seed-0 lr picks at seeds 3-4; beta 0.1 and 2 at those lrs (seed
             # 0); corrupted DPO's lr again at beta 0.1; the beta-0.1 picks at seeds 1-2
             *(spec for s in (3, 4) for spec in
               (f"r3m:0.3:{s}:0.1", f"dpo:0.3:{s}:lr=0.0025", f"dpo:0.0:{s}:lr=0.01")),
@@ -97,7 +97,7 @@ def plan(name: str) -> list[str]:
             *(spec for s in (1, 2) for spec in (f"r3m:0.3:{s}:0.1:beta=0.1",
               f"dpo:0.3:{s}:lr=0.005:beta=0.1", f"dpo:0.0:{s}:lr=0.01:beta=0.1")),
             "ipo:0.3:0:beta=0.1", "rdpo:0.3:0:beta=0.1",
-            # session 7: the baselines' missing lrs and beta 0.1; IPO and rDPO at seeds 1-2
+            # the baselines' missing lrs and beta 0.1; IPO and rDPO at seeds 1-2
             "rdpo:0.3:0:lr=0.01", "cdpo:0.3:0:lr=0.0025", "slic:0.3:0:lr=0.0025",
             *(f"{m}:0.3:0:beta=0.1" for m in ("cdpo", "slic", "filter")),
             *(f"{m}:0.3:{s}{b}" for b in (":beta=0.1", "") for s in (1, 2)

@@ -1,1 +1,1 @@
-"""Audit a preference data set for corrupted labels with cross-fitted R^3M deltas (issue 5)."""
+"""Audit a preference data set for corrupted labels with cross-fitted R^3M deltas."""

@@ -1,2 +1,2 @@
-"""Preference-based RL for control (issue 3, in progress): environments, the learned-reward
-VecEnv wrapper and segment/pair construction. Needs the ``control`` extra."""
+"""Preference-based RL for control: environments, the learned-reward VecEnv wrapper,
+segment/pair construction and the PPO loop around them. Needs the ``control`` extra."""

@@ -1,6 +1,6 @@
 """``make demo`` / ``r3m control demo``: CE vs R^3M vs oracle on HalfCheetah-v5 with a
-stochastic teacher, one seed, at the budget of the peer comparison in issue 3 (200k
-timesteps, 2,000 labels from a temperature-1 stochastic teacher).
+stochastic teacher, one seed, at the budget of the comparison with the ``imitation`` library
+(200k timesteps, 2,000 labels from a temperature-1 stochastic teacher).
 
 The three runs go to ``OUT/{oracle,ce,r3m}`` (each a normal, resumable run folder), run
 side by side on ``workers`` processes; then the table and figures are written as

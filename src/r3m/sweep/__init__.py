@@ -1,2 +1,2 @@
 """Sweeps over control configs: YAML grids, local or Ray engines, the paper's selection
-rule and table (issue 6)."""
+rule and table."""

@@ -137,3 +137,31 @@ def test_run_dir_and_atomic_writes(tmp_path: Path) -> None:
     atomic_write_text(target, "two")
     assert target.read_text() == "two"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "r"]
+
+
+def test_internal_errors_are_not_reported_as_bad_input(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Only r3m's InputError means bad input (exit 2, one line); a ValueError, KeyError or
+    an unexpected OSError from inside is a bug and propagates with its traceback."""
+    import errno
+
+    import r3m.data
+    from r3m.errors import InputError
+
+    def boom(error: BaseException) -> None:
+        def load(*args: object, **kwargs: object) -> None:
+            raise error
+
+        monkeypatch.setattr(r3m.data, "load_pairs", load)
+
+    for error in (ValueError("internal"), KeyError("data"), OSError(errno.EIO, "I/O error")):
+        boom(error)
+        with pytest.raises(type(error)):
+            main(["data", "check", "x.jsonl"])
+    boom(InputError("x.jsonl:3: bad"))
+    assert main(["data", "check", "x.jsonl"]) == 2
+    assert capsys.readouterr().err == "r3m: error: x.jsonl:3: bad\n"
+    boom(OSError(errno.ENOSPC, "No space left on device", "out/a.json"))
+    assert main(["data", "check", "x.jsonl"]) == 1
+    assert capsys.readouterr().err == "r3m: error: out/a.json: No space left on device\n"

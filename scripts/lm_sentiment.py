@@ -51,6 +51,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from r3m.lm.deltas import read_delta_file
+from r3m.stats import bootstrap, corruption_split, summarize
+
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_LR = 5e-3  # every run before rows recorded "lr" used it
 DEFAULT_BETA = 0.5  # every run before rows recorded "beta" used it
@@ -148,13 +151,12 @@ def flip_identification(run: Path) -> dict[str, float]:
     from r3m.lm.run import read_flipped
 
     flipped = read_flipped(run)
-    rows = [json.loads(x) for x in (run / "delta.jsonl").read_text().splitlines()]
-    pos = [r["id"] in flipped for r in rows if r["delta"] > 0]
-    zero = [r["id"] in flipped for r in rows if r["delta"] <= 0]
+    rows = read_delta_file(run / "delta.jsonl")
+    split = corruption_split([r["delta"] for r in rows], [r["id"] in flipped for r in rows])
     return {
-        "sparsity": len(pos) / len(rows),
-        "flipped_share_delta_pos": float(np.mean(pos)) if pos else float("nan"),
-        "flipped_share_delta_zero": float(np.mean(zero)) if zero else float("nan"),
+        "sparsity": split.flagged,
+        "flipped_share_delta_pos": split.among_flagged,
+        "flipped_share_delta_zero": split.among_unflagged,
         "margin_median_abs": float(np.median([abs(r["margin"]) for r in rows])),
     }
 
@@ -278,9 +280,8 @@ def run_one(
 
 
 def _mean_se(values: list[float]) -> tuple[float, float]:
-    array = np.asarray(values, dtype=float)
-    se = float(array.std(ddof=1) / np.sqrt(len(array))) if len(array) > 1 else float("nan")
-    return float(array.mean()), se
+    summary = summarize(values)
+    return summary.mean, summary.se
 
 
 Key = tuple[str, str, float, float | None]  # method, noise, flip rate, lam (R^3M only)
@@ -342,9 +343,9 @@ def gap_recovered(groups: dict[Key, list[dict[str, Any]]], keys: tuple[Key, Key,
     share = gain.mean() / gap.mean()
     jacobian = np.array([1.0 / gap.mean(), -gain.mean() / gap.mean() ** 2])
     share_se = float(np.sqrt(jacobian @ (np.cov(np.stack([gain, gap])) / len(seeds)) @ jacobian))
-    rng = np.random.default_rng(0)
-    picks = rng.integers(0, len(seeds), size=(20_000, len(seeds)))
-    shares = gain[picks].mean(axis=1) / gap[picks].mean(axis=1)
+    shares = bootstrap(
+        np.stack([gain, gap], axis=1), lambda x: float(x[:, 0].mean() / x[:, 1].mean())
+    )
     low68, high68, low90, high90 = np.percentile(shares, [16, 84, 5, 95])
     gain_mean, gain_se = _mean_se(list(gain))
 

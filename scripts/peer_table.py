@@ -9,9 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from r3m.control.report import load_runs, summarize_groups
+from r3m.stats import summarize
 
 ROOT = Path(__file__).resolve().parent.parent / "docs" / "results" / "control"
 VARIANTS = {
@@ -23,7 +22,8 @@ VARIANTS = {
 
 
 def _stat(values: list[float]) -> str:
-    return f"{np.mean(values):.2f} ± {np.std(values):.2f}"
+    summary = summarize(values)
+    return f"{summary.mean:.2f} ± {summary.sd:.2f}"
 
 
 def main() -> None:

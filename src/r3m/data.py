@@ -375,17 +375,9 @@ class PairStore:
     def outlier_ratios(self) -> dict[str, float]:
         """Share of truly corrupted labels among pairs with ``delta > 0`` and ``delta = 0``
         (the paper's outlier-ratio figure); NaN for an empty group."""
-        known = ~np.isnan(self.delta)
-        flagged = known & (self.delta > 0)
-        unflagged = known & (self.delta <= 0)
+        from r3m.stats import corruption_split
 
-        def share(mask: NDArray[np.bool_]) -> float:
-            return float(self.corrupted[mask].mean()) if mask.any() else float("nan")
-
-        return {
-            "corrupted_among_delta_pos": share(flagged),
-            "corrupted_among_delta_zero": share(unflagged),
-        }
+        return corruption_split(self.delta, self.corrupted).as_row()
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to restore the store exactly (ids, sides, labels, delta)."""

@@ -30,6 +30,7 @@ from r3m.errors import InputError
 from r3m.lam import auto_lam
 from r3m.losses import r3m_delta
 from r3m.reward import RewardMLP, RewardTrainer, RewardTrainerConfig
+from r3m.stats import corruption_split
 
 __all__ = [
     "AuditConfig",
@@ -143,15 +144,15 @@ def detection(result: AuditResult) -> dict[str, float]:
     truth = result.injected
     k = int(truth.sum())
     top = result.rank < k
-    flagged = result.delta > 0
+    split = corruption_split(result.delta, truth)
     hits = int((top & truth).sum())
     return {
         "k": k,
         "precision_at_k": hits / k if k else float("nan"),
         "recall_at_k": hits / k if k else float("nan"),
         "auroc": auroc(-result.margin, truth),
-        "flagged_precision": float(truth[flagged].mean()) if flagged.any() else float("nan"),
-        "flagged_recall": float(flagged[truth].mean()) if k else float("nan"),
+        "flagged_precision": split.among_flagged,
+        "flagged_recall": split.recall,
         "random_precision": k / truth.size if truth.size else float("nan"),
     }
 

@@ -24,6 +24,7 @@ from typing import Any, Literal
 import numpy as np
 from tqdm.auto import tqdm
 
+from r3m import stats
 from r3m.bandit.estimators import fit_joint, fit_profiled, sigma0_error
 from r3m.bandit.instance import BanditData, make_instance, outlier_count, sample_pairs
 from r3m.config import check_booleans, check_finite, check_positive_ints, check_seed
@@ -93,13 +94,14 @@ class BanditConfig:
             raise InputError(f"seeds must be >= 1, got {self.seeds}")
 
 
+SOLVER_ZERO = 1e-9
+"""The joint objective is solved numerically: deltas below this are zero."""
+
+
 def detection(delta: np.ndarray, outliers: np.ndarray) -> tuple[float, float]:
     """Precision and recall of ``delta > 0`` as an outlier detector (NaN when undefined)."""
-    flagged = delta > 1e-9
-    hits = float(np.sum(flagged & outliers))
-    precision = hits / flagged.sum() if flagged.any() else float("nan")
-    recall = hits / outliers.sum() if outliers.any() else float("nan")
-    return float(precision), float(recall)
+    split = stats.corruption_split(delta, outliers, threshold=SOLVER_ZERO)
+    return split.among_flagged, split.recall
 
 
 def _one_cell(config: BanditConfig, n: int, level: str, seed: int) -> list[dict[str, Any]]:
@@ -131,7 +133,7 @@ def _one_cell(config: BanditConfig, n: int, level: str, seed: int) -> list[dict[
                 "lam": lam,
                 "converged": converged,
                 "error": sigma0_error(reward, instance.reward, data),
-                "sparsity": float(np.mean(delta > 1e-9)),
+                "sparsity": float(np.mean(delta > SOLVER_ZERO)),
                 "precision": precision,
                 "recall": recall,
                 "max_delta": float(np.max(np.abs(delta))) if delta.size else 0.0,
@@ -180,12 +182,8 @@ def run_experiment(
 
 
 def _mean_se(values: list[float]) -> tuple[float, float]:
-    finite = [v for v in values if v is not None and math.isfinite(v)]
-    if not finite:
-        return float("nan"), float("nan")
-    mean = statistics.fmean(finite)
-    se = statistics.stdev(finite) / math.sqrt(len(finite)) if len(finite) > 1 else 0.0
-    return mean, se
+    summary = stats.summarize(values)
+    return summary.mean, summary.se
 
 
 def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:

@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 
 from r3m.errors import InputError
 from r3m.runs import read_metrics
+from r3m.stats import summarize
 
 __all__ = ["ControlRunData", "GroupSummary", "format_table", "load_runs", "summarize_groups"]
 
@@ -179,12 +180,12 @@ def summarize_groups(runs: list[ControlRunData]) -> list[GroupSummary]:
 
 
 def _stat(values: list[float], digits: int = 2) -> str:
-    finite = [v for v in values if np.isfinite(v)]
-    if not finite:
+    summary = summarize(values)
+    if summary.n == 0:
         return "-"
-    if len(finite) == 1:
-        return f"{finite[0]:.{digits}f}"
-    return f"{np.mean(finite):.{digits}f} ± {np.std(finite):.{digits}f}"
+    if summary.n == 1:
+        return f"{summary.mean:.{digits}f}"
+    return f"{summary.mean:.{digits}f} ± {summary.sd:.{digits}f}"
 
 
 def format_table(groups: list[GroupSummary]) -> str:

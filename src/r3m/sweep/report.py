@@ -22,6 +22,7 @@ from r3m.control.config import noise_name_and_rate
 from r3m.control.report import ControlRunData, GroupSummary, load_runs, summarize_groups
 from r3m.errors import InputError
 from r3m.runs import atomic_write_text, claim_output, read_json
+from r3m.stats import summarize
 
 __all__ = ["Selection", "select", "write_report"]
 
@@ -87,8 +88,8 @@ def select(runs: list[ControlRunData]) -> tuple[list[Selection], list[ControlRun
 def _cell(group: GroupSummary | None) -> str:
     if group is None or not group.normalized:
         return "-"
-    values = np.asarray(group.normalized)
-    return f"{values.mean():.2f} ± {values.std():.2f}"
+    summary = summarize(group.normalized)
+    return f"{summary.mean:.2f} ± {summary.sd:.2f}"
 
 
 def write_report(

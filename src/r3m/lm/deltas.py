@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections import defaultdict
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -13,19 +14,46 @@ from r3m.errors import InputError
 from r3m.losses import PreferenceLoss
 from r3m.runs import atomic_write_text
 
-__all__ = ["log_r3m_metrics", "read_delta_file", "write_delta_file"]
+__all__ = ["BatchMetrics", "read_delta_file", "write_delta_file"]
 
 
-@torch.no_grad()
-def log_r3m_metrics(
-    metrics: dict[str, list[float]],
-    gather: Callable[[torch.Tensor], torch.Tensor],
-    delta: torch.Tensor,
-) -> None:
-    """Append ``r3m/sparsity`` (share of pairs with delta > 0) and ``r3m/delta_mean`` of a
-    batch, gathered over processes, to a TRL trainer's metric lists."""
-    metrics["r3m/sparsity"].append(gather((delta > 0).float()).mean().item())
-    metrics["r3m/delta_mean"].append(gather(delta).mean().item())
+class BatchMetrics:
+    """A mixin for Hugging Face trainers: per-batch metrics recorded with :meth:`record`
+    are averaged into the next ``log`` call (eval ones with the ``eval_`` prefix, as TRL's
+    own). It overrides only the public ``Trainer.log`` hook, so no trainer's private state
+    is read or written. Put it before the trainer class: ``class T(BatchMetrics, DPOTrainer)``.
+    """
+
+    model: Any
+    accelerator: Any
+
+    def _batch_metrics(self) -> dict[str, dict[str, list[float]]]:
+        store: dict[str, dict[str, list[float]]] | None = self.__dict__.get("_r3m_batch")
+        if store is None:
+            store = {"train": defaultdict(list), "eval": defaultdict(list)}
+            self.__dict__["_r3m_batch"] = store
+        return store
+
+    @torch.no_grad()
+    def record(self, key: str, value: torch.Tensor) -> None:
+        """Record the mean of ``value`` over the batch, gathered over processes."""
+        mode = "train" if self.model.training else "eval"
+        gathered = self.accelerator.gather_for_metrics(value.detach().float())
+        self._batch_metrics()[mode][key].append(gathered.mean().item())
+
+    def record_r3m(self, delta: torch.Tensor) -> None:
+        """``r3m/sparsity`` (share of pairs with delta > 0) and ``r3m/delta_mean``."""
+        self.record("r3m/sparsity", delta > 0)
+        self.record("r3m/delta_mean", delta)
+
+    def log(self, logs: dict[str, float], start_time: float | None = None) -> None:
+        """Add the averaged batch metrics to ``logs``, then log as the trainer does."""
+        mode = "train" if self.model.training else "eval"
+        recorded = self._batch_metrics()[mode]
+        prefix = "eval_" if mode == "eval" else ""
+        logs.update({f"{prefix}{k}": sum(v) / len(v) for k, v in recorded.items() if v})
+        recorded.clear()
+        super().log(logs, start_time)  # type: ignore[misc]
 
 
 @torch.no_grad()

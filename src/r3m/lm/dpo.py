@@ -25,7 +25,7 @@ from trl.trainer.dpo_config import DPOConfig
 from trl.trainer.dpo_trainer import DPOTrainer
 
 from r3m.errors import InputError
-from r3m.lm.deltas import log_r3m_metrics, write_delta_file
+from r3m.lm.deltas import BatchMetrics, write_delta_file
 from r3m.losses import check_lam, make_loss
 
 __all__ = ["R3MDPOConfig", "R3MDPOTrainer"]
@@ -51,7 +51,7 @@ class R3MDPOConfig(DPOConfig):
             raise InputError(f"cdpo_eps must lie in [0, 0.5), got {self.cdpo_eps!r}")
 
 
-class R3MDPOTrainer(DPOTrainer):
+class R3MDPOTrainer(BatchMetrics, DPOTrainer):
     """TRL's DPO trainer with the per-pair loss from :mod:`r3m.losses`."""
 
     args: R3MDPOConfig
@@ -96,20 +96,15 @@ class R3MDPOTrainer(DPOTrainer):
         num_items_in_batch: Any = None,
     ) -> Any:
         """Mean over pairs of the robust per-pair loss of the DPO margin; logs metrics."""
-        wrapped: Any = self.model
-        mode = "train" if wrapped.training else "eval"
         chosen, rejected = self._logratios(model, inputs)
         margin = self.beta * (chosen - rejected)
         per_pair, delta = self.pair_loss(margin)
         loss = per_pair.mean()
-        with torch.no_grad():
-            gather = self.accelerator.gather_for_metrics
-            metrics = self._metrics[mode]
-            metrics["rewards/chosen"].append(gather(self.beta * chosen).mean().item())
-            metrics["rewards/rejected"].append(gather(self.beta * rejected).mean().item())
-            metrics["rewards/accuracies"].append(gather((margin > 0).float()).mean().item())
-            metrics["rewards/margins"].append(gather(margin).mean().item())
-            log_r3m_metrics(metrics, gather, delta)
+        self.record("rewards/chosen", self.beta * chosen)
+        self.record("rewards/rejected", self.beta * rejected)
+        self.record("rewards/accuracies", margin > 0)
+        self.record("rewards/margins", margin)
+        self.record_r3m(delta)
         if return_outputs:
             raise ValueError("R3MDPOTrainer does not return logits (TRL's fused LM head)")
         return loss

@@ -21,7 +21,7 @@ from trl.trainer.reward_config import RewardConfig
 from trl.trainer.reward_trainer import RewardTrainer
 
 from r3m.errors import InputError
-from r3m.lm.deltas import log_r3m_metrics, write_delta_file
+from r3m.lm.deltas import BatchMetrics, write_delta_file
 from r3m.losses import check_lam, make_loss
 
 __all__ = ["R3MRewardConfig", "R3MRewardTrainer"]
@@ -42,7 +42,7 @@ class R3MRewardConfig(RewardConfig):
             check_lam(self.r3m_lambda)
 
 
-class R3MRewardTrainer(RewardTrainer):
+class R3MRewardTrainer(BatchMetrics, RewardTrainer):
     """TRL's reward trainer with the per-pair loss from :mod:`r3m.losses`."""
 
     args: R3MRewardConfig
@@ -74,8 +74,6 @@ class R3MRewardTrainer(RewardTrainer):
         num_items_in_batch: Any = None,
     ) -> Any:
         """Mean over pairs of the r3m (or ce) per-pair loss; logs sparsity and delta."""
-        wrapped: Any = self.model
-        mode = "train" if wrapped.training else "eval"
         margin, outputs = self._margins(model, inputs)
         per_pair, delta = self.pair_loss(margin)
         loss = per_pair.mean()
@@ -83,12 +81,9 @@ class R3MRewardTrainer(RewardTrainer):
             loss = loss + self.args.center_rewards_coefficient * torch.mean(
                 outputs.logits.squeeze(-1) ** 2
             )
-        with torch.no_grad():
-            gather = self.accelerator.gather_for_metrics
-            metrics = self._metrics[mode]
-            metrics["accuracy"].append(gather((margin > 0).float()).mean().item())
-            metrics["margin"].append(gather(margin).mean().item())
-            log_r3m_metrics(metrics, gather, delta)
+        self.record("accuracy", margin > 0)
+        self.record("margin", margin)
+        self.record_r3m(delta)
         return (loss, outputs) if return_outputs else loss
 
     def write_deltas(self, path: str | Path | None = None, batch_size: int = 16) -> Path:

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from r3m.audit.core import AuditConfig, _cross_fit, auroc, with_injected_flips
+from r3m.audit.core import AuditConfig, auroc, cross_fit, with_injected_flips
 from r3m.audit.features import encoder_for, pair_features
 from r3m.data import load_pairs
 
@@ -46,7 +46,7 @@ def explore(spec: str, pairs: list[Any]) -> dict[str, Any]:
     config = AuditConfig(inject_flips=0.1, **settings)
     first, second, truth = with_injected_flips(chosen, rejected, config)
     start = time.perf_counter()
-    margin = _cross_fit(first, second, config, "ce", 0.5)
+    margin = cross_fit(first, second, config, "ce", 0.5)
     return {
         "encoder": name,
         **settings,

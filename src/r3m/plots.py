@@ -14,10 +14,11 @@ from typing import Any
 
 from r3m.runs import atomic_write_bytes
 
-__all__ = ["ema", "plot_bandit_rates", "plot_control", "plot_loss_shape"]
+__all__ = ["ema", "plot_bandit_rates", "plot_control", "plot_loss_shape", "pyplot", "save_figure"]
 
 
-def _figure() -> Any:
+def pyplot() -> Any:
+    """``matplotlib.pyplot`` on the Agg backend (no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -26,10 +27,11 @@ def _figure() -> Any:
     return plt
 
 
-def _save(fig: Any, path: str | os.PathLike[str]) -> Path:
+def save_figure(fig: Any, path: str | os.PathLike[str]) -> Path:
+    """Render ``fig`` in the format of ``path``'s suffix, write it atomically, close it."""
     buffer = io.BytesIO()
     fig.savefig(buffer, format=Path(path).suffix.lstrip(".") or "png", dpi=120, bbox_inches="tight")
-    _figure().close(fig)
+    pyplot().close(fig)
     return atomic_write_bytes(path, buffer.getvalue())
 
 
@@ -42,7 +44,7 @@ def plot_loss_shape(
 
     from r3m.losses import bt_loss, r3m_loss, r3m_threshold
 
-    plt = _figure()
+    plt = pyplot()
     margin = torch.linspace(-6, 6, 601, dtype=torch.float64, requires_grad=True)
     fig, (ax_loss, ax_weight) = plt.subplots(1, 2, figsize=(11, 4))
     bt = bt_loss(margin)
@@ -70,7 +72,7 @@ def plot_loss_shape(
     for ax in (ax_loss, ax_weight):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_bandit_rates(summary: dict[str, Any], path: str | os.PathLike[str], dim: int) -> Path:
@@ -78,7 +80,7 @@ def plot_bandit_rates(summary: dict[str, Any], path: str | os.PathLike[str], dim
     CE, R^3M (one lambda and best of grid) and clean-data MLE, with the Theorem's rate
     ``(d + 4 s) / n`` scaled by the median of ``clean_error * n / d`` (the constants are
     unknown)."""
-    plt = _figure()
+    plt = pyplot()
     cells = summary["cells"]
     levels = list(dict.fromkeys(c["level"] for c in cells))
     fig, axes = plt.subplots(
@@ -105,7 +107,7 @@ def plot_bandit_rates(summary: dict[str, Any], path: str | os.PathLike[str], dim
         ax.grid(alpha=0.3, which="both")
     axes[0][0].set_ylabel("||R_hat - R*||^2_Sigma0")
     axes[0][-1].legend(fontsize=7)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def ema(values: list[float], alpha: float = 0.2) -> list[float]:
@@ -133,7 +135,7 @@ def plot_control(runs: list[Any], out_dir: str | os.PathLike[str]) -> list[Path]
     """
     import numpy as np
 
-    plt = _figure()
+    plt = pyplot()
     written: list[Path] = []
     settings = sorted({(r.env_id, r.noise) for r in runs if r.method != "oracle"})
     if not settings:
@@ -168,5 +170,5 @@ def plot_control(runs: list[Any], out_dir: str | os.PathLike[str]) -> list[Path]
         curves.legend(fontsize=8)
         fig.suptitle(f"{env_id} {noise}".strip(), y=1.03)
         safe = f"{env_id}__{noise or 'oracle'}".replace(":", "_").replace("/", "-").replace("=", "")
-        written.append(_save(fig, Path(out_dir) / f"{safe}.png"))
+        written.append(save_figure(fig, Path(out_dir) / f"{safe}.png"))
     return written

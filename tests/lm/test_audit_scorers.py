@@ -160,7 +160,7 @@ def test_intermediate_layers_skip_the_blocks_above(tiny_policy: Path, tmp_path: 
             with torch.no_grad():
                 hidden = full(**batch, output_hidden_states=True).hidden_states
             layer = encoder.layer  # type: ignore[union-attr]
-            expected.append(encoder._pool(hidden[layer], batch["attention_mask"])[0].numpy())
+            expected.append(encoder.pool(hidden[layer], batch["attention_mask"])[0].numpy())
         np.testing.assert_allclose(features, np.stack(expected), rtol=1e-4, atol=1e-5)
 
 

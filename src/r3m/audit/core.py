@@ -38,6 +38,7 @@ __all__ = [
     "audit_features",
     "audit_margins",
     "auroc",
+    "cross_fit",
     "detection",
     "injected_flips",
 ]
@@ -193,13 +194,16 @@ def _fit_margins(
     return margins
 
 
-def _cross_fit(
+def cross_fit(
     first: FloatArray,
     second: FloatArray,
     config: AuditConfig,
     loss: Literal["ce", "r3m"],
     lam: float,
 ) -> NDArray[np.float64]:
+    """Held-out margins ``r(first) - r(second)`` of every pair: ``config.folds`` folds (seeded
+    by ``config.seed``), each scored by heads trained on the other folds with ``loss``
+    (``folds=1``: in-sample)."""
     n = len(first)
     order = np.random.default_rng(config.seed).permutation(n)
     margins = np.zeros(n)
@@ -226,10 +230,10 @@ def audit_features(chosen: FloatArray, rejected: FloatArray, config: AuditConfig
     if n < max(2, config.folds):
         raise InputError(f"need at least {max(2, config.folds)} pairs, got {n}")
     chosen, rejected, injected = with_injected_flips(chosen, rejected, config)
-    ce_margin = _cross_fit(chosen, rejected, config, "ce", 0.5)
+    ce_margin = cross_fit(chosen, rejected, config, "ce", 0.5)
     estimate = auto_lam(ce_margin)
     lam = estimate[0] if config.lam == "auto" else float(config.lam)
-    margin = _cross_fit(chosen, rejected, config, "r3m", lam)
+    margin = cross_fit(chosen, rejected, config, "r3m", lam)
     return _result(margin, ce_margin, lam, estimate[1], injected, config)
 
 

@@ -137,9 +137,9 @@ def _markdown(summary: dict[str, Any], rows: list[dict[str, Any]], top: int) -> 
 
 
 def _histogram(result: AuditResult, path: Path) -> None:
-    from r3m.plots import _figure, _save
+    from r3m.plots import pyplot, save_figure
 
-    plt = _figure()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.5))
     positive = result.delta[result.delta > 0]
     ax.hist(result.margin, bins=60, color="grey", alpha=0.7, label="held-out margin")
@@ -163,7 +163,7 @@ def _histogram(result: AuditResult, path: Path) -> None:
         title=f"{positive.size} pairs with delta > 0",
     )
     ax.legend(fontsize=8)
-    _save(fig, path)
+    save_figure(fig, path)
 
 
 AUDIT_FILES = ("suspects.jsonl", "suspects.csv", "delta_hist.png", "report.md", "summary.json")

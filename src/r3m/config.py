@@ -26,6 +26,7 @@ from r3m.errors import InputError
 __all__ = [
     "UsageError",
     "add_config_arguments",
+    "add_overwrite",
     "check_booleans",
     "check_finite",
     "check_positive_floats",
@@ -88,6 +89,16 @@ def check_seed(obj: object, names: tuple[str, ...] = ("seed",)) -> None:
         value = getattr(obj, name)
         if not isinstance(value, int) or isinstance(value, bool) or value < 0:
             raise InputError(f"{name} must be an integer >= 0, got {value!r}")
+
+
+def add_overwrite(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """``--overwrite``: write into an --out folder that is not this command's output."""
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="write into an existing --out folder that is not this command's output; r3m "
+        "never replaces or removes files it did not write",
+    )
 
 
 @functools.cache

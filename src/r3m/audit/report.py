@@ -166,6 +166,57 @@ def _histogram(result: AuditResult, path: Path) -> None:
     save_figure(fig, path)
 
 
+def _score(
+    pairs: list[TextPair],
+    config: AuditConfig,
+    cache_dir: Path | None,
+    reward_model: Path | None,
+    dpo_pair: tuple[Path, Path] | None,
+    beta: float,
+    encoder: str,
+) -> tuple[AuditResult, str]:
+    """The audit result and a description of the features it used: an external reward model,
+    a DPO policy's implicit reward, or cross-fitted heads on encoder features."""
+    if reward_model is not None:
+        from r3m.audit.scorers import reward_model_margins
+
+        result = audit_margins(reward_model_margins(reward_model, pairs), config)
+        return result, f"the reward model {reward_model} (no head trained, no cross-fitting)"
+    if dpo_pair is not None:
+        from r3m.audit.scorers import implicit_reward_margins
+
+        margins = implicit_reward_margins(dpo_pair[0], dpo_pair[1], pairs, beta)
+        policy, reference = dpo_pair
+        return audit_margins(margins, config), (
+            f"the implicit reward of policy {policy} vs reference {reference}"
+        )
+    from r3m.audit.features import encoder_for, pair_features
+
+    cache = cache_dir if cache_dir is not None else default_cache_dir()
+    chosen, rejected = pair_features(pairs, encoder_for(encoder, cache, cache / "models"))
+    described = " + ".join(_describe_encoder(part) for part in encoder.split("+"))
+    return audit_features(chosen, rejected, config), (
+        f"{described} of prompt+response and response (left-truncated to 256 tokens)"
+    )
+
+
+def _write_outputs(
+    out: Path, rows: list[dict[str, Any]], result: AuditResult, summary: dict[str, Any], top: int
+) -> None:
+    """The audit's files, each by an atomic rename; summary.json, last, marks it complete."""
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(
+        out / "suspects.jsonl", "".join(json.dumps(row, ensure_ascii=False) + "\n" for row in rows)
+    )
+    atomic_write_text(out / "suspects.csv", buffer.getvalue())
+    _histogram(result, out / "delta_hist.png")
+    atomic_write_text(out / "report.md", _markdown(summary, rows, top))
+    atomic_write_json(out / "summary.json", summary)
+
+
 AUDIT_FILES = ("suspects.jsonl", "suspects.csv", "delta_hist.png", "report.md", "summary.json")
 """What an audit writes into its folder."""
 
@@ -194,8 +245,6 @@ def run_audit(
     import torch
 
     torch.set_num_threads(threads)
-    if reward_model is None and dpo_pair is None:
-        from r3m.audit.features import encoder_for, pair_features
     start = time.perf_counter()
     claim: dict[str, Any] = {
         "overwrite": overwrite,
@@ -208,23 +257,7 @@ def run_audit(
         raise DataError(
             f"{data}: {len(pairs)} pairs; an audit with {config.folds} folds needs more"
         )
-    if reward_model is not None:
-        from r3m.audit.scorers import reward_model_margins
-
-        result = audit_margins(reward_model_margins(reward_model, pairs), config)
-        features = f"the reward model {reward_model} (no head trained, no cross-fitting)"
-    elif dpo_pair is not None:
-        from r3m.audit.scorers import implicit_reward_margins
-
-        margins = implicit_reward_margins(dpo_pair[0], dpo_pair[1], pairs, beta)
-        result = audit_margins(margins, config)
-        features = f"the implicit reward of policy {dpo_pair[0]} vs reference {dpo_pair[1]}"
-    else:
-        cache = cache_dir if cache_dir is not None else default_cache_dir()
-        chosen, rejected = pair_features(pairs, encoder_for(encoder, cache, cache / "models"))
-        result = audit_features(chosen, rejected, config)
-        described = " + ".join(_describe_encoder(part) for part in encoder.split("+"))
-        features = f"{described} of prompt+response and response (left-truncated to 256 tokens)"
+    result, features = _score(pairs, config, cache_dir, reward_model, dpo_pair, beta, encoder)
     rows = _rows(pairs, result)
     summary: dict[str, Any] = {
         "data": str(data),
@@ -245,16 +278,5 @@ def run_audit(
     if result.injected.size:
         summary["detection"] = detection(result)
     claim_output(out, "audit", **claim)
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
-    writer.writeheader()
-    writer.writerows(rows)
-    # each file lands by an atomic rename; summary.json, written last, marks a complete audit
-    atomic_write_text(
-        out / "suspects.jsonl", "".join(json.dumps(row, ensure_ascii=False) + "\n" for row in rows)
-    )
-    atomic_write_text(out / "suspects.csv", buffer.getvalue())
-    _histogram(result, out / "delta_hist.png")
-    atomic_write_text(out / "report.md", _markdown(summary, rows, config.top))
-    atomic_write_json(out / "summary.json", summary)
+    _write_outputs(out, rows, result, summary, config.top)
     return summary

@@ -10,10 +10,10 @@ import math
 from pathlib import Path
 from typing import Any
 
-from r3m.config import UsageError, add_config_arguments, config_from_args
+from r3m.config import UsageError, add_config_arguments, add_overwrite, config_from_args
 from r3m.losses import check_lam
 
-__all__ = ["add_lm_parser"]
+__all__ = ["add_parser"]
 
 
 def _check_training_flags(args: argparse.Namespace) -> None:
@@ -254,12 +254,19 @@ def _cmd_lm_sft(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_lm_parser(sub: Any) -> None:
+def add_parser(sub: Any) -> None:
     """Add ``lm`` and its actions to the top-level subparsers ``sub``."""
-    from r3m.cli import add_overwrite
-
     lm = sub.add_parser("lm", help="language models on TRL (needs the text extra)")
     lm_sub = lm.add_subparsers(dest="lm_command", required=True, metavar="ACTION")
+    _add_reward(lm_sub)
+    _add_sft(lm_sub)
+    _add_dpo(lm_sub)
+    _add_eval(lm_sub)
+    _add_agreement(lm_sub)
+
+
+def _add_reward(lm_sub: Any) -> None:
+    """``lm reward``: a text reward model with R^3M or CE."""
     reward = lm_sub.add_parser(
         "reward",
         help="train a text reward model (sequence classifier) with R^3M or CE",
@@ -286,6 +293,9 @@ def add_lm_parser(sub: Any) -> None:
     )
     reward.set_defaults(handler=_cmd_lm_reward)
 
+
+def _add_sft(lm_sub: Any) -> None:
+    """``lm sft``: the reference policy."""
     sft = lm_sub.add_parser("sft", help="supervised fine-tuning: the reference policy for DPO")
     sft.add_argument("--model", type=Path, required=True, help="local causal LM folder")
     sft.add_argument("--data", type=Path, required=True, help="preference JSONL(.gz): chosen")
@@ -300,6 +310,9 @@ def add_lm_parser(sub: Any) -> None:
     sft.add_argument("--lora", action="store_true", help="LoRA rank 64, alpha 16")
     sft.set_defaults(handler=_cmd_lm_sft)
 
+
+def _add_dpo(lm_sub: Any) -> None:
+    """``lm dpo``: R^3M-DPO or a baseline."""
     dpo = lm_sub.add_parser(
         "dpo",
         help="align a policy with R^3M-DPO or a baseline (dpo, ipo, slic, kto, dropout, "
@@ -328,6 +341,9 @@ def add_lm_parser(sub: Any) -> None:
     add_config_arguments(dpo, _dpo_settings_class())
     dpo.set_defaults(handler=_cmd_lm_dpo)
 
+
+def _add_eval(lm_sub: Any) -> None:
+    """``lm eval``: judged win rate against the reference."""
     evaluate = lm_sub.add_parser(
         "eval",
         help="judged win rate of a policy against its reference (both orders, paper protocol)",
@@ -343,6 +359,9 @@ def add_lm_parser(sub: Any) -> None:
     add_overwrite(evaluate)
     evaluate.set_defaults(handler=_cmd_lm_eval)
 
+
+def _add_agreement(lm_sub: Any) -> None:
+    """``lm agreement``: judge agreement by delta."""
     agreement = lm_sub.add_parser(
         "agreement",
         help="judge agreement with the annotated labels on pairs with delta > 0 vs delta = 0",

@@ -92,36 +92,27 @@ def _cell(group: GroupSummary | None) -> str:
     return f"{summary.mean:.2f} ± {summary.sd:.2f}"
 
 
-def write_report(
-    sweep_dir: Path, out: Path | None = None, overwrite: bool = False
-) -> tuple[str, list[Path]]:
-    """Select, tabulate (Markdown in the paper's layout, CSV long form) and draw the figures
-    of the selected settings; every file is written atomically. Returns the Markdown and
-    the written paths.
-
-    Raises:
-        ValueError: for a folder without control runs.
-    """
-    from r3m.plots import plot_control
-
-    out = out or sweep_dir / "report"
+def _sweep_runs(sweep_dir: Path) -> list[ControlRunData]:
+    """The sweep's own runs (sweep.json's keys), not stale folders of an older grid."""
     runs = load_runs([sweep_dir / "runs" if (sweep_dir / "runs").is_dir() else sweep_dir])
     status = sweep_dir / "sweep.json"
-    if status.exists():  # only the sweep's own runs, not stale folders of an older grid
-        stored = read_json(status, "sweep status file")
-        try:
-            keys = {row["key"] for row in stored["runs"]}
-        except (KeyError, TypeError):
-            raise InputError(f"{status}: not a sweep status file (needs runs[].key)") from None
-        runs = [r for r in runs if r.path.name in keys]
-    claim_output(out, "report", overwrite=overwrite, legacy=("table.md",))
-    selections, oracles = select(runs)
-    chosen = [r for s in selections for r in s.runs]
-    groups = {(g.env_id, g.noise, g.method): g for g in summarize_groups(chosen + oracles)}
+    if not status.exists():
+        return runs
+    stored = read_json(status, "sweep status file")
+    try:
+        keys = {row["key"] for row in stored["runs"]}
+    except (KeyError, TypeError):
+        raise InputError(f"{status}: not a sweep status file (needs runs[].key)") from None
+    return [r for r in runs if r.path.name in keys]
+
+
+LABEL = {"ce": "CE", "r3m": "R^3M"}
+
+
+def _markdown(selections: list[Selection], groups: dict[tuple[str, str, str], Any]) -> str:
     envs = sorted({s.env_id for s in selections})
     noises = sorted({s.noise for s in selections}, key=lambda n: noise_name_and_rate(n))
     methods = [m for m in ("ce", "r3m") if any(s.method == m for s in selections)]
-    label = {"ce": "CE", "r3m": "R^3M"}
     lines = [
         "Normalized return, mean ± std over seeds, of the setting selected by the paper's "
         "rule (highest average return over evaluation points).",
@@ -132,7 +123,7 @@ def write_report(
     for env_id in envs:
         for method in methods:
             cells = [_cell(groups.get((env_id, n, method))) for n in noises]
-            lines.append(f"| {env_id} | {label[method]} | " + " | ".join(cells) + " |")
+            lines.append(f"| {env_id} | {LABEL[method]} | " + " | ".join(cells) + " |")
     lines += [
         "",
         "Selected hyperparameters (the paper's table of chosen hyperparameters):",
@@ -140,43 +131,62 @@ def write_report(
         "| task | noise | method | settings tried | seeds | " + " | ".join(HYPERPARAMETERS) + " |",
         "|---|---|---|---|---|" + "---|" * len(HYPERPARAMETERS),
     ]
-    csv = [
+    for s in selections:
+        values = [str(s.hyperparameters.get(h, "-")) for h in HYPERPARAMETERS]
+        lines.append(
+            f"| {s.env_id} | {s.noise} | {LABEL[s.method]} | {s.candidates} | {len(s.runs)} | "
+            + " | ".join(values)
+            + " |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _csv(selections: list[Selection], groups: dict[tuple[str, str, str], Any]) -> str:
+    rows = [
         "task,noise,rate,method,seeds,normalized_mean,normalized_std,normalized_final_mean,"
         + ",".join(HYPERPARAMETERS)
     ]
     for s in selections:
         values = [str(s.hyperparameters.get(h, "-")) for h in HYPERPARAMETERS]
-        lines.append(
-            f"| {s.env_id} | {s.noise} | {label[s.method]} | {s.candidates} | {len(s.runs)} | "
-            + " | ".join(values)
-            + " |"
-        )
         group = groups.get((s.env_id, s.noise, s.method))
-        normalized = np.asarray(group.normalized if group else [], dtype=float)
-        final = np.asarray(group.normalized_final if group else [], dtype=float)
+        normalized = summarize(group.normalized if group else [])
+        final = summarize(group.normalized_final if group else [])
         name, rate = noise_name_and_rate(s.noise)
-        stats = (
-            [f"{normalized.mean():.6g}", f"{normalized.std():.6g}", f"{final.mean():.6g}"]
-            if normalized.size
+        numbers = (
+            [f"{normalized.mean:.6g}", f"{normalized.sd:.6g}", f"{final.mean:.6g}"]
+            if normalized.n
             else ["", "", ""]
         )
-        csv.append(
-            ",".join(
-                [
-                    s.env_id,
-                    name,
-                    f"{rate:g}",
-                    s.method,
-                    str(len(s.runs)),
-                    *stats,
-                    *("" if v == "-" else v for v in values),
-                ]
-            )
+        hyper = ("" if v == "-" else v for v in values)
+        rows.append(
+            ",".join([s.env_id, name, f"{rate:g}", s.method, str(len(s.runs)), *numbers, *hyper])
         )
-    markdown = "\n".join(lines) + "\n"
+    return "\n".join(rows) + "\n"
+
+
+def write_report(
+    sweep_dir: Path, out: Path | None = None, overwrite: bool = False
+) -> tuple[str, list[Path]]:
+    """Select, tabulate (Markdown in the paper's layout, CSV long form) and draw the figures
+    of the selected settings; every file is written atomically. Returns the Markdown and
+    the written paths.
+
+    Raises:
+        InputError: for a folder without control runs, a torn sweep.json, or an --out that
+            is not a report folder (without ``overwrite``).
+    """
+    from r3m.plots import plot_control
+
+    out = out or sweep_dir / "report"
+    runs = _sweep_runs(sweep_dir)
+    claim_output(out, "report", overwrite=overwrite, legacy=("table.md",))
+    selections, oracles = select(runs)
+    chosen = [r for s in selections for r in s.runs]
+    groups = {(g.env_id, g.noise, g.method): g for g in summarize_groups(chosen + oracles)}
+    markdown = _markdown(selections, groups)
     written = [
         atomic_write_text(out / "table.md", markdown),
-        atomic_write_text(out / "table.csv", "\n".join(csv) + "\n"),
+        atomic_write_text(out / "table.csv", _csv(selections, groups)),
         *plot_control(chosen + oracles, out / "figures"),
     ]
     return markdown, written

@@ -1,0 +1,101 @@
+"""``r3m sweep`` and ``r3m report``."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from r3m.config import UsageError, add_overwrite
+
+__all__ = ["add_parser"]
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from r3m.runs import atomic_write_text, claim_output
+    from r3m.sweep.grid import load_spec
+    from r3m.sweep.runner import estimate_cost, run_sweep
+
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    spec = load_spec(args.spec)
+    out = args.out if args.out is not None else Path("runs") / "sweeps" / spec.name
+    if args.dry_run:
+        cost = estimate_cost(spec, out)
+        print(
+            f"{spec.name}: {cost['runs']} runs ({cost['finished']} finished in {out}), "
+            f"about {cost['cpu_hours']:.1f} CPU-hours for the rest at the speeds measured here:"
+        )
+        if cost["lm_runs_not_estimated"]:
+            print(f"  ({cost['lm_runs_not_estimated']} LM runs: no speed model, not estimated)")
+        for env, speed in cost["speeds"].items():
+            print(
+                f"  {env}: {speed['ppo_steps_per_s']} PPO steps/s, "
+                f"{speed['eval_steps_per_s']} evaluation steps/s (1 thread)"
+            )
+        return 0
+    claim_output(
+        out, "sweep", overwrite=args.overwrite, writes=SWEEP_WRITES, legacy=("sweep.json",)
+    )
+    spec_text = spec.source
+    atomic_write_text(
+        out / "spec.yaml", spec_text if spec_text.endswith("\n") else spec_text + "\n"
+    )
+    rows = run_sweep(
+        spec,
+        out,
+        workers=args.workers,
+        use_ray=args.ray,
+        ray_address=args.ray_address,
+        progress=not args.no_progress,
+    )
+    failed = [r for r in rows if r["status"] == "failed"]
+    done = sum(r["status"] == "finished" for r in rows)
+    print(f"{spec.name}: {done}/{len(rows)} runs finished, {len(failed)} failed -> {out}")
+    for row in failed:
+        print(f"  failed {row['key']} after {row['attempts']} attempts: {row['error']}")
+    return 1 if failed else 0
+
+
+SWEEP_WRITES = ("spec.yaml", "sweep.json", "runs")
+"""Top-level names ``r3m sweep`` writes into its folder."""
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from r3m.sweep.report import write_report
+
+    markdown, written = write_report(args.sweep_dir, args.out, overwrite=args.overwrite)
+    print(markdown)
+    print("wrote " + ", ".join(str(p) for p in written))
+    return 0
+
+
+def add_parser(sub: Any) -> None:
+    """Add ``sweep`` and ``report`` to the top-level subparsers ``sub``."""
+    sweep = sub.add_parser(
+        "sweep",
+        help="run a grid of control runs (local processes or Ray), resumable",
+        description="Expand a sweep YAML (a file, or a shipped preset: paper-robotics, "
+        "paper-chosen, reduced) and run every unfinished run; a rerun skips finished runs, "
+        "resumes interrupted ones from their checkpoints and retries failures.",
+    )
+    sweep.add_argument("spec", help="sweep YAML file or preset name")
+    sweep.add_argument("--out", type=Path, default=None, help="default: runs/sweeps/NAME")
+    add_overwrite(sweep)
+    sweep.add_argument("--workers", type=int, default=None, help="parallel runs (default: cores)")
+    sweep.add_argument("--ray", action="store_true", help="run the tasks on Ray")
+    sweep.add_argument("--ray-address", default=None, help="an existing Ray cluster (with --ray)")
+    sweep.add_argument("--dry-run", action="store_true", help="count runs, estimate CPU-hours")
+    sweep.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    sweep.set_defaults(handler=_cmd_sweep)
+
+    report = sub.add_parser(
+        "report",
+        help="the paper's selection rule and table for a sweep folder",
+        description="For each task, noise and method pick the setting with the highest "
+        "average return over evaluations; table.md / table.csv and figures.",
+    )
+    report.add_argument("sweep_dir", type=Path, metavar="SWEEP_DIR")
+    report.add_argument("--out", type=Path, default=None, help="default: SWEEP_DIR/report")
+    add_overwrite(report)
+    report.set_defaults(handler=_cmd_report)

@@ -17,6 +17,7 @@ from typing import Any, NoReturn
 
 from r3m import __version__
 from r3m.config import UsageError, add_overwrite
+from r3m.data import FORMATS
 from r3m.errors import InputError
 
 __all__ = ["main"]
@@ -67,7 +68,7 @@ def _add_data_parser(sub: Any) -> None:
     check.add_argument("path", type=Path, help="JSONL or JSONL.gz file")
     check.add_argument(
         "--format",
-        choices=["auto", "trl", "hh", "tldr"],
+        choices=FORMATS,
         default="auto",
         help="trl: prompt/chosen/rejected; hh: full transcripts",
     )

@@ -20,6 +20,7 @@ import io
 import json
 import os
 import sys
+import typing
 import zlib
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
@@ -32,6 +33,7 @@ from numpy.typing import NDArray
 from r3m.errors import InputError
 
 __all__ = [
+    "FORMATS",
     "DataError",
     "PairStore",
     "TextPair",
@@ -43,6 +45,8 @@ __all__ = [
 
 ASSISTANT_TAG = "\n\nAssistant:"
 Format = Literal["auto", "trl", "hh", "tldr"]
+FORMATS: tuple[str, ...] = typing.get_args(Format)
+"""The ``--format`` choices: auto-detect, TRL prompt/chosen/rejected, HH transcripts, TL;DR."""
 TLDR_PROMPT = "POST: {post}\n\nTL;DR:"
 """The paper's summarization prompt."""
 

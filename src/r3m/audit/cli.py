@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from r3m.config import UsageError, add_config_arguments, add_overwrite, config_from_args
+from r3m.data import FORMATS
 
 __all__ = ["add_parser"]
 
@@ -57,7 +58,7 @@ def add_parser(sub: Any) -> None:
     audit.add_argument("data", type=Path, help="JSONL(.gz): TRL prompt/chosen/rejected or HH")
     audit.add_argument("--out", type=Path, default=None, help="default: runs/audit/NAME")
     add_overwrite(audit)
-    audit.add_argument("--format", choices=["auto", "trl", "hh", "tldr"], default="auto")
+    audit.add_argument("--format", choices=FORMATS, default="auto")
     audit.add_argument(
         "--cache", type=Path, default=None, help="embedding cache folder (default: ~/.cache/r3m)"
     )

@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,14 +36,12 @@ from r3m.config import (
     check_seed,
 )
 from r3m.errors import InputError
+from r3m.lm.deltas import read_delta_file
 from r3m.lm.local import check_model_folder, save_trained_model
 from r3m.losses import check_lam
 from r3m.runs import atomic_write_json, atomic_write_text
 
-__all__ = ["METHODS", "DPOSettings", "train_dpo"]
-
-METHODS = ("r3m", "dpo", "ipo", "slic", "kto", "dropout", "filter", "rdpo", "cdpo")
-"""Names accepted by ``--loss``."""
+__all__ = ["METHODS", "REGISTRY", "DPOSettings", "Method", "train_dpo"]
 
 
 @dataclass(frozen=True)
@@ -124,72 +123,136 @@ def _peft(settings: DPOSettings, model: Any) -> Any:
     return LoraConfig(r=64, lora_alpha=16, task_type="CAUSAL_LM", layers_to_transform=layers)
 
 
-def _fit(
-    method: str, model_path: Path, rows: list[dict[str, Any]], out: Path, settings: DPOSettings
-) -> Any:
+def _kto(model: Any, tokenizer: Any, rows: list[dict[str, Any]], common: dict[str, Any],
+         settings: DPOSettings) -> Any:  # fmt: skip
+    """TRL's KTO on the pairs made unpaired (chosen desirable, rejected not)."""
     from datasets import Dataset
-    from transformers import AutoModelForCausalLM, AutoTokenizer
-    from trl.trainer.dpo_config import DPOConfig
-    from trl.trainer.dpo_trainer import DPOTrainer
+    from trl.trainer.kto_config import KTOConfig
+    from trl.trainer.kto_trainer import KTOTrainer
 
-    from r3m.lm.dpo import R3MDPOConfig, R3MDPOTrainer
+    unpaired = [
+        {"id": r["id"], "prompt": r["prompt"], "completion": r[side], "label": side == "chosen"}
+        for r in rows
+        for side in ("chosen", "rejected")
+    ]
+    return KTOTrainer(
+        model=model,
+        args=KTOConfig(**common),
+        processing_class=tokenizer,
+        train_dataset=Dataset.from_list(unpaired),
+        peft_config=_peft(settings, model),
+    )
 
-    tokenizer = AutoTokenizer.from_pretrained(model_path)
-    if tokenizer.pad_token is None:
-        tokenizer.pad_token = tokenizer.eos_token
-    model = AutoModelForCausalLM.from_pretrained(model_path)
-    common = _common(settings, out)
-    trainer: Any
-    if method == "kto":
-        from trl.trainer.kto_config import KTOConfig
-        from trl.trainer.kto_trainer import KTOTrainer
 
-        unpaired = [
-            {"id": r["id"], "prompt": r["prompt"], "completion": r[side], "label": side == "chosen"}
-            for r in rows
-            for side in ("chosen", "rejected")
-        ]
-        trainer = KTOTrainer(
-            model=model,
-            args=KTOConfig(**common),
-            processing_class=tokenizer,
-            train_dataset=Dataset.from_list(unpaired),
-            peft_config=_peft(settings, model),
-        )
-    elif method in ("r3m", "cdpo"):
+def _robust(loss: str) -> Builder:
+    """r3m's own trainer with the robust loss ``loss`` (``R3MDPOConfig.r3m_loss``)."""
+
+    def build(model: Any, tokenizer: Any, rows: list[dict[str, Any]], common: dict[str, Any],
+              settings: DPOSettings) -> Any:  # fmt: skip
+        from datasets import Dataset
+
+        from r3m.lm.dpo import R3MDPOConfig, R3MDPOTrainer
+
         config = R3MDPOConfig(
-            **common, r3m_loss=method, r3m_lambda=settings.lam, cdpo_eps=settings.cdpo_eps
+            **common, r3m_loss=loss, r3m_lambda=settings.lam, cdpo_eps=settings.cdpo_eps
         )
-        trainer = R3MDPOTrainer(
+        return R3MDPOTrainer(
             model=model,
             args=config,
             processing_class=tokenizer,
             train_dataset=Dataset.from_list(rows),
             peft_config=_peft(settings, model),
         )
-    else:
-        loss_type = {
-            "dpo": "sigmoid",
-            "dropout": "sigmoid",
-            "filter": "sigmoid",
-            "ipo": "ipo",
-            "slic": "hinge",
-            "rdpo": "robust",
-        }[method]
-        extra: dict[str, Any] = {"loss_type": [loss_type]}
-        if method == "rdpo":
-            extra["label_smoothing"] = settings.flip_rate
-        if method == "dropout":
-            extra["disable_dropout"] = False
-        trainer = DPOTrainer(
+
+    return build
+
+
+def _trl_dpo(**options: Any) -> Builder:
+    """TRL's ``DPOTrainer`` with ``options`` added to its ``DPOConfig`` (a value that is a
+    callable is called with the settings)."""
+
+    def build(model: Any, tokenizer: Any, rows: list[dict[str, Any]], common: dict[str, Any],
+              settings: DPOSettings) -> Any:  # fmt: skip
+        from datasets import Dataset
+        from trl.trainer.dpo_config import DPOConfig
+        from trl.trainer.dpo_trainer import DPOTrainer
+
+        extra = {k: v(settings) if callable(v) else v for k, v in options.items()}
+        return DPOTrainer(
             model=model,
             args=DPOConfig(**common, **extra),
             processing_class=tokenizer,
             train_dataset=Dataset.from_list(rows),
             peft_config=_peft(settings, model),
         )
+
+    return build
+
+
+Builder = Callable[[Any, Any, list[dict[str, Any]], dict[str, Any], DPOSettings], Any]
+"""Builds a method's trainer from the model, tokenizer, rows, TRL options and settings."""
+
+
+@dataclass(frozen=True)
+class Method:
+    """How one method of ``r3m lm dpo --loss`` is built and what it writes."""
+
+    build: Builder
+    """Builds its trainer."""
+    writes_deltas: bool = False
+    """Its trainer has ``write_deltas`` (per-pair delta, ``delta.jsonl``)."""
+    filter_first: bool = False
+    """Train plain DPO first and keep the pairs whose margin exceeds ``filter_threshold``."""
+
+
+REGISTRY: dict[str, Method] = {
+    "r3m": Method(_robust("r3m"), writes_deltas=True),
+    "dpo": Method(_trl_dpo(loss_type=["sigmoid"])),
+    "ipo": Method(_trl_dpo(loss_type=["ipo"])),
+    "slic": Method(_trl_dpo(loss_type=["hinge"])),
+    "kto": Method(_kto),
+    "dropout": Method(_trl_dpo(loss_type=["sigmoid"], disable_dropout=False)),
+    "filter": Method(_trl_dpo(loss_type=["sigmoid"]), filter_first=True),
+    "rdpo": Method(_trl_dpo(loss_type=["robust"], label_smoothing=lambda s: s.flip_rate)),
+    "cdpo": Method(_robust("cdpo"), writes_deltas=True),
+}
+"""Every method by name: adding one is one entry."""
+
+METHODS = tuple(REGISTRY)
+"""Names accepted by ``--loss``."""
+
+
+def _fit(
+    method: str, model_path: Path, rows: list[dict[str, Any]], out: Path, settings: DPOSettings
+) -> Any:
+    from transformers import AutoModelForCausalLM, AutoTokenizer
+
+    tokenizer = AutoTokenizer.from_pretrained(model_path)
+    if tokenizer.pad_token is None:
+        tokenizer.pad_token = tokenizer.eos_token
+    model = AutoModelForCausalLM.from_pretrained(model_path)
+    trainer = REGISTRY[method].build(model, tokenizer, rows, _common(settings, out), settings)
     trainer.train()
     return trainer
+
+
+def _filtered(
+    model_path: Path, rows: list[dict[str, Any]], out: Path, settings: DPOSettings
+) -> list[dict[str, Any]]:
+    """The pairs whose implicit reward margin under a first DPO pass (cDPO at eps 0, which
+    writes margins) exceeds ``filter_threshold``; their ids go to ``kept.jsonl``."""
+    first: Any = _fit(
+        "cdpo", model_path, rows, out / "first-pass", dataclasses.replace(settings, cdpo_eps=0.0)
+    )
+    margins = {row["id"]: row["margin"] for row in read_delta_file(first.write_deltas())}
+    kept = [r for r in rows if margins.get(r["id"], float("-inf")) > settings.filter_threshold]
+    if not kept:
+        raise InputError(f"filter kept no pair above margin {settings.filter_threshold}")
+    if first.accelerator.is_main_process:
+        atomic_write_text(
+            out / "kept.jsonl", "".join(json.dumps({"id": r["id"]}) + "\n" for r in kept)
+        )
+    return kept
 
 
 def train_dpo(
@@ -214,36 +277,15 @@ def train_dpo(
         "pairs": len(rows),
         "settings": dataclasses.asdict(settings),
     }
-    if method == "filter":
-        from r3m.lm.dpo import R3MDPOTrainer
-
-        first: Any = _fit(
-            "cdpo",
-            model_path,
-            rows,
-            out / "first-pass",
-            dataclasses.replace(settings, cdpo_eps=0.0),
-        )
-        assert isinstance(first, R3MDPOTrainer)  # cDPO at eps 0 is plain DPO
-        margins = {}
-        for line in first.write_deltas().read_text("utf-8").splitlines():
-            row = json.loads(line)
-            margins[row["id"]] = row["margin"]
-        kept = [r for r in rows if margins.get(r["id"], float("-inf")) > settings.filter_threshold]
-        if not kept:
-            raise InputError(f"filter kept no pair above margin {settings.filter_threshold}")
-        if first.accelerator.is_main_process:
-            atomic_write_text(
-                out / "kept.jsonl", "".join(json.dumps({"id": r["id"]}) + "\n" for r in kept)
-            )
+    if REGISTRY[method].filter_first:
+        kept = _filtered(model_path, rows, out, settings)
         summary["kept"] = len(kept)
-        trainer = _fit("filter", model_path, kept, out, settings)
+        trainer = _fit(method, model_path, kept, out, settings)
     else:
         trainer = _fit(method, model_path, rows, out, settings)
     save_trained_model(trainer, out)
-    if method in ("r3m", "cdpo"):
-        path = trainer.write_deltas()
-        deltas = [json.loads(x)["delta"] for x in path.read_text("utf-8").splitlines()]
+    if REGISTRY[method].writes_deltas:
+        deltas = [row["delta"] for row in read_delta_file(trainer.write_deltas())]
         summary["sparsity"] = sum(d > 0 for d in deltas) / max(len(deltas), 1)
     logs = [row for row in trainer.state.log_history if "loss" in row]
     ends = [row for row in trainer.state.log_history if "train_loss" in row]

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from r3m.config import UsageError, add_config_arguments, add_overwrite, config_from_args
+from r3m.data import FORMATS
 from r3m.losses import check_lam
 
 __all__ = ["add_parser"]
@@ -275,7 +276,7 @@ def _add_reward(lm_sub: Any) -> None:
     )
     reward.add_argument("--model", type=Path, required=True, help="local Hugging Face model")
     reward.add_argument("--data", type=Path, required=True, help="preference JSONL(.gz)")
-    reward.add_argument("--format", choices=["auto", "trl", "hh", "tldr"], default="auto")
+    reward.add_argument("--format", choices=FORMATS, default="auto")
     reward.add_argument("--out", type=Path, required=True, help="output folder")
     add_overwrite(reward)
     reward.add_argument("--loss", choices=["r3m", "ce"], default="r3m")
@@ -299,7 +300,7 @@ def _add_sft(lm_sub: Any) -> None:
     sft = lm_sub.add_parser("sft", help="supervised fine-tuning: the reference policy for DPO")
     sft.add_argument("--model", type=Path, required=True, help="local causal LM folder")
     sft.add_argument("--data", type=Path, required=True, help="preference JSONL(.gz): chosen")
-    sft.add_argument("--format", choices=["auto", "trl", "hh", "tldr"], default="auto")
+    sft.add_argument("--format", choices=FORMATS, default="auto")
     sft.add_argument("--out", type=Path, required=True)
     add_overwrite(sft)
     sft.add_argument("--epochs", type=float, default=1.0)
@@ -313,6 +314,8 @@ def _add_sft(lm_sub: Any) -> None:
 
 def _add_dpo(lm_sub: Any) -> None:
     """``lm dpo``: R^3M-DPO or a baseline."""
+    from r3m.lm.baselines import METHODS
+
     dpo = lm_sub.add_parser(
         "dpo",
         help="align a policy with R^3M-DPO or a baseline (dpo, ipo, slic, kto, dropout, "
@@ -322,13 +325,13 @@ def _add_dpo(lm_sub: Any) -> None:
     )
     dpo.add_argument("--model", type=Path, required=True, help="local reference policy folder")
     dpo.add_argument("--data", type=Path, required=True, help="preference JSONL(.gz)")
-    dpo.add_argument("--format", choices=["auto", "trl", "hh", "tldr"], default="auto")
+    dpo.add_argument("--format", choices=FORMATS, default="auto")
     dpo.add_argument("--out", type=Path, required=True, help="output folder")
     add_overwrite(dpo)
     dpo.add_argument(
         "--loss",
         default="r3m",
-        choices=["r3m", "dpo", "ipo", "slic", "kto", "dropout", "filter", "rdpo", "cdpo"],
+        choices=list(METHODS),
     )
     dpo.add_argument(
         "--flip-labels",
@@ -351,7 +354,7 @@ def _add_eval(lm_sub: Any) -> None:
     evaluate.add_argument("--policy", type=Path, required=True, help="local policy folder")
     evaluate.add_argument("--reference", type=Path, required=True, help="local reference folder")
     evaluate.add_argument("--data", type=Path, required=True, help="held-out prompts (pairs file)")
-    evaluate.add_argument("--format", choices=["auto", "trl", "hh", "tldr"], default="auto")
+    evaluate.add_argument("--format", choices=FORMATS, default="auto")
     evaluate.add_argument("--prompts", type=int, default=800, help="first N prompts")
     _add_judge_arguments(evaluate)
     evaluate.add_argument("--max-new-tokens", type=int, default=128)

@@ -16,6 +16,7 @@ and ``ld_alpha`` variants are refused with a clear error rather than silently ig
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,11 +27,18 @@ from trl.trainer.dpo_trainer import DPOTrainer
 
 from r3m.errors import InputError
 from r3m.lm.deltas import BatchMetrics, write_delta_file
-from r3m.losses import check_lam, make_loss
+from r3m.losses import PreferenceLoss, check_lam, make_loss
 
 __all__ = ["R3MDPOConfig", "R3MDPOTrainer"]
 
 _NON_MODEL_KEYS = {"completion_mask", "ref_chosen_logps", "ref_rejected_logps"}
+
+
+PAIR_LOSSES: dict[str, Callable[[R3MDPOConfig], PreferenceLoss]] = {
+    "r3m": lambda c: make_loss("r3m", lam=c.r3m_lambda),
+    "cdpo": lambda c: make_loss("cdpo", eps=c.cdpo_eps),
+}
+"""The robust losses the trainer runs: ``r3m_loss`` name -> its loss from the config."""
 
 
 @dataclass
@@ -43,12 +51,16 @@ class R3MDPOConfig(DPOConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()  # type: ignore[no-untyped-call]
-        if self.r3m_loss not in ("r3m", "cdpo"):
-            raise InputError(f"r3m_loss must be 'r3m' or 'cdpo', got {self.r3m_loss!r}")
-        if self.r3m_loss == "r3m":
-            check_lam(self.r3m_lambda)
-        elif not 0.0 <= self.cdpo_eps < 0.5:
+        if self.r3m_loss not in PAIR_LOSSES:
+            valid = ", ".join(sorted(PAIR_LOSSES))
+            raise InputError(f"r3m_loss must be one of {valid}, got {self.r3m_loss!r}")
+        check_lam(self.r3m_lambda)
+        if not 0.0 <= self.cdpo_eps < 0.5:
             raise InputError(f"cdpo_eps must lie in [0, 0.5), got {self.cdpo_eps!r}")
+
+    def pair_loss(self) -> PreferenceLoss:
+        """The per-pair loss this config names, with its parameter."""
+        return PAIR_LOSSES[self.r3m_loss](self)
 
 
 class R3MDPOTrainer(BatchMetrics, DPOTrainer):
@@ -66,11 +78,7 @@ class R3MDPOTrainer(BatchMetrics, DPOTrainer):
                 "R3MDPOTrainer supports standard DPO scores only "
                 "(f_divergence_type='reverse_kl', ld_alpha=None)"
             )
-        self.pair_loss = (
-            make_loss("r3m", lam=self.args.r3m_lambda)
-            if self.args.r3m_loss == "r3m"
-            else make_loss("cdpo", eps=self.args.cdpo_eps)
-        )
+        self.pair_loss = self.args.pair_loss()
 
     def _logratios(self, model: Any, inputs: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
         """Policy-minus-reference summed completion log-probs, chosen and rejected."""

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from r3m.config import check_seed, is_number
+from r3m.data import FORMATS
 from r3m.errors import InputError
 from r3m.lm.baselines import METHODS, DPOSettings
 
@@ -44,8 +45,8 @@ class LMRunConfig:
             raise InputError(f"settings must be DPOSettings, got {self.settings!r}")
         if self.method not in METHODS:
             raise InputError(f"unknown method {self.method!r}; valid: {', '.join(METHODS)}")
-        if self.format not in ("auto", "trl", "hh", "tldr"):
-            raise InputError(f"format must be auto, trl, hh or tldr, got {self.format!r}")
+        if self.format not in FORMATS:
+            raise InputError(f"format must be one of {', '.join(FORMATS)}, got {self.format!r}")
         if not is_number(self.flip_labels) or not 0.0 <= self.flip_labels < 0.5:
             raise InputError(f"flip_labels must lie in [0, 0.5), got {self.flip_labels!r}")
 

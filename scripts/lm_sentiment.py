@@ -52,6 +52,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from r3m.lm.deltas import read_delta_file
+from r3m.noise import label_ordered_pairs
 from r3m.stats import bootstrap, corruption_split, summarize
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -201,9 +202,8 @@ def stochastic_labels(data: Path, tau: float, seed: int) -> tuple[Path, list[int
     path = data / f"stochastic-tau{tau:g}-s{seed}.jsonl"
     rows = [json.loads(x) for x in (data / "pairs.jsonl").read_text().splitlines()]
     rng = np.random.default_rng([seed, 7])
-    keep = rng.random(len(rows)) < 1.0 / (
-        1.0 + np.exp(-np.array([r["gold_gap"] for r in rows]) / tau)
-    )
+    gaps = np.array([r["gold_gap"] for r in rows], dtype=np.float64)
+    keep = label_ordered_pairs(f"stochastic:tau={tau!r}", len(rows), rng, gaps).labels == 1
     flipped = [r["id"] for r, k in zip(rows, keep, strict=True) if not k]
     if not path.exists():
         lines = []

@@ -181,3 +181,22 @@ def test_spec_parsing() -> None:
 def test_bad_specs_name_the_problem(spec: str, message: str) -> None:
     with pytest.raises(NoiseSpecError, match=message):
         parse_noise(spec)
+
+
+def test_exact_flip_flips_the_count_and_ordered_pairs_helper() -> None:
+    from r3m.noise import label_ordered_pairs
+
+    labels = label_ordered_pairs("flip_exact:0.3", 251, np.random.default_rng(0))
+    assert int(labels.corrupted.sum()) == round(0.3 * 251)
+    assert np.array_equal(labels.labels == 0, labels.corrupted)
+    # the same draws as the hand-written flips it replaced in the LM pipeline and the audit
+    rng = np.random.default_rng(3)
+    expected = np.zeros(100, bool)
+    expected[rng.choice(100, size=10, replace=False)] = True
+    again = label_ordered_pairs("flip_exact:0.1", 100, np.random.default_rng(3))
+    assert np.array_equal(again.corrupted, expected)
+    gaps = np.array([50.0, -50.0, 0.0])
+    stochastic = label_ordered_pairs("stochastic:tau=1", 3, np.random.default_rng(0), gaps)
+    assert stochastic.labels[0] == 1 and stochastic.labels[1] == 0
+    with pytest.raises(NoiseSpecError, match="share must lie in"):
+        parse_noise("flip_exact:1.5")

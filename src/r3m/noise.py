@@ -36,6 +36,7 @@ from r3m.errors import InputError
 __all__ = [
     "Compose",
     "Equal",
+    "ExactFlip",
     "Irrational",
     "Labels",
     "Mistake",
@@ -47,6 +48,7 @@ __all__ = [
     "Skip",
     "Stochastic",
     "available_noise_models",
+    "label_ordered_pairs",
     "parse_noise",
     "rational_labels",
 ]
@@ -279,7 +281,7 @@ class Irrational(_Base):
 
 @dataclass(frozen=True)
 class RandomFlip(_Base):
-    """Flip each label independently with probability ``eps`` (the LM experiments)."""
+    """Flip each label independently with probability ``eps``."""
 
     eps: float
     """Flip probability in [0, 1]."""
@@ -307,6 +309,47 @@ class Mistake(RandomFlip):
     def __post_init__(self) -> None:
         if not 0.0 <= self.eps <= 0.5:
             raise NoiseSpecError(f"mistake: eps must lie in [0, 0.5], got {self.eps!r}")
+
+
+@dataclass(frozen=True)
+class ExactFlip(_Base):
+    """Flip exactly ``round(share * n)`` of the ``n`` labels, drawn uniformly without
+    replacement (the LM experiments' and the audit's injected flips: a fixed count, not a
+    Bernoulli rate)."""
+
+    share: float
+    """Share of labels flipped, in [0, 1]."""
+
+    name: ClassVar[str] = "flip_exact"
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.share <= 1.0:
+            raise NoiseSpecError(f"flip_exact: share must lie in [0, 1], got {self.share!r}")
+
+    def _transform(
+        self, rewards_1: Rewards, rewards_2: Rewards, previous: Labels, rng: np.random.Generator
+    ) -> tuple[FloatArray, BoolArray]:
+        n = previous.labels.size
+        flip = np.zeros(n, dtype=bool)
+        flip[rng.choice(n, size=round(self.share * n), replace=False)] = True
+        return _flip(previous.labels, flip), previous.kept
+
+
+def label_ordered_pairs(
+    spec: str, n: int, rng: np.random.Generator, gaps: Rewards | None = None
+) -> Labels:
+    """A teacher's labels for ``n`` pairs whose true order is known (the first side is the
+    better one, as a preference file's chosen response), e.g. a file's pairs before flips
+    are injected. ``gaps``: the true return gaps, where known (``stochastic`` and
+    ``equal`` need them); without them every gap is 1. Label 0 means the teacher prefers
+    the second side: the pair is swapped.
+
+    Raises:
+        NoiseSpecError: for a bad spec.
+    """
+    model = parse_noise(spec)
+    first = np.ones((n, 1)) if gaps is None else np.asarray(gaps, dtype=np.float64).reshape(n, 1)
+    return model(first, np.zeros((n, 1)), rng)
 
 
 @dataclass(frozen=True)
@@ -370,7 +413,17 @@ class Compose(_Base):
 
 _MODELS: dict[str, type[_Base]] = {
     cls.name: cls
-    for cls in (Rational, Stochastic, Myopic, Irrational, RandomFlip, Mistake, Skip, Equal)
+    for cls in (
+        Rational,
+        Stochastic,
+        Myopic,
+        Irrational,
+        RandomFlip,
+        ExactFlip,
+        Mistake,
+        Skip,
+        Equal,
+    )
 }
 
 

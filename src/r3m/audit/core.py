@@ -29,6 +29,7 @@ from r3m.data import PairStore
 from r3m.errors import InputError
 from r3m.lam import auto_lam
 from r3m.losses import r3m_delta
+from r3m.noise import label_ordered_pairs
 from r3m.reward import RewardMLP, RewardTrainer, RewardTrainerConfig
 from r3m.stats import corruption_split
 
@@ -239,11 +240,11 @@ def audit_features(chosen: FloatArray, rejected: FloatArray, config: AuditConfig
 
 def injected_flips(n: int, config: AuditConfig) -> NDArray[np.bool_]:
     """Which of ``n`` pairs ``inject_flips`` swaps (all False without injection)."""
-    injected = np.zeros(n, bool)
-    if config.inject_flips > 0:
-        rng = np.random.default_rng([config.seed, 1])
-        injected[rng.choice(n, size=round(config.inject_flips * n), replace=False)] = True
-    return injected
+    if config.inject_flips == 0:
+        return np.zeros(n, bool)
+    rng = np.random.default_rng([config.seed, 1])
+    labels = label_ordered_pairs(f"flip_exact:{config.inject_flips!r}", n, rng)
+    return np.asarray(labels.corrupted, dtype=bool)
 
 
 def with_injected_flips(

@@ -91,14 +91,15 @@ def train_lm_run(config: LMRunConfig, out: Path, overwrite: bool = False) -> dic
     from r3m.data import load_pairs
     from r3m.lm.baselines import train_dpo
     from r3m.lm.local import HF_WRITES, check_model_folder
+    from r3m.noise import label_ordered_pairs
     from r3m.runs import RunDir, claim_output
 
     check_model_folder(config.model)
     pairs = load_pairs(config.data, fmt=config.format)  # type: ignore[arg-type]
     claim_output(out, "lm-dpo", overwrite=overwrite, writes=HF_WRITES, legacy=("config.json",))
     rng = np.random.default_rng(config.flip_seed)
-    count = round(config.flip_labels * len(pairs))
-    flipped = set(rng.choice(len(pairs), size=count, replace=False).tolist())
+    teacher = label_ordered_pairs(f"flip_exact:{config.flip_labels!r}", len(pairs), rng)
+    flipped = set(np.flatnonzero(teacher.corrupted).tolist())
     rows = []
     for index, p in enumerate(pairs):
         chosen, rejected = (p.rejected, p.chosen) if index in flipped else (p.chosen, p.rejected)

@@ -33,7 +33,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 RUNS = ROOT / "runs" / "results"
 DOCS = ROOT / "docs" / "results" / "control"
-LIGHT = ("config.json", "metrics.jsonl", "summary.json", "evals.csv", "stages.csv")
+LIGHT = ("config.json", "metrics.jsonl", "summary.json")
+"""What a committed run folder keeps (evals.csv and stages.csv repeat metrics.jsonl)."""
 
 
 def grid(name: str, seeds: list[int]) -> dict[str, list[str]]:

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from r3m.runs import atomic_write_bytes
+from r3m.stats import summarize
 
 __all__ = ["ema", "plot_bandit_rates", "plot_control", "plot_loss_shape", "pyplot", "save_figure"]
 
@@ -163,8 +164,7 @@ def plot_control(runs: list[Any], out_dir: str | os.PathLike[str]) -> list[Path]
         if robust:
             pos = [r.stages[-1].get("corrupted_among_delta_pos") for r in robust]
             zero = [r.stages[-1].get("corrupted_among_delta_zero") for r in robust]
-            pos_mean = float(np.nanmean([np.nan if v is None else v for v in pos]))
-            zero_mean = float(np.nanmean([np.nan if v is None else v for v in zero]))
+            pos_mean, zero_mean = summarize(pos).mean, summarize(zero).mean
             bars.bar(["delta > 0", "delta = 0"], [pos_mean, zero_mean], color=["tab:red", "grey"])
         bars.set(ylabel="share of corrupted labels", title="R$^3$M outlier ratio (last stage)")
         curves.legend(fontsize=8)

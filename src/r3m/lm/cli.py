@@ -6,77 +6,34 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 from pathlib import Path
 from typing import Any
 
 from r3m.config import UsageError, add_config_arguments, add_overwrite, config_from_args
 from r3m.data import FORMATS
-from r3m.losses import check_lam
 
 __all__ = ["add_parser"]
-
-
-def _check_training_flags(args: argparse.Namespace) -> None:
-    """The trainer flags ``lm reward`` and ``lm sft`` share."""
-    for flag in ("epochs", "lr"):
-        if not (math.isfinite(getattr(args, flag)) and getattr(args, flag) > 0):
-            raise UsageError(f"--{flag} must be a finite number > 0, got {getattr(args, flag)}")
-    for flag in ("batch_size", "max_length"):
-        if getattr(args, flag) < 1:
-            raise UsageError(f"--{flag.replace('_', '-')} must be >= 1, got {getattr(args, flag)}")
-    if args.seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
 
 
 def _cmd_lm_reward(args: argparse.Namespace) -> int:
     import os
 
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    from datasets import Dataset
-    from transformers import AutoModelForSequenceClassification, AutoTokenizer
-
     from r3m.data import load_pairs
-    from r3m.lm.local import HF_WRITES, check_model_folder, save_trained_model
-    from r3m.lm.reward import R3MRewardConfig, R3MRewardTrainer
+    from r3m.lm.deltas import read_delta_file
+    from r3m.lm.local import HF_WRITES, check_model_folder
+    from r3m.lm.reward import train_reward_model
+    from r3m.lm.settings import RewardSettings
     from r3m.runs import claim_output
 
+    settings = config_from_args(RewardSettings, args)
     check_model_folder(args.model)
-    _check_training_flags(args)
-    check_lam(args.lam)
     pairs = load_pairs(args.data, fmt=args.format)
     claim_output(args.out, "lm-reward", overwrite=args.overwrite, writes=HF_WRITES)
-    rows = [
-        {"id": p.id, "prompt": p.prompt, "chosen": p.chosen, "rejected": p.rejected} for p in pairs
-    ]
-    config = R3MRewardConfig(
-        output_dir=str(args.out),
-        r3m_loss=args.loss,
-        r3m_lambda=args.lam,
-        num_train_epochs=args.epochs,
-        learning_rate=args.lr,
-        per_device_train_batch_size=args.batch_size,
-        max_length=args.max_length,
-        seed=args.seed,
-        logging_steps=10,
-        report_to=[],
-        save_strategy="no",
-        use_cpu=args.cpu,
-        bf16=False,
-    )
-    tokenizer = AutoTokenizer.from_pretrained(args.model)
-    model = AutoModelForSequenceClassification.from_pretrained(args.model, num_labels=1)
-    if model.config.pad_token_id is None:
-        model.config.pad_token_id = tokenizer.pad_token_id
-    trainer = R3MRewardTrainer(
-        model=model, args=config, train_dataset=Dataset.from_list(rows), processing_class=tokenizer
-    )
-    trainer.train()
-    save_trained_model(trainer, args.out)
-    path = trainer.write_deltas()
-    deltas = [json.loads(line)["delta"] for line in path.read_text("utf-8").splitlines()]
+    path = train_reward_model(args.model, pairs, args.out, settings)
+    deltas = [row["delta"] for row in read_delta_file(path)]
     share = sum(d > 0 for d in deltas) / max(len(deltas), 1)
-    print(f"trained on {len(deltas)} pairs ({args.loss}); sparsity (delta > 0) {share:.2%}")
+    print(f"trained on {len(deltas)} pairs ({settings.loss}); sparsity (delta > 0) {share:.2%}")
     print(f"wrote the reward model to {args.out} and per-pair delta to {path}")
     return 0
 
@@ -232,25 +189,16 @@ def _cmd_lm_eval(args: argparse.Namespace) -> int:
 def _cmd_lm_sft(args: argparse.Namespace) -> int:
     from r3m.data import load_pairs
     from r3m.lm.local import HF_WRITES, check_model_folder
+    from r3m.lm.settings import SFTSettings
     from r3m.lm.sft import train_sft
     from r3m.runs import claim_output
 
+    settings = config_from_args(SFTSettings, args)
     check_model_folder(args.model)
-    _check_training_flags(args)
     pairs = load_pairs(args.data, fmt=args.format)
     claim_output(args.out, "lm-sft", overwrite=args.overwrite, writes=HF_WRITES)
     rows = [{"prompt": p.prompt, "chosen": p.chosen} for p in pairs]
-    out = train_sft(
-        args.model,
-        rows,
-        args.out,
-        epochs=args.epochs,
-        lr=args.lr,
-        batch_size=args.batch_size,
-        max_length=args.max_length,
-        seed=args.seed,
-        lora=args.lora,
-    )
+    out = train_sft(args.model, rows, args.out, settings)
     print(f"SFT on {len(rows)} preferred responses -> {out} (the reference policy for DPO)")
     return 0
 
@@ -279,19 +227,9 @@ def _add_reward(lm_sub: Any) -> None:
     reward.add_argument("--format", choices=FORMATS, default="auto")
     reward.add_argument("--out", type=Path, required=True, help="output folder")
     add_overwrite(reward)
-    reward.add_argument("--loss", choices=["r3m", "ce"], default="r3m")
-    reward.add_argument("--lam", type=float, default=0.5, help="R^3M lambda in (0, 1)")
-    reward.add_argument("--epochs", type=float, default=1.0)
-    reward.add_argument("--lr", type=float, default=1e-5)
-    reward.add_argument("--batch-size", type=int, default=8)
-    reward.add_argument("--max-length", type=int, default=1024)
-    reward.add_argument("--seed", type=int, default=0)
-    reward.add_argument(
-        "--cpu",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="train on the CPU (default; --no-cpu uses an accelerator)",
-    )
+    from r3m.lm.settings import RewardSettings
+
+    add_config_arguments(reward, RewardSettings)
     reward.set_defaults(handler=_cmd_lm_reward)
 
 
@@ -303,12 +241,9 @@ def _add_sft(lm_sub: Any) -> None:
     sft.add_argument("--format", choices=FORMATS, default="auto")
     sft.add_argument("--out", type=Path, required=True)
     add_overwrite(sft)
-    sft.add_argument("--epochs", type=float, default=1.0)
-    sft.add_argument("--lr", type=float, default=2e-5)
-    sft.add_argument("--batch-size", type=int, default=8)
-    sft.add_argument("--max-length", type=int, default=1024)
-    sft.add_argument("--seed", type=int, default=0)
-    sft.add_argument("--lora", action="store_true", help="LoRA rank 64, alpha 16")
+    from r3m.lm.settings import SFTSettings
+
+    add_config_arguments(sft, SFTSettings)
     sft.set_defaults(handler=_cmd_lm_sft)
 
 

@@ -12,6 +12,8 @@ corrupted.
 
 from __future__ import annotations
 
+import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,11 +22,13 @@ import torch
 from trl.trainer.reward_config import RewardConfig
 from trl.trainer.reward_trainer import RewardTrainer
 
+from r3m.data import TextPair
 from r3m.errors import InputError
 from r3m.lm.deltas import BatchMetrics, write_delta_file
+from r3m.lm.settings import RewardSettings
 from r3m.losses import check_lam, make_loss
 
-__all__ = ["R3MRewardConfig", "R3MRewardTrainer"]
+__all__ = ["R3MRewardConfig", "R3MRewardTrainer", "train_reward_model"]
 
 
 @dataclass
@@ -103,3 +107,47 @@ class R3MRewardTrainer(BatchMetrics, RewardTrainer):
             batch_size,
             self.accelerator,
         )
+
+
+def train_reward_model(
+    model_path: str | os.PathLike[str],
+    pairs: Sequence[TextPair],
+    out: str | os.PathLike[str],
+    settings: RewardSettings,
+) -> Path:
+    """Train a sequence-classification reward model from the local ``model_path`` on
+    ``pairs`` into ``out`` (``r3m lm reward``); returns the path of its ``delta.jsonl``."""
+    from datasets import Dataset
+    from transformers import AutoModelForSequenceClassification, AutoTokenizer
+
+    from r3m.lm.local import check_model_folder, save_trained_model
+
+    check_model_folder(model_path)
+    rows = [
+        {"id": p.id, "prompt": p.prompt, "chosen": p.chosen, "rejected": p.rejected} for p in pairs
+    ]
+    config = R3MRewardConfig(
+        output_dir=str(out),
+        r3m_loss=settings.loss,
+        r3m_lambda=settings.lam,
+        num_train_epochs=settings.epochs,
+        learning_rate=settings.lr,
+        per_device_train_batch_size=settings.batch_size,
+        max_length=settings.max_length,
+        seed=settings.seed,
+        logging_steps=10,
+        report_to=[],
+        save_strategy="no",
+        use_cpu=settings.cpu,
+        bf16=False,
+    )
+    tokenizer = AutoTokenizer.from_pretrained(str(model_path))
+    model = AutoModelForSequenceClassification.from_pretrained(str(model_path), num_labels=1)
+    if model.config.pad_token_id is None:
+        model.config.pad_token_id = tokenizer.pad_token_id
+    trainer = R3MRewardTrainer(
+        model=model, args=config, train_dataset=Dataset.from_list(rows), processing_class=tokenizer
+    )
+    trainer.train()
+    save_trained_model(trainer, out)
+    return trainer.write_deltas()

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from r3m.lm.local import check_model_folder, save_trained_model
+from r3m.lm.settings import SFTSettings
 
 __all__ = ["train_sft"]
 
@@ -17,19 +18,15 @@ def train_sft(
     model_path: str | os.PathLike[str],
     rows: list[dict[str, Any]],
     out: str | os.PathLike[str],
-    epochs: float = 1.0,
-    lr: float = 2e-5,
-    batch_size: int = 8,
-    max_length: int = 1024,
-    seed: int = 0,
-    lora: bool = False,
-    cpu: bool = True,
+    settings: SFTSettings | None = None,
 ) -> Path:
-    """Fine-tune ``model_path`` on ``rows`` (``prompt``, ``chosen``) into ``out``.
+    """Fine-tune ``model_path`` on ``rows`` (``prompt``, ``chosen``) into ``out`` with
+    ``settings`` (default :class:`~r3m.lm.settings.SFTSettings`).
 
     Raises:
-        ValueError: for a path that is not a local model folder.
+        InputError: for a path that is not a local model folder.
     """
+    settings = settings or SFTSettings()
     check_model_folder(model_path)
     from datasets import Dataset
     from transformers import AutoModelForCausalLM, AutoTokenizer
@@ -42,19 +39,19 @@ def train_sft(
     data = Dataset.from_list([{"prompt": r["prompt"], "completion": r["chosen"]} for r in rows])
     config = SFTConfig(
         output_dir=str(out),
-        num_train_epochs=epochs,
-        learning_rate=lr,
-        per_device_train_batch_size=batch_size,
-        max_length=max_length,
-        seed=seed,
+        num_train_epochs=settings.epochs,
+        learning_rate=settings.lr,
+        per_device_train_batch_size=settings.batch_size,
+        max_length=settings.max_length,
+        seed=settings.seed,
         logging_steps=10,
         report_to=[],
         save_strategy="no",
-        use_cpu=cpu,
+        use_cpu=settings.cpu,
         bf16=False,
     )
     peft_config = None
-    if lora:
+    if settings.lora:
         from peft import LoraConfig
 
         peft_config = LoraConfig(r=64, lora_alpha=16, task_type="CAUSAL_LM")

@@ -82,7 +82,7 @@ def _trainers(batch: int, out: str) -> tuple[Any, Any]:
     )
     r3m = R3MDPOTrainer(
         model=LlamaForCausalLM.from_pretrained(base),
-        args=R3MDPOConfig(output_dir=os.path.join(out, "r3m"), r3m_lambda=0.7, **common),
+        args=R3MDPOConfig(output_dir=os.path.join(out, "r3m"), lam=0.7, **common),
         processing_class=tokenizer,
         train_dataset=data,
     )

@@ -42,7 +42,7 @@ def _train(model_dir: Path, out: Path, loss: str, n: int = 48, flips: int = 6) -
     args = R3MRewardConfig(
         output_dir=str(out),
         r3m_loss=loss,
-        r3m_lambda=0.3,
+        lam=0.3,
         per_device_train_batch_size=8,
         num_train_epochs=8,
         learning_rate=5e-3,
@@ -92,7 +92,7 @@ def test_ce_and_validation(tiny_reward_model: Path, tmp_path: Path) -> None:
     rows = [json.loads(line) for line in path.read_text().splitlines()]
     assert all(r["delta"] == 0 for r in rows)
     with pytest.raises(ValueError, match="lam must lie in the open interval"):
-        R3MRewardConfig(output_dir=str(tmp_path), r3m_lambda=1.0, use_cpu=True, report_to=[])
+        R3MRewardConfig(output_dir=str(tmp_path), lam=1.0, use_cpu=True, report_to=[])
     with pytest.raises(ValueError, match="r3m_loss must be"):
         R3MRewardConfig(output_dir=str(tmp_path), r3m_loss="ipo", use_cpu=True, report_to=[])
 

@@ -153,9 +153,7 @@ def _robust(loss: str) -> Builder:
 
         from r3m.lm.dpo import R3MDPOConfig, R3MDPOTrainer
 
-        config = R3MDPOConfig(
-            **common, r3m_loss=loss, r3m_lambda=settings.lam, cdpo_eps=settings.cdpo_eps
-        )
+        config = R3MDPOConfig(**common, r3m_loss=loss, lam=settings.lam, cdpo_eps=settings.cdpo_eps)
         return R3MDPOTrainer(
             model=model,
             args=config,

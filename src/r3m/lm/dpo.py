@@ -6,7 +6,7 @@ only the per-pair loss changes. ``compute_loss`` takes the policy's summed compl
 log-probs with TRL's fused LM head, the reference's with TRL's own
 ``compute_ref_log_probs`` (or the precomputed columns), forms the DPO margin
 ``m = beta * (logratio_chosen - logratio_rejected)`` and calls the registry loss of
-:mod:`r3m.losses` (``"r3m"`` at ``r3m_lambda``, or ``"cdpo"`` at ``cdpo_eps``); the mean is the
+:mod:`r3m.losses` (``"r3m"`` at ``lam``, or ``"cdpo"`` at ``cdpo_eps``); the mean is the
 batch loss. It logs TRL's ``rewards/*`` metrics plus ``r3m/sparsity`` and ``r3m/delta_mean``,
 and :meth:`R3MDPOTrainer.write_deltas` writes the final delta of every training row by id.
 
@@ -35,7 +35,7 @@ _NON_MODEL_KEYS = {"completion_mask", "ref_chosen_logps", "ref_rejected_logps"}
 
 
 PAIR_LOSSES: dict[str, Callable[[R3MDPOConfig], PreferenceLoss]] = {
-    "r3m": lambda c: make_loss("r3m", lam=c.r3m_lambda),
+    "r3m": lambda c: make_loss("r3m", lam=c.lam),
     "cdpo": lambda c: make_loss("cdpo", eps=c.cdpo_eps),
 }
 """The robust losses the trainer runs: ``r3m_loss`` name -> its loss from the config."""
@@ -46,15 +46,20 @@ class R3MDPOConfig(DPOConfig):
     """TRL's ``DPOConfig`` plus the robust losses."""
 
     r3m_loss: str = field(default="r3m", metadata={"help": "'r3m' (R^3M-DPO) or 'cdpo'."})
-    r3m_lambda: float = field(default=0.5, metadata={"help": "R^3M lambda in (0, 1)."})
+    lam: float = field(default=0.5, metadata={"help": "R^3M lambda in (0, 1)."})
+    r3m_lambda: float | None = field(
+        default=None, metadata={"help": "Refused: the old spelling of lam."}
+    )
     cdpo_eps: float = field(default=0.1, metadata={"help": "cDPO label smoothing in [0, 0.5)."})
 
     def __post_init__(self) -> None:
         super().__post_init__()  # type: ignore[no-untyped-call]
+        if self.r3m_lambda is not None:
+            raise InputError("r3m_lambda is now called lam: R3MDPOConfig(lam=...)")
         if self.r3m_loss not in PAIR_LOSSES:
             valid = ", ".join(sorted(PAIR_LOSSES))
             raise InputError(f"r3m_loss must be one of {valid}, got {self.r3m_loss!r}")
-        check_lam(self.r3m_lambda)
+        check_lam(self.lam)
         if not 0.0 <= self.cdpo_eps < 0.5:
             raise InputError(f"cdpo_eps must lie in [0, 0.5), got {self.cdpo_eps!r}")
 

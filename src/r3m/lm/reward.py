@@ -3,7 +3,7 @@
 ``R3MRewardTrainer`` keeps everything of TRL's trainer (tokenization, the preference
 collator, logging, PEFT, multi-process) and replaces only the per-pair loss: the margin
 ``r(chosen) - r(rejected)`` (minus TRL's optional per-row ``margin``) goes through
-:func:`r3m.losses.make_loss` (``"r3m"`` with ``r3m_lambda``, or ``"ce"``), the trainer takes the
+:func:`r3m.losses.make_loss` (``"r3m"`` with ``lam``, or ``"ce"``), the trainer takes the
 mean. It logs ``r3m/sparsity`` (share of pairs with delta > 0) and ``r3m/delta_mean``, and
 :meth:`R3MRewardTrainer.write_deltas` writes the final delta of every training row by its
 ``id`` column (or row index) to ``delta.jsonl``, so users see which labels it treated as
@@ -36,14 +36,19 @@ class R3MRewardConfig(RewardConfig):
     """TRL's ``RewardConfig`` plus the robust loss."""
 
     r3m_loss: str = field(default="r3m", metadata={"help": "Per-pair loss: 'r3m' or 'ce'."})
-    r3m_lambda: float = field(default=0.5, metadata={"help": "R^3M lambda in (0, 1)."})
+    lam: float = field(default=0.5, metadata={"help": "R^3M lambda in (0, 1)."})
+    r3m_lambda: float | None = field(
+        default=None, metadata={"help": "Refused: the old spelling of lam."}
+    )
 
     def __post_init__(self) -> None:
         super().__post_init__()  # type: ignore[no-untyped-call]
+        if self.r3m_lambda is not None:
+            raise InputError("r3m_lambda is now called lam: R3MRewardConfig(lam=...)")
         if self.r3m_loss not in ("r3m", "ce"):
             raise InputError(f"r3m_loss must be 'r3m' or 'ce', got {self.r3m_loss!r}")
         if self.r3m_loss == "r3m":
-            check_lam(self.r3m_lambda)
+            check_lam(self.lam)
 
 
 class R3MRewardTrainer(BatchMetrics, RewardTrainer):
@@ -57,9 +62,7 @@ class R3MRewardTrainer(BatchMetrics, RewardTrainer):
         if not isinstance(self.args, R3MRewardConfig):
             raise ValueError("R3MRewardTrainer needs args=R3MRewardConfig(...)")
         self.pair_loss = (
-            make_loss("r3m", lam=self.args.r3m_lambda)
-            if self.args.r3m_loss == "r3m"
-            else make_loss("ce")
+            make_loss("r3m", lam=self.args.lam) if self.args.r3m_loss == "r3m" else make_loss("ce")
         )
 
     def _margins(self, model: Any, inputs: dict[str, Any]) -> tuple[torch.Tensor, Any]:
@@ -129,7 +132,7 @@ def train_reward_model(
     config = R3MRewardConfig(
         output_dir=str(out),
         r3m_loss=settings.loss,
-        r3m_lambda=settings.lam,
+        lam=settings.lam,
         num_train_epochs=settings.epochs,
         learning_rate=settings.lr,
         per_device_train_batch_size=settings.batch_size,

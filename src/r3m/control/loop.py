@@ -38,6 +38,7 @@ from r3m.checkpoint import latest_stage, load_checkpoint, save_checkpoint
 from r3m.control.config import ControlConfig, resolve_preset
 from r3m.control.envs import check_env_id, check_segment_length, make_vec_env
 from r3m.control.evaluation import EvalCallback, evaluate_policy
+from r3m.control.report import write_tables
 from r3m.control.segments import Segments, cut_segments, label_pairs, sample_pair_indices
 from r3m.control.wrapper import LearnedRewardVecEnv, TransitionBuffer
 from r3m.data import PairStore
@@ -52,7 +53,6 @@ from r3m.runs import (
     atomic_write_text,
     claim_output,
     read_json,
-    read_metrics,
     to_jsonable,
 )
 
@@ -381,7 +381,7 @@ class ControlRun:
         save_checkpoint(
             self.run_dir.path / CHECKPOINTS, f"stage-{self.stage:06d}", tensors, state, self.stage
         )
-        self._write_tables()
+        write_tables(self.run_dir.path)
 
     def _store_arrays(self) -> dict[str, NDArray[Any]]:
         state = self.store.state_dict()
@@ -450,19 +450,6 @@ class ControlRun:
         torch.set_rng_state(tensors["rng_torch"])
 
     # -- outputs -------------------------------------------------------------------------
-    def _write_tables(self) -> None:
-        rows = read_metrics(self.run_dir.metrics_path)
-        for kind in ("eval", "stage"):
-            selected = [r for r in rows if r.get("kind") == kind]
-            if not selected:
-                continue
-            keys = [k for k in selected[0] if k not in ("kind", "returns")]
-            lines = [",".join(keys)]
-            lines += [
-                ",".join("" if r.get(k) is None else str(r.get(k)) for k in keys) for r in selected
-            ]
-            atomic_write_text(self.run_dir.path / f"{kind}s.csv", "\n".join(lines) + "\n")
-
     def _finish(self) -> dict[str, Any]:
         rows = self.run_dir.metrics()
         evals = [r for r in rows if r["kind"] == "eval"]
@@ -489,7 +476,7 @@ class ControlRun:
                 summary[key] = last.get(key)
             summary["label_corruption"] = float(self.store.corrupted.mean())
         atomic_write_json(self.run_dir.path / "summary.json", summary)
-        self._write_tables()
+        write_tables(self.run_dir.path)
         return summary
 
 

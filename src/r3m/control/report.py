@@ -32,7 +32,14 @@ from r3m.errors import InputError
 from r3m.runs import read_metrics
 from r3m.stats import summarize
 
-__all__ = ["ControlRunData", "GroupSummary", "format_table", "load_runs", "summarize_groups"]
+__all__ = [
+    "ControlRunData",
+    "GroupSummary",
+    "format_table",
+    "load_runs",
+    "summarize_groups",
+    "write_tables",
+]
 
 
 @dataclass(frozen=True)
@@ -208,3 +215,20 @@ def format_table(groups: list[GroupSummary]) -> str:
             f"| {_stat(g.corrupted_zero) if g.method != 'oracle' else '-'} |"
         )
     return "\n".join(lines)
+
+
+def write_tables(run: Path) -> None:
+    """``evals.csv`` and ``stages.csv`` of a run folder, from its metrics.jsonl (atomically)."""
+    from r3m.runs import atomic_write_text
+
+    rows = read_metrics(run / "metrics.jsonl")
+    for kind in ("eval", "stage"):
+        selected = [r for r in rows if r.get("kind") == kind]
+        if not selected:
+            continue
+        keys = [k for k in selected[0] if k not in ("kind", "returns")]
+        lines = [",".join(keys)]
+        lines += [
+            ",".join("" if r.get(k) is None else str(r.get(k)) for k in keys) for r in selected
+        ]
+        atomic_write_text(run / f"{kind}s.csv", "\n".join(lines) + "\n")

@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 # pulling a multi-GB CUDA build for the `torch>=2.8` range in pyproject.toml.
 TORCH_SPEC ?= torch==2.13.0
 
-.PHONY: install demo test test-slow lint typecheck bench lm-sentiment clean constraints
+.PHONY: install demo test test-slow lint typecheck bench lm-sentiment clean constraints wheel-check
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -36,6 +36,10 @@ lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks scripts
 	$(BIN)/ruff format --check src tests benchmarks scripts
 	$(BIN)/mypy
+
+# Build the wheel and sdist, twine-check them, install the wheel into an empty venv and run it.
+wheel-check: $(STAMP)
+	bash scripts/check_wheel.sh $(BIN)/python
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/loss_overhead.py

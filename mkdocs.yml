@@ -1,0 +1,49 @@
+site_name: r3m
+site_description: Robust reinforcement learning from corrupted human feedback (R^3M)
+docs_dir: docs
+site_dir: site
+strict: true
+theme:
+  name: material
+  features: [navigation.sections, search.highlight]
+nav:
+  - Home: index.md
+  - Install and quick start: install.md
+  - Architecture: architecture.md
+  - Guides:
+      - Losses: losses.md
+      - Control (PPO on a learned reward): control.md
+      - Language models (R^3M-DPO): lm.md
+      - Lambda: lam.md
+      - Sweeps: sweep.md
+      - Tabular theory: theory.md
+  - Results:
+      - Control: results/control.md
+      - Audit: results/audit.md
+      - Language models: results/lm.md
+      - Tabular theory: results/bandit.md
+      - Sweeps: results/sweep.md
+  - API reference:
+      - Core: api/core.md
+      - Control: api/control.md
+      - Language models: api/lm.md
+      - Audit and sweeps: api/audit.md
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [src]
+          options:
+            show_source: false
+            docstring_style: google
+            members_order: source
+markdown_extensions:
+  - tables
+  - admonition
+  - toc:
+      permalink: true
+validation:
+  links:
+    absolute_links: ignore
+    unrecognized_links: ignore

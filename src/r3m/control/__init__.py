@@ -1,2 +1,27 @@
-"""Preference-based RL for control: environments, the learned-reward VecEnv wrapper,
-segment/pair construction and the PPO loop around them. Needs the ``control`` extra."""
+"""Preference-based RL for control: environments, the learned-reward wrappers, segment/pair
+construction and the PPO loop around them. Needs the ``control`` extra.
+
+For plain Stable-Baselines3 code: ``from r3m.control import LearnedRewardWrapper,
+LearnedReward, TrueRewardLogger`` (imported on first use, so importing a submodule stays
+light)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["LearnedReward", "LearnedRewardVecEnv", "LearnedRewardWrapper", "TrueRewardLogger"]
+
+_HOMES = {
+    "LearnedReward": "r3m.control.loop",
+    "LearnedRewardVecEnv": "r3m.control.wrapper",
+    "LearnedRewardWrapper": "r3m.control.integrations",
+    "TrueRewardLogger": "r3m.control.integrations",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _HOMES:
+        raise AttributeError(f"module 'r3m.control' has no attribute {name!r}")
+    import importlib
+
+    return getattr(importlib.import_module(_HOMES[name]), name)

@@ -19,9 +19,12 @@ def _audit_config_class() -> type:
 
 
 def _cmd_audit(args: argparse.Namespace) -> int:
+    from transformers.utils import logging as hf_logging
+
     from r3m.audit.core import AuditConfig
     from r3m.audit.report import run_audit
 
+    hf_logging.disable_progress_bar()  # type: ignore[no-untyped-call]  # weight-loading bar
     config = config_from_args(AuditConfig, args)
     out = args.out if args.out is not None else Path("runs") / "audit" / Path(args.data).stem
     if args.threads < 1:

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from tqdm.auto import tqdm
 
 from r3m.data import TextPair
 from r3m.errors import InputError
@@ -188,7 +189,7 @@ class MiniLMEncoder(TextEncoder):
 
 
 def encode_jointly(
-    encoders: Sequence[TextEncoder], texts: Sequence[str]
+    encoders: Sequence[TextEncoder], texts: Sequence[str], progress: bool = True
 ) -> list[NDArray[np.float32]]:
     """Features of ``texts`` from several encoders that share one model and tokenizer (e.g.
     :class:`DecoderEncoder` at several layers) with one forward pass a batch; each encoder's
@@ -198,6 +199,7 @@ def encode_jointly(
         encoders: encoders whose ``model``, ``tokenizer``, ``max_length`` and ``batch_size``
             the first one's stand for.
         texts: the texts.
+        progress: show a progress bar with ETA (on stderr) over the texts to encode.
 
     Returns:
         One ``(len(texts), encoder.dim)`` array per encoder.
@@ -219,7 +221,14 @@ def encode_jointly(
     if blocks is not None:  # the blocks above the deepest layer read would be wasted work
         forward_kwargs.update(tie_last_hidden_states=False, use_cache=False)
     saved = time.monotonic()
-    with torch.no_grad(), _first_blocks(lead.model, blocks):
+    bar = tqdm(
+        total=len(missing),
+        desc=f"encoding ({lead.model_id})",
+        unit="text",
+        disable=not progress or not missing,
+        leave=False,
+    )
+    with torch.no_grad(), _first_blocks(lead.model, blocks), bar:
         for start in range(0, len(missing), lead.batch_size):
             chunk = [text for _, text in missing[start : start + lead.batch_size]]
             batch = lead.tokenizer(
@@ -231,6 +240,7 @@ def encode_jointly(
                 pooled = enc.pool(enc.hidden_states(outputs), batch["attention_mask"])
                 for text, vector in zip(chunk, pooled.float().numpy(), strict=True):
                     enc.cache.vectors[keys[text]] = vector.astype(np.float32)
+            bar.update(len(chunk))
             if time.monotonic() - saved > lead.save_every_s:  # a killed run keeps most
                 for enc in encoders:
                     enc.cache.save()

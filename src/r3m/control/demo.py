@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing
 import os
+import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -41,11 +42,15 @@ def demo_configs(base: ControlConfig = DEMO) -> dict[str, ControlConfig]:
     }
 
 
+def _say(line: str) -> None:
+    print(f"r3m demo: {line}", file=sys.stderr, flush=True)
+
+
 def _run_one(item: tuple[ControlConfig, Path, bool]) -> dict[str, Any]:
     from r3m.control.loop import train_control
 
     config, folder, resume = item
-    summary = train_control(config, folder, resume=resume)
+    summary = train_control(config, folder, resume=resume, status=_say)
     print(f"finished {folder.name}: final true return {summary['final_return']:.0f}", flush=True)
     return summary
 

@@ -24,6 +24,8 @@ import dataclasses
 import json
 import random
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, cast
 
@@ -129,7 +131,12 @@ class ControlRun:
     """One run folder: config.json, metrics.jsonl, checkpoints/, eval.csv, stages.csv, tb/."""
 
     def __init__(
-        self, config: ControlConfig, out: str | Path, resume: bool = False, overwrite: bool = False
+        self,
+        config: ControlConfig,
+        out: str | Path,
+        resume: bool = False,
+        overwrite: bool = False,
+        status: Callable[[str], None] | None = None,
     ) -> None:
         """Set up (or, with ``resume``, restore) a run of ``config`` in folder ``out``.
 
@@ -181,6 +188,9 @@ class ControlRun:
             self.model = self._new_ppo()
             self.run_dir.save_config(config)
         self.bar: Any = None
+        self.status = status
+        """Called with a one-line progress report after every stage (for runs without a bar:
+        ``r3m control demo``'s parallel workers)."""
         self.writer: Any = self._tensorboard()
 
     # -- building blocks ------------------------------------------------------------------
@@ -240,6 +250,7 @@ class ControlRun:
             disable=not cfg.progress,
         )
         self.callback.on_steps = lambda n: self.bar.update(n)
+        started, start_steps = time.monotonic(), self.model.num_timesteps
         if self.stage == 0 and self.model.num_timesteps == 0 and not self._checkpointed():
             self._log_eval(0, self._evaluate())
             if not cfg.oracle:
@@ -260,10 +271,23 @@ class ControlRun:
                 row.update(self._reward_stage(runs, cfg.pairs_per_stage))
             self._log(row)
             self._checkpoint()
+            self._report_status(started, start_steps)
         self.bar.close()
         if self.writer is not None:
             self.writer.close()
         return self._finish()
+
+    def _report_status(self, started: float, start_steps: int) -> None:
+        if self.status is None:
+            return
+        cfg = self.config
+        done = self.model.num_timesteps
+        rate = (done - start_steps) / max(time.monotonic() - started, 1e-9)
+        eta = (cfg.timesteps - done) / rate if rate > 0 else float("nan")
+        evals = [r for r in self.run_dir.metrics() if r.get("kind") == "eval"]
+        last = f", true return {evals[-1]['return_mean']:.0f}" if evals else ""
+        name = ("oracle" if cfg.oracle else cfg.loss) + f" {cfg.env_id} s{cfg.seed}"
+        self.status(f"{name}: {done}/{cfg.timesteps} steps{last}, ETA {eta / 60:.1f} min")
 
     def _initial_stage(self) -> None:
         """Label pairs from one rollout of the untrained policy and fit r_hat on them."""
@@ -507,7 +531,12 @@ def load_policy(run: str | Path) -> PPO:
 
 
 def train_control(
-    config: ControlConfig, out: str | Path, resume: bool = False, overwrite: bool = False
+    config: ControlConfig,
+    out: str | Path,
+    resume: bool = False,
+    overwrite: bool = False,
+    status: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """Run (or resume) one control run in folder ``out``; returns its summary."""
-    return ControlRun(config, out, resume=resume, overwrite=overwrite).run()
+    """Run (or resume) one control run in folder ``out``; returns its summary. ``status``
+    gets a one-line progress report (timesteps, last true return, ETA) after each stage."""
+    return ControlRun(config, out, resume=resume, overwrite=overwrite, status=status).run()

@@ -165,3 +165,15 @@ def test_internal_errors_are_not_reported_as_bad_input(
     boom(OSError(errno.ENOSPC, "No space left on device", "out/a.json"))
     assert main(["data", "check", "x.jsonl"]) == 1
     assert capsys.readouterr().err == "r3m: error: out/a.json: No space left on device\n"
+
+
+def test_quiet_turns_progress_off_here_and_in_workers(monkeypatch: pytest.MonkeyPatch) -> None:
+    from r3m import console
+
+    monkeypatch.delenv(console.QUIET_ENV, raising=False)
+    assert console.show_progress(True) and not console.show_progress(False)
+    monkeypatch.setattr(console.os, "environ", dict(console.os.environ))  # undone after
+    console.set_quiet()
+    assert not console.show_progress(True)
+    assert console.os.environ[console.QUIET_ENV] == "1"  # inherited by worker processes
+    assert console.os.environ["HF_DATASETS_DISABLE_PROGRESS_BARS"] == "1"

@@ -17,6 +17,7 @@ from typing import Any, NoReturn
 
 from r3m import __version__
 from r3m.config import UsageError, add_overwrite
+from r3m.console import set_quiet
 from r3m.data import FORMATS
 from r3m.errors import InputError
 
@@ -119,6 +120,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Robust reinforcement learning from corrupted human feedback (R^3M).",
     )
     parser.add_argument("--version", action="version", version=f"r3m {__version__}")
+    parser.add_argument(
+        "-q",
+        "--quiet",
+        action="store_true",
+        help="no progress bars or progress lines (results still go to stdout)",
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     add_bandit(sub)
     _add_data_parser(sub)
@@ -140,6 +147,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     exception is a bug and propagates with its traceback."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.quiet:
+        set_quiet()
     handler: Callable[[argparse.Namespace], int] = args.handler
     try:
         return handler(args)

@@ -21,6 +21,7 @@ from torch import Tensor, nn
 from tqdm.auto import tqdm
 
 from r3m.config import check_finite, check_positive_floats, check_positive_ints
+from r3m.console import show_progress
 from r3m.data import PairStore
 from r3m.errors import InputError
 from r3m.losses import PreferenceLoss, check_lam, make_loss, segment_return
@@ -243,7 +244,12 @@ class RewardTrainer:
         second = torch.from_numpy(store.second)
         labels = torch.from_numpy(store.labels).to(first.dtype)
         steps = cfg.epochs * math.ceil(n / cfg.batch_size)
-        bar = tqdm(total=steps, desc=f"reward[{cfg.loss}]", disable=not cfg.progress, leave=False)
+        bar = tqdm(
+            total=steps,
+            desc=f"reward[{cfg.loss}]",
+            disable=not show_progress(cfg.progress),
+            leave=False,
+        )
         self.model.train()
         for _ in range(cfg.epochs):
             order = torch.from_numpy(rng.permutation(n))

@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm.auto import tqdm
 
+from r3m.console import show_progress
 from r3m.data import TextPair
 from r3m.errors import InputError
 from r3m.runs import atomic_write_bytes
@@ -225,7 +226,7 @@ def encode_jointly(
         total=len(missing),
         desc=f"encoding ({lead.model_id})",
         unit="text",
-        disable=not progress or not missing,
+        disable=not show_progress(progress) or not missing,
         leave=False,
     )
     with torch.no_grad(), _first_blocks(lead.model, blocks), bar:

@@ -28,6 +28,7 @@ from r3m import stats
 from r3m.bandit.estimators import fit_joint, fit_profiled, sigma0_error
 from r3m.bandit.instance import BanditData, make_instance, outlier_count, sample_pairs
 from r3m.config import check_booleans, check_finite, check_positive_ints, check_seed
+from r3m.console import show_progress
 from r3m.errors import InputError
 from r3m.losses import check_lam
 
@@ -173,7 +174,7 @@ def run_experiment(
         for level in config.levels
     ]
     rows: list[dict[str, Any]] = []
-    for n, level, seed in tqdm(cells, desc="bandit", disable=not progress):
+    for n, level, seed in tqdm(cells, desc="bandit", disable=not show_progress(progress)):
         cell = _one_cell(config, n, level, seed)
         rows.extend(cell)
         if on_rows is not None:

@@ -37,6 +37,7 @@ from stable_baselines3.common.utils import set_random_seed
 from tqdm.auto import tqdm
 
 from r3m.checkpoint import latest_stage, load_checkpoint, save_checkpoint
+from r3m.console import show_progress
 from r3m.control.config import ControlConfig, resolve_preset
 from r3m.control.envs import check_env_id, check_segment_length, make_vec_env
 from r3m.control.evaluation import EvalCallback, evaluate_policy
@@ -247,7 +248,7 @@ class ControlRun:
             initial=min(self.model.num_timesteps, cfg.timesteps),
             desc=("oracle" if cfg.oracle else cfg.loss) + f" {cfg.env_id} s{cfg.seed}",
             unit="step",
-            disable=not cfg.progress,
+            disable=not show_progress(cfg.progress),
         )
         self.callback.on_steps = lambda n: self.bar.update(n)
         started, start_steps = time.monotonic(), self.model.num_timesteps
@@ -278,7 +279,7 @@ class ControlRun:
         return self._finish()
 
     def _report_status(self, started: float, start_steps: int) -> None:
-        if self.status is None:
+        if self.status is None or not show_progress(True):
             return
         cfg = self.config
         done = self.model.num_timesteps

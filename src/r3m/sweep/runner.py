@@ -22,6 +22,7 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
+from r3m.console import show_progress
 from r3m.control.config import ControlConfig
 from r3m.errors import InputError
 from r3m.runs import atomic_write_json, config_to_dict
@@ -149,7 +150,7 @@ def run_sweep(
         initial=len(spec.runs) - len(tasks),
         desc=spec.name,
         unit="run",
-        disable=not progress,
+        disable=not show_progress(progress),
     )
     for key, result in results:
         rows[key].update(result)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ def _cmd_audit(args: argparse.Namespace) -> int:
     from transformers.utils import logging as hf_logging
 
     from r3m.audit.core import AuditConfig
+    from r3m.audit.export import check_export, export_clean
     from r3m.audit.report import run_audit
 
     hf_logging.disable_progress_bar()  # type: ignore[no-untyped-call]  # weight-loading bar
@@ -32,6 +34,7 @@ def _cmd_audit(args: argparse.Namespace) -> int:
     if (args.policy is None) != (args.reference is None):
         raise UsageError("--policy and --reference go together (a DPO policy and its reference)")
     dpo_pair = (args.policy, args.reference) if args.policy is not None else None
+    export = check_export(args.data, args.export_clean, args.drop, args.flip, config.inject_flips)
     summary = run_audit(
         args.data,
         out,
@@ -47,6 +50,17 @@ def _cmd_audit(args: argparse.Namespace) -> int:
     )
     print((out / "report.md").read_text("utf-8").split("![delta")[0].rstrip())
     print(f"\nwrote {out}/report.md, suspects.jsonl, suspects.csv, delta_hist.png, summary.json")
+    if export is not None:
+        mode, share = export
+        suspects = [json.loads(x) for x in (out / "suspects.jsonl").read_text("utf-8").splitlines()]
+        counts = export_clean(
+            args.data, suspects, args.export_clean, out / "removed.jsonl", mode, share
+        )
+        done = counts.get("dropped", counts.get("flipped"))
+        print(
+            f"wrote {args.export_clean} ({counts['rows']} rows; the top {share:.0%} suspects, "
+            f"{done} pairs, {'dropped' if mode == 'drop' else 'flipped'}) and {out}/removed.jsonl"
+        )
     return 0 if summary else 1
 
 
@@ -87,5 +101,27 @@ def add_parser(sub: Any) -> None:
     )
     audit.add_argument("--reference", type=Path, default=None, help="the policy's reference")
     audit.add_argument("--beta", type=float, default=0.1, help="DPO beta of --policy")
+    audit.add_argument(
+        "--export-clean",
+        type=Path,
+        default=None,
+        metavar="OUT.jsonl",
+        help="also write the file with its top suspects dropped (--drop) or flipped (--flip), "
+        "in the input's format, each row keeping its id; those rows go to OUT/removed.jsonl",
+    )
+    audit.add_argument(
+        "--drop",
+        type=float,
+        default=None,
+        metavar="SHARE",
+        help="with --export-clean: drop this top share of suspects, in (0, 0.5]",
+    )
+    audit.add_argument(
+        "--flip",
+        type=float,
+        default=None,
+        metavar="SHARE",
+        help="with --export-clean: flip this top share's labels, in (0, 0.5]",
+    )
     add_config_arguments(audit, _audit_config_class())
     audit.set_defaults(handler=_cmd_audit)

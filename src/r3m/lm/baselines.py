@@ -37,7 +37,7 @@ from r3m.config import (
 )
 from r3m.errors import InputError
 from r3m.lm.deltas import read_delta_file
-from r3m.lm.local import check_model_folder, save_trained_model
+from r3m.lm.local import check_model_folder, save_trained_model, trainer_options
 from r3m.losses import check_lam
 from r3m.runs import atomic_write_json, atomic_write_text
 
@@ -95,18 +95,8 @@ class DPOSettings:
 
 def _common(settings: DPOSettings, out: Path) -> dict[str, Any]:
     return {
-        "output_dir": str(out),
+        **trainer_options(out, settings),
         "beta": settings.beta,
-        "num_train_epochs": settings.epochs,
-        "learning_rate": settings.lr,
-        "per_device_train_batch_size": settings.batch_size,
-        "max_length": settings.max_length,
-        "seed": settings.seed,
-        "logging_steps": 10,
-        "report_to": [],
-        "save_strategy": "no",
-        "use_cpu": settings.cpu,
-        "bf16": False,
         "precompute_ref_log_probs": settings.precompute_ref,
     }
 

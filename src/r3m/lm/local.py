@@ -9,7 +9,7 @@ from typing import Any
 
 from r3m.errors import InputError
 
-__all__ = ["HF_WRITES", "check_model_folder", "save_trained_model"]
+__all__ = ["HF_WRITES", "check_model_folder", "save_trained_model", "trainer_options"]
 
 HF_WRITES = (
     "config.json",
@@ -61,3 +61,22 @@ def save_trained_model(trainer: Any, out: str | os.PathLike[str]) -> None:
     if trainer.accelerator.is_main_process:
         for name in PICKLED:
             (Path(out) / name).unlink(missing_ok=True)
+
+
+def trainer_options(out: str | os.PathLike[str], settings: Any) -> dict[str, Any]:
+    """The Hugging Face ``TrainingArguments`` every r3m trainer shares, from a settings
+    object with ``epochs``, ``lr``, ``batch_size``, ``max_length``, ``seed`` and ``cpu``:
+    no checkpoints (r3m saves the final model), no reporting, a log row every 10 steps."""
+    return {
+        "output_dir": str(out),
+        "num_train_epochs": settings.epochs,
+        "learning_rate": settings.lr,
+        "per_device_train_batch_size": settings.batch_size,
+        "max_length": settings.max_length,
+        "seed": settings.seed,
+        "logging_steps": 10,
+        "report_to": [],
+        "save_strategy": "no",
+        "use_cpu": settings.cpu,
+        "bf16": False,
+    }

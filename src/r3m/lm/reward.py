@@ -123,26 +123,14 @@ def train_reward_model(
     from datasets import Dataset
     from transformers import AutoModelForSequenceClassification, AutoTokenizer
 
-    from r3m.lm.local import check_model_folder, save_trained_model
+    from r3m.lm.local import check_model_folder, save_trained_model, trainer_options
 
     check_model_folder(model_path)
     rows = [
         {"id": p.id, "prompt": p.prompt, "chosen": p.chosen, "rejected": p.rejected} for p in pairs
     ]
     config = R3MRewardConfig(
-        output_dir=str(out),
-        r3m_loss=settings.loss,
-        lam=settings.lam,
-        num_train_epochs=settings.epochs,
-        learning_rate=settings.lr,
-        per_device_train_batch_size=settings.batch_size,
-        max_length=settings.max_length,
-        seed=settings.seed,
-        logging_steps=10,
-        report_to=[],
-        save_strategy="no",
-        use_cpu=settings.cpu,
-        bf16=False,
+        **trainer_options(out, settings), r3m_loss=settings.loss, lam=settings.lam
     )
     tokenizer = AutoTokenizer.from_pretrained(str(model_path))
     model = AutoModelForSequenceClassification.from_pretrained(str(model_path), num_labels=1)

@@ -8,7 +8,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from r3m.lm.local import check_model_folder, save_trained_model
+from r3m.lm.local import check_model_folder, save_trained_model, trainer_options
 from r3m.lm.settings import SFTSettings
 
 __all__ = ["train_sft"]
@@ -37,19 +37,7 @@ def train_sft(
     if tokenizer.pad_token is None:
         tokenizer.pad_token = tokenizer.eos_token
     data = Dataset.from_list([{"prompt": r["prompt"], "completion": r["chosen"]} for r in rows])
-    config = SFTConfig(
-        output_dir=str(out),
-        num_train_epochs=settings.epochs,
-        learning_rate=settings.lr,
-        per_device_train_batch_size=settings.batch_size,
-        max_length=settings.max_length,
-        seed=settings.seed,
-        logging_steps=10,
-        report_to=[],
-        save_strategy="no",
-        use_cpu=settings.cpu,
-        bf16=False,
-    )
+    config = SFTConfig(**trainer_options(out, settings))
     peft_config = None
     if settings.lora:
         from peft import LoraConfig

@@ -483,3 +483,41 @@ def test_bad_input_one_line_exit_2_nothing_written(
     assert "Traceback" not in err
     assert _snapshot(tmp_path) == before, "the command changed the folder"
     assert not (tmp_path / "PWNED").exists(), "a planted checkpoint ran code"
+
+
+def test_judge_401_stops_at_once_one_line_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``lm agreement --judge http`` against a judge that refuses the credentials: one
+    request, one line, exit 2, in well under the retries' backoff."""
+    import threading
+    import time
+    from http.server import BaseHTTPRequestHandler, HTTPServer
+
+    class Refuse(BaseHTTPRequestHandler):
+        def do_POST(self) -> None:
+            self.send_response(401, "Unauthorized")
+            self.end_headers()
+
+        def log_message(self, *args: object) -> None:
+            pass
+
+    server = HTTPServer(("127.0.0.1", 0), Refuse)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    monkeypatch.setenv("R3M_JUDGE_BASE_URL", f"http://127.0.0.1:{server.server_port}/v1")
+    monkeypatch.setenv("R3M_JUDGE_MODEL", "stub")
+    (tmp_path / "pairs.jsonl").write_text(_pairs(2))
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"data": str(tmp_path / "pairs.jsonl")}))
+    (run / "delta.jsonl").write_text('{"id": 0, "margin": 1, "delta": 0}\n')
+    start = time.perf_counter()
+    try:
+        code = main(["lm", "agreement", "--run", str(run), "--out", str(tmp_path / "out"),
+                     "--judge", "http"])  # fmt: skip
+    finally:
+        server.shutdown()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "HTTP 401" in err[0], err
+    assert time.perf_counter() - start < 10
+    assert not (tmp_path / "out").exists()

@@ -114,7 +114,8 @@ def _cmd_lm_agreement(args: argparse.Namespace) -> int:
     pairs = [by_id[d["id"]] for d in deltas][: args.pairs]
     chosen = [p.rejected if p.id in flipped else p.chosen for p in pairs]
     rejected = [p.chosen if p.id in flipped else p.rejected for p in pairs]
-    claim_output(args.out, "lm-agreement", overwrite=args.overwrite, writes=("agreement.json",))
+    claim = {"overwrite": args.overwrite, "writes": ("agreement.json",)}
+    claim_output(args.out, "lm-agreement", create=False, **claim)  # refused before judging
     judge = _make_judge(args)
     result = agreement_by_delta(
         judge,
@@ -124,6 +125,7 @@ def _cmd_lm_agreement(args: argparse.Namespace) -> int:
         [d["delta"] for d in deltas][: len(pairs)],
     )
     summary = {**dataclasses.asdict(result), "judge": _judge_name(args, judge), "run": str(run)}
+    claim_output(args.out, "lm-agreement", **claim)
     atomic_write_json(args.out / "agreement.json", summary)
     print(json.dumps(summary, indent=2))
     return 0

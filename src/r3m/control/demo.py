@@ -69,7 +69,8 @@ def run_demo(
     from r3m.runs import atomic_write_text, claim_output
 
     configs = demo_configs(base)
-    claim_output(out, "control-demo", overwrite=overwrite, writes=(*configs, "figures"))
+    names = (*configs, "figures")
+    claim_output(out, "control-demo", overwrite=overwrite, writes=names, legacy=tuple(configs))
     items = [(c, out / name, resume) for name, c in configs.items()]
     workers = workers or min(len(items), os.cpu_count() or 1)
     print(

@@ -282,9 +282,9 @@ class ControlRun:
         if self.status is None or not show_progress(True):
             return
         cfg = self.config
-        done = self.model.num_timesteps
+        done = min(self.model.num_timesteps, cfg.timesteps)  # the last rollout may overshoot
         rate = (done - start_steps) / max(time.monotonic() - started, 1e-9)
-        eta = (cfg.timesteps - done) / rate if rate > 0 else float("nan")
+        eta = max(cfg.timesteps - done, 0) / rate if rate > 0 else float("nan")
         evals = [r for r in self.run_dir.metrics() if r.get("kind") == "eval"]
         last = f", true return {evals[-1]['return_mean']:.0f}" if evals else ""
         name = ("oracle" if cfg.oracle else cfg.loss) + f" {cfg.env_id} s{cfg.seed}"

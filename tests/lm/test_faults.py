@@ -27,7 +27,7 @@ def test_lm_run_ten_kill_cycles_rerun_identical(tiny_policy: Path, tmp_path: Pat
         )
     )
     args = ["lm", "dpo", "--loss", "r3m", "--model", str(tiny_policy), "--data", str(data),
-            "--epochs", "30", "--lr", "1e-3", "--flip-labels", "0.2"]  # fmt: skip
+            "--epochs", "100", "--lr", "1e-3", "--flip-labels", "0.2"]  # fmt: skip
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     assert main([*args, "--out", str(whole)]) == 0
     command = [sys.executable, "-m", "r3m.cli", *args, "--out", str(killed)]

@@ -16,7 +16,6 @@ intact it raises :class:`~r3m.errors.InputError` naming the file.
 
 from __future__ import annotations
 
-import json
 import pickle
 import shutil
 import warnings
@@ -75,11 +74,10 @@ def save_checkpoint(
             previous = str(read_json(pointer, "checkpoint pointer")["folder"])
         except (InputError, KeyError, TypeError):
             previous = None
-    keep = {name} | ({previous} if previous and previous != name else set())
-    atomic_write_json(
-        pointer,
-        {"folder": name, "previous": previous if previous != name else None, "stage": stage},
-    )
+    if previous == name:  # the same stage saved again
+        previous = None
+    keep = {name} | ({previous} if previous else set())
+    atomic_write_json(pointer, {"folder": name, "previous": previous, "stage": stage})
     for old in root.iterdir():
         if old.is_dir() and old.name.startswith("stage-") and old.name not in keep:
             shutil.rmtree(old, ignore_errors=True)
@@ -103,9 +101,9 @@ def _verify(folder: Path) -> str | None:
     if not hashes_path.is_file():
         return f"{hashes_path}: missing (checkpoint never completed)"
     try:
-        hashes = json.loads(hashes_path.read_text("utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        return f"{hashes_path}: torn ({err})"
+        hashes = read_json(hashes_path, "checkpoint hashes")
+    except InputError as err:
+        return str(err)
     for part in (TENSORS, STATE):
         path = folder / part
         if not path.is_file():

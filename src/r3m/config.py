@@ -28,6 +28,7 @@ __all__ = [
     "add_config_arguments",
     "add_overwrite",
     "check_booleans",
+    "check_count_flag",
     "check_finite",
     "check_positive_floats",
     "check_positive_ints",
@@ -89,6 +90,16 @@ def check_seed(obj: object, names: tuple[str, ...] = ("seed",)) -> None:
         value = getattr(obj, name)
         if not isinstance(value, int) or isinstance(value, bool) or value < 0:
             raise InputError(f"{name} must be an integer >= 0, got {value!r}")
+
+
+def check_count_flag(flag: str, value: int | None) -> None:
+    """A command-line count (``--workers``, ``--threads``, ...) is None (its default) or >= 1.
+
+    Raises:
+        UsageError: ``--flag must be >= 1, got value``.
+    """
+    if value is not None and value < 1:
+        raise UsageError(f"{flag} must be >= 1, got {value}")
 
 
 def add_overwrite(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:

@@ -124,8 +124,6 @@ def read_jsonl(path: str | os.PathLike[str]) -> Iterator[tuple[int, dict[str, An
                 yield number, record
         except (EOFError, gzip.BadGzipFile, zlib.error) as err:
             raise DataError(f"{path}:{number + 1}: cannot decode gzip ({err})") from None
-        except IsADirectoryError:
-            raise DataError(f"{path}: is a folder, not a preference file") from None
         except OSError as err:
             raise DataError(f"{path}: cannot read ({err.strerror or err})") from None
 

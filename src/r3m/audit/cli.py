@@ -7,7 +7,13 @@ import json
 from pathlib import Path
 from typing import Any
 
-from r3m.config import UsageError, add_config_arguments, add_overwrite, config_from_args
+from r3m.config import (
+    UsageError,
+    add_config_arguments,
+    add_overwrite,
+    check_count_flag,
+    config_from_args,
+)
 from r3m.data import FORMATS
 
 __all__ = ["add_parser"]
@@ -29,8 +35,7 @@ def _cmd_audit(args: argparse.Namespace) -> int:
     hf_logging.disable_progress_bar()  # type: ignore[no-untyped-call]  # weight-loading bar
     config = config_from_args(AuditConfig, args)
     out = args.out if args.out is not None else Path("runs") / "audit" / Path(args.data).stem
-    if args.threads < 1:
-        raise UsageError(f"--threads must be >= 1, got {args.threads}")
+    check_count_flag("--threads", args.threads)
     if (args.policy is None) != (args.reference is None):
         raise UsageError("--policy and --reference go together (a DPO policy and its reference)")
     dpo_pair = (args.policy, args.reference) if args.policy is not None else None

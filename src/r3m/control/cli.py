@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from r3m.config import UsageError, add_config_arguments, add_overwrite, config_from_args
+from r3m.config import add_config_arguments, add_overwrite, check_count_flag, config_from_args
 
 __all__ = ["add_parser"]
 
@@ -38,8 +38,7 @@ def _cmd_control_demo(args: argparse.Namespace) -> int:
     from r3m.control.demo import DEMO, run_demo
 
     base = dataclasses.replace(DEMO, timesteps=args.timesteps, seed=args.seed)
-    if args.workers is not None and args.workers < 1:
-        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    check_count_flag("--workers", args.workers)
     written = run_demo(
         args.out, base, workers=args.workers, resume=args.resume, overwrite=args.overwrite
     )

@@ -7,8 +7,9 @@ validation in ``__post_init__``; a run saves the resolved :class:`ControlConfig`
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 from r3m.config import (
     check_booleans,
@@ -22,7 +23,13 @@ from r3m.losses import check_lam
 from r3m.noise import parse_noise
 from r3m.reward import RewardTrainerConfig
 
-__all__ = ["ControlConfig", "PPOConfig", "noise_name_and_rate", "resolve_preset"]
+__all__ = [
+    "ControlConfig",
+    "PPOConfig",
+    "control_config_from_dict",
+    "noise_name_and_rate",
+    "resolve_preset",
+]
 
 
 @dataclass(frozen=True)
@@ -219,6 +226,24 @@ class ControlConfig:
             lr=self.reward_lr,
             weight_decay=self.reward_weight_decay,
         )
+
+
+def control_config_from_dict(values: Mapping[str, Any]) -> ControlConfig:
+    """A :class:`ControlConfig` from its JSON form (a run's config.json, a sweep grid's
+    values): ``ppo`` a mapping of :class:`PPOConfig` fields, lists as tuples, ``_type``
+    ignored.
+
+    Raises:
+        InputError: for a bad value; TypeError: for an unknown field.
+    """
+    fields = {k: v for k, v in values.items() if k != "_type"}
+    ppo = fields.pop("ppo", None) or {}
+    if not isinstance(ppo, Mapping):
+        raise InputError(f"ppo must be a mapping of PPOConfig fields, got {ppo!r}")
+    ppo = dict(ppo)
+    if "hidden" in ppo:
+        ppo["hidden"] = tuple(ppo["hidden"])
+    return ControlConfig(**fields, ppo=PPOConfig(**ppo))
 
 
 def noise_name_and_rate(spec: str) -> tuple[str, float]:

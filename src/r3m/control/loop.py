@@ -38,7 +38,7 @@ from tqdm.auto import tqdm
 
 from r3m.checkpoint import latest_stage, load_checkpoint, save_checkpoint
 from r3m.console import show_progress
-from r3m.control.config import ControlConfig, resolve_preset
+from r3m.control.config import ControlConfig, control_config_from_dict, resolve_preset
 from r3m.control.envs import check_env_id, check_segment_length, make_vec_env
 from r3m.control.evaluation import EvalCallback, evaluate_policy
 from r3m.control.report import write_tables
@@ -189,10 +189,18 @@ class ControlRun:
             self.model = self._new_ppo()
             self.run_dir.save_config(config)
         self.bar: Any = None
+        self.last_return: float | None = None
+        """Mean true return of the latest evaluation (the bar and status lines show it)."""
         self.status = status
         """Called with a one-line progress report after every stage (for runs without a bar:
         ``r3m control demo``'s parallel workers)."""
         self.writer: Any = self._tensorboard()
+
+    @property
+    def label(self) -> str:
+        """The run as progress output names it: method, environment, seed."""
+        cfg = self.config
+        return ("oracle" if cfg.oracle else cfg.loss) + f" {cfg.env_id} s{cfg.seed}"
 
     # -- building blocks ------------------------------------------------------------------
     def _new_ppo(self) -> PPO:
@@ -231,6 +239,7 @@ class ControlRun:
                 "returns": returns.round(4).tolist(),
             }
         )
+        self.last_return = float(returns.mean())
         if self.bar is not None:
             self.bar.set_postfix(true_return=f"{returns.mean():.0f}")
 
@@ -246,12 +255,15 @@ class ControlRun:
         self.bar = tqdm(
             total=cfg.timesteps,
             initial=min(self.model.num_timesteps, cfg.timesteps),
-            desc=("oracle" if cfg.oracle else cfg.loss) + f" {cfg.env_id} s{cfg.seed}",
+            desc=self.label,
             unit="step",
             disable=not show_progress(cfg.progress),
         )
         self.callback.on_steps = lambda n: self.bar.update(n)
         started, start_steps = time.monotonic(), self.model.num_timesteps
+        # a resumed run starts from its last evaluation; later ones update it in _log_eval
+        evals = [r for r in self.run_dir.metrics() if r.get("kind") == "eval"]
+        self.last_return = evals[-1]["return_mean"] if evals else None
         if self.stage == 0 and self.model.num_timesteps == 0 and not self._checkpointed():
             self._log_eval(0, self._evaluate())
             if not cfg.oracle:
@@ -285,10 +297,8 @@ class ControlRun:
         done = min(self.model.num_timesteps, cfg.timesteps)  # the last rollout may overshoot
         rate = (done - start_steps) / max(time.monotonic() - started, 1e-9)
         eta = max(cfg.timesteps - done, 0) / rate if rate > 0 else float("nan")
-        evals = [r for r in self.run_dir.metrics() if r.get("kind") == "eval"]
-        last = f", true return {evals[-1]['return_mean']:.0f}" if evals else ""
-        name = ("oracle" if cfg.oracle else cfg.loss) + f" {cfg.env_id} s{cfg.seed}"
-        self.status(f"{name}: {done}/{cfg.timesteps} steps{last}, ETA {eta / 60:.1f} min")
+        last = "" if self.last_return is None else f", true return {self.last_return:.0f}"
+        self.status(f"{self.label}: {done}/{cfg.timesteps} steps{last}, ETA {eta / 60:.1f} min")
 
     def _initial_stage(self) -> None:
         """Label pairs from one rollout of the untrained policy and fit r_hat on them."""
@@ -512,18 +522,14 @@ def load_policy(run: str | Path) -> PPO:
     Raises:
         InputError: for a folder without a control config or an intact checkpoint.
     """
-    from r3m.control.config import PPOConfig
-
     folder = Path(run)
     saved = read_json(folder / "config.json", "run config")
     if not isinstance(saved, dict) or saved.get("_type") != "ControlConfig":
         raise InputError(f"{folder}/config.json: not a control run config")
-    values = {k: v for k, v in saved.items() if k != "_type"}
-    ppo = dict(values.pop("ppo"))
-    ppo["hidden"] = tuple(ppo["hidden"])
-    config = ControlConfig(
-        **{**values, "progress": False, "tensorboard": False}, ppo=PPOConfig(**ppo)
-    )
+    try:
+        config = control_config_from_dict({**saved, "progress": False, "tensorboard": False})
+    except TypeError as err:
+        raise InputError(f"{folder}/config.json: not a control run config ({err})") from None
     checkpoint = load_checkpoint(folder / CHECKPOINTS)
     venv = make_vec_env(config.env_id, config.ppo.n_envs, config.seed)
     model = _build_ppo(config, venv)

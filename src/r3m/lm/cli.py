@@ -9,7 +9,13 @@ import json
 from pathlib import Path
 from typing import Any
 
-from r3m.config import UsageError, add_config_arguments, add_overwrite, config_from_args
+from r3m.config import (
+    UsageError,
+    add_config_arguments,
+    add_overwrite,
+    check_count_flag,
+    config_from_args,
+)
 from r3m.data import FORMATS
 
 __all__ = ["add_parser"]
@@ -49,11 +55,8 @@ def _cmd_lm_dpo(args: argparse.Namespace) -> int:
     from r3m.lm.run import LMRunConfig, train_lm_run
 
     settings = config_from_args(DPOSettings, args)
-    from r3m.lm.local import check_model_folder
-
     if not 0.0 <= args.flip_labels < 0.5:
         raise UsageError(f"--flip-labels must lie in [0, 0.5), got {args.flip_labels}")
-    check_model_folder(args.model)
     config = LMRunConfig(
         model=str(args.model),
         data=str(args.data),
@@ -97,8 +100,7 @@ def _cmd_lm_agreement(args: argparse.Namespace) -> int:
     from r3m.runs import atomic_write_json, claim_output, read_json
 
     run = args.run
-    if args.pairs is not None and args.pairs < 1:
-        raise UsageError(f"--pairs must be >= 1, got {args.pairs}")
+    check_count_flag("--pairs", args.pairs)
     for name in ("config.json", "delta.jsonl"):
         if not (run / name).is_file():
             raise UsageError(f"--run {run}: no {name} (an r3m lm dpo --loss r3m|cdpo run folder)")

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from r3m.config import UsageError, add_overwrite
+from r3m.config import add_overwrite, check_count_flag
 
 __all__ = ["add_parser"]
 
@@ -16,8 +16,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     from r3m.sweep.grid import load_spec
     from r3m.sweep.runner import estimate_cost, run_sweep
 
-    if args.workers is not None and args.workers < 1:
-        raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    check_count_flag("--workers", args.workers)
     spec = load_spec(args.spec)
     out = args.out if args.out is not None else Path("runs") / "sweeps" / spec.name
     if args.dry_run:

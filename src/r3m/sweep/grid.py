@@ -30,7 +30,7 @@ from typing import Any
 
 import yaml
 
-from r3m.control.config import ControlConfig, PPOConfig, resolve_preset
+from r3m.control.config import ControlConfig, control_config_from_dict, resolve_preset
 from r3m.errors import InputError
 from r3m.lm.local import check_model_folder
 
@@ -117,14 +117,8 @@ def _build(values: dict[str, Any], where: str) -> ControlConfig:
         raise SweepSpecError(
             f"{where}: unknown field(s) {', '.join(unknown)}; valid: {', '.join(sorted(names))}"
         )
-    values = dict(values)
-    ppo = values.pop("ppo", None) or {}
     try:
-        if not isinstance(ppo, dict):
-            raise InputError(f"ppo must be a mapping of PPOConfig fields, got {ppo!r}")
-        if "hidden" in ppo:
-            ppo["hidden"] = tuple(ppo["hidden"])
-        return ControlConfig(**values, ppo=PPOConfig(**ppo))
+        return control_config_from_dict(values)
     except (TypeError, ValueError) as err:
         raise SweepSpecError(f"{where}: {err}") from None
 

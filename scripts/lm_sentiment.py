@@ -9,7 +9,8 @@ the gold reward against the reference's samples on the held-out prompts (win rat
 score, KL to the reference); R^3M runs also report which labels got delta > 0 (flipped share
 among delta > 0 vs delta = 0).
 
-Runs are ``method:flip:seed[:lam][:lr=LR][:beta=B]`` specs (flip ``st<tau>``: a stochastic
+Runs are ``method:flip:seed[:lam][:lr=LR][:beta=B][:share=Q]`` specs (``share=Q``: R^3M at
+``lam_share`` Q instead of a raw lambda) (flip ``st<tau>``: a stochastic
 teacher), or named plans:
 
 - ``main``: the issue's goal at 30% flips: DPO on clean labels, DPO and R^3M-DPO on corrupted
@@ -171,28 +172,32 @@ class Spec(NamedTuple):
     lam: float | None
     lr: float | None
     beta: float | None
+    share: float | None = None
 
 
 def parse_spec(spec: str) -> Spec:
-    """``method:flip:seed[:lam][:lr=LR][:beta=B]`` -> :class:`Spec`."""
+    """``method:flip:seed[:lam][:lr=LR][:beta=B][:share=Q]`` -> :class:`Spec`."""
     method, flip, seed, *rest = spec.split(":")
-    lam = lr = beta = None
+    lam = lr = beta = share = None
     for field in rest:
-        if field.startswith("lr="):
+        if field.startswith("share="):
+            share = float(field[6:])
+        elif field.startswith("lr="):
             lr = float(field[3:])
         elif field.startswith("beta="):
             beta = float(field[5:])
         else:
             lam = float(field)
-    return Spec(method, flip, int(seed), lam, lr, beta)
+    return Spec(method, flip, int(seed), lam, lr, beta, share)
 
 
 def spec_name(spec: str) -> str:
     """Run folder (and results row) name of a spec (``-lrX`` / ``-betaY`` only when given)."""
-    method, flip, seed, lam, lr, beta = parse_spec(spec)
+    method, flip, seed, lam, lr, beta, share = parse_spec(spec)
     name = f"{method}-f{flip}-s{seed}" + (f"-lam{lam}" if lam is not None else "")
     name += f"-lr{lr:g}" if lr is not None else ""
-    return name + (f"-beta{beta:g}" if beta is not None else "")
+    name += f"-beta{beta:g}" if beta is not None else ""
+    return name + (f"-share{share:g}" if share is not None else "")
 
 
 def stochastic_labels(data: Path, tau: float, seed: int) -> tuple[Path, list[int]]:
@@ -221,8 +226,8 @@ def run_one(
     from r3m.lm.baselines import DPOSettings
     from r3m.lm.run import LMRunConfig, train_lm_run, write_flipped
 
-    method, flip, seed, lam_given, lr_given, beta_given = parse_spec(spec)
-    lam = LAM if lam_given is None else lam_given
+    method, flip, seed, lam_given, lr_given, beta_given, share = parse_spec(spec)
+    lam = None if share is not None else LAM if lam_given is None else lam_given
     lr = args.lr if lr_given is None else lr_given
     beta = args.beta if beta_given is None else beta_given
     name = spec_name(spec)
@@ -236,7 +241,7 @@ def run_one(
     else:
         rate = true_rate = float(flip)
     settings = DPOSettings(
-        beta=beta, lam=lam, flip_rate=true_rate if method == "rdpo" else 0.1,
+        beta=beta, lam=lam, lam_share=share, flip_rate=true_rate if method == "rdpo" else 0.1,
         cdpo_eps=true_rate if method == "cdpo" else 0.1,  # cDPO and rDPO are told the true rate
         filter_threshold=0.0, epochs=args.epochs, lr=lr, batch_size=8, max_length=256,
         lora=True, lora_top_layers=args.lora_top_layers, precompute_ref=True, seed=seed,
@@ -267,7 +272,7 @@ def run_one(
         "name": name, "method": method, "flip": true_rate, "noise": "stochastic" if
         stochastic_flips is not None else "random", "tau": float(flip[2:]) if stochastic_flips
         is not None else None, "seed": seed, "lam": lam, "lr": lr,
-        "beta": beta,
+        "beta": beta, **({"lam_share": share} if share is not None else {}),
         **dataclasses.asdict(result), "train_s": round(trained, 1),
         "total_s": round(time.time() - start, 1), "pairs": summary["pairs"],
         "kept": summary.get("kept"),
@@ -292,6 +297,8 @@ def _settings(row: dict[str, Any]) -> list[str]:
     settings = [f"lr {row['lr']:g}"] if row.get("lr", DEFAULT_LR) != DEFAULT_LR else []
     if row.get("beta", DEFAULT_BETA) != DEFAULT_BETA:
         settings.append(f"beta {row['beta']:g}")
+    if row.get("lam_share") is not None:
+        settings.append(f"lam_share {row['lam_share']:g}")
     return settings
 
 
@@ -481,7 +488,7 @@ def main(argv: list[str] | None = None) -> int:
         "--plan", nargs="*", default=[], help="main, baselines, flips, lam, stochastic, design-c"
     )
     parser.add_argument(
-        "--runs", nargs="*", default=[], help="method:flip:seed[:lam][:lr=LR][:beta=B] specs"
+        "--runs", nargs="*", default=[], help="method:flip:seed[:lam][:lr=LR][:beta=B][:share=Q]"
     )
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "lm-sentiment")
     parser.add_argument(

@@ -72,6 +72,7 @@ for flag, values, message in [
     ("--reward-epochs", ("0", "-1"), "reward_epochs must be a positive integer"),
     ("--reward-batch-size", ("0",), "reward_batch_size must be a positive integer"),
     ("--lam", ("0", "-1", "1", "nan", "inf", "1e309"), "lam must lie in the open interval"),
+    ("--lam-share", ("0", "1", "nan", "-0.2"), "lam_share must lie in the open interval"),
     ("--test-fraction", ("0", "-1", "nan", "inf", "1e309", "1"), "test_fraction must"),
     ("--initial-pairs", ("0", "-1"), "initial_pairs must be a positive integer"),
     ("--pairs-per-stage", ("0",), "pairs_per_stage must be a positive integer"),
@@ -97,6 +98,12 @@ for flag, values, message in [
 ]:
     for value in values:
         CASES.append(Case(f"control {flag} {value}", _control(flag, value), message))
+CASES += [
+    Case("control --lam and --lam-share", _control("--lam", "0.5", "--lam-share", "0.2"),
+         "give lam or lam_share, not both (got lam=0.5, lam_share=0.2)"),
+    Case("control --lam auto and --lam-share", _control("--lam", "auto", "--lam-share", "0.2"),
+         "give lam or lam_share, not both"),
+]  # fmt: skip
 CASES += [
     Case(
         "control n_envs*n_steps = 1",
@@ -279,6 +286,9 @@ for flags, message in [
     (("--folds", "0"), "folds must be a positive integer"),
     (("--lam", "1.5"), "lam must be 'auto' or lie in (0, 1)"),
     (("--lam", "nan"), "lam must be 'auto' or lie in (0, 1)"),
+    (("--lam-share", "0.6"), "lam_share must lie in (0, 0.5], got 0.6"),
+    (("--lam-share", "nan"), "lam_share must lie in (0, 0.5], got nan"),
+    (("--lam", "auto", "--lam-share", "0.1"), "give lam or lam_share, not both"),
     (("--inject-flips", "0.6"), "inject_flips must lie in [0, 0.5)"),
     (("--inject-flips", "nan"), "inject_flips must be a finite number, got nan"),
     (("--epochs", "0"), "epochs must be a positive integer"),
@@ -380,6 +390,8 @@ for flags, message, files in [
     (("--lr", "inf"), "lr must be a finite number > 0", MODEL),
     (("--batch-size", "0"), "batch_size must be a positive integer", MODEL),
     (("--lam", "0"), "lam must lie in the open interval", MODEL),
+    (("--lam-share", "1"), "lam_share must lie in the open interval", MODEL),
+    (("--lam", "0.1", "--lam-share", "0.2"), "give lam or lam_share, not both", MODEL),
     (("--epochs", "-1"), "epochs must be a finite number > 0", MODEL),
     (("--flip-labels", "0.6"), "--flip-labels must lie in [0, 0.5)", MODEL),
     (("--cdpo-eps", "0.5"), "cdpo_eps must lie in [0, 0.5)", MODEL),

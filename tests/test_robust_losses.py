@@ -211,6 +211,62 @@ def test_configured_loss_maps_config_fields() -> None:
         configured_loss("ce", 0.3, 0.2)
 
 
+def test_unset_lam_gives_the_scale_free_default() -> None:
+    from r3m.losses import LAM_SHARE_DEFAULT
+
+    default = configured_loss("r3m", None, None)
+    assert (default.name, default.param) == ("r3mq", LAM_SHARE_DEFAULT)
+    share = configured_loss("r3m", None, None, 0.3)
+    assert (share.name, share.param) == ("r3mq", 0.3)
+    margin = torch.linspace(-3.0, 5.0, 20, dtype=torch.float64)
+    expected = make_loss("r3mq", q=0.3)
+    assert torch.equal(share.objective(margin), expected.objective(margin))
+    # the same threshold at any reward scale: the flagged pairs do not move when m -> 10 m
+    assert torch.equal(share(margin)[1] > 0, share(10 * margin)[1] > 0)
+    assert int((share(margin)[1] > 0).sum()) == 6  # the 0.3 quantile: 5.7 of 19 steps up
+    raw = configured_loss("r3m", 0.7, None)
+    assert (raw.name, raw.param) == ("r3m", 0.7)
+    assert configured_loss("ce", 0.7, None, 0.2).name == "ce"  # other losses ignore both
+    assert configured_loss("r3mm", None, None).param == loss_info("r3mm").default
+    with pytest.raises(InputError, match=r"give lam or lam_share, not both \(got lam=0.5"):
+        configured_loss("r3m", 0.5, None, 0.2)
+    with pytest.raises(InputError, match="takes lam, not lam_share"):
+        configured_loss("r3mm", None, None, 0.2)
+    for bad in (0.0, 1.0, math.nan, -0.1, True):
+        with pytest.raises(InputError, match="lam_share must lie in the open interval"):
+            configured_loss("r3m", None, None, bad)  # type: ignore[arg-type]
+
+
+def test_configs_default_to_the_scale_free_form() -> None:
+    from r3m.control.config import ControlConfig
+    from r3m.lm.baselines import DPOSettings
+    from r3m.lm.settings import RewardSettings
+    from r3m.reward import RewardTrainerConfig
+
+    assert ControlConfig().reward_config().make_loss().name == "r3mq"
+    assert ControlConfig(lam=0.7).reward_config().make_loss().name == "r3m"
+    assert ControlConfig(lam_share=0.1).reward_config().make_loss().param == 0.1
+    assert RewardTrainerConfig().make_loss().name == "r3mq"
+    with pytest.raises(InputError, match="not both"):
+        ControlConfig(lam="auto", lam_share=0.2)
+    for config in (RewardTrainerConfig, DPOSettings, RewardSettings):
+        with pytest.raises(InputError, match="not both"):
+            config(lam=0.5, lam_share=0.2)
+
+
+def test_audit_lam_share_puts_the_threshold_at_that_quantile() -> None:
+    from r3m.audit.core import AuditConfig
+
+    margin = np.linspace(-2.0, 8.0, 101)
+    lam = AuditConfig(lam_share=0.1).pick_lam(margin, 0.6)
+    assert math.log(1 / lam - 1) == pytest.approx(np.quantile(margin, 0.1))
+    assert AuditConfig().pick_lam(margin, 0.6) == 0.6  # unset: auto's estimate
+    assert AuditConfig(lam="0.3").pick_lam(margin, 0.6) == 0.3
+    assert AuditConfig(lam_share=0.1).lam_rule.startswith("share")
+    with pytest.raises(InputError, match="not both"):
+        AuditConfig(lam="0.3", lam_share=0.1)
+
+
 def test_lm_methods_cover_the_registry() -> None:
     from r3m.lm.baselines import METHODS
 

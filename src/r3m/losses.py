@@ -33,6 +33,7 @@ from torch import Tensor
 from r3m.errors import InputError
 
 __all__ = [
+    "LAM_SHARE_DEFAULT",
     "LossInfo",
     "PairLoss",
     "PreferenceLoss",
@@ -40,6 +41,7 @@ __all__ = [
     "bt_loss",
     "cdpo_loss",
     "check_lam",
+    "check_lam_share",
     "configured_loss",
     "drdpo_objective",
     "fixed_threshold",
@@ -83,6 +85,26 @@ def check_lam(lam: float) -> float:
         value = math.nan
     if isinstance(lam, bool) or not (0.0 < value < 1.0) or math.isnan(value):
         raise InputError(f"lam must lie in the open interval (0, 1), got {lam!r}")
+    return value
+
+
+LAM_SHARE_DEFAULT = 0.2
+"""The share of each batch whose weight R^3M caps when neither ``lam`` nor ``lam_share`` is
+given (the default chosen on held-out bench settings, docs/results/lam-default.md)."""
+
+
+def check_lam_share(share: float) -> float:
+    """Validate ``lam_share``, the scale-free form of R^3M's lambda.
+
+    Raises:
+        InputError: unless ``0 < share < 1``.
+    """
+    try:
+        value = float(share)
+    except (TypeError, ValueError):
+        value = math.nan
+    if isinstance(share, bool) or not (0.0 < value < 1.0) or math.isnan(value):
+        raise InputError(f"lam_share must lie in the open interval (0, 1), got {share!r}")
     return value
 
 
@@ -479,6 +501,9 @@ class LossInfo:
     """Values ``r3m bench`` tries."""
     summary: str = ""
     """One line for help texts and tables."""
+    share_form: str | None = None
+    """The registry loss that ``lam_share`` selects for this one, and that a config with
+    neither ``lam`` nor ``lam_share`` gets (R^3M's scale-free form); None: not offered."""
 
     def check(self, name: str, value: float) -> float:
         """Validate a value of the parameter (raises :class:`InputError`)."""
@@ -563,7 +588,7 @@ _OPEN_UNIT = (0.0, 1.0, False, False)
 _REGISTRY: dict[str, LossInfo] = {
     "ce": LossInfo(_build_ce, summary="Bradley-Terry cross-entropy (DPO's sigmoid loss)"),
     "r3m": LossInfo(_build_r3m, "lam", 0.5, _OPEN_UNIT, (0.1, 0.3, 0.5, 0.7, 0.9),
-                    "R^3M: l1-perturbed Bradley-Terry, delta by soft thresholding"),
+                    "R^3M: l1-perturbed Bradley-Terry, delta by soft thresholding", "r3mq"),
     "cdpo": LossInfo(_mean_loss("cdpo", cdpo_loss), "eps", 0.1, (0.0, 0.5, True, False),
                      (0.1, 0.2, 0.3), "conservative DPO: label smoothing at eps"),
     "rdpo": LossInfo(_mean_loss("rdpo", rdpo_loss), "eps", 0.1, (0.0, 0.5, True, False),
@@ -646,19 +671,37 @@ def make_loss(name: str, **params: Any) -> PairLoss:
     return info.build(info.check(name, math.nan if value is None else value))
 
 
-def configured_loss(name: str, lam: float, param: float | None) -> PairLoss:
-    """The loss a config names with its ``lam`` and ``loss_param`` fields: a loss whose
-    parameter is ``lam`` (R^3M) takes ``lam``; any other takes ``param`` (None: its default).
+def configured_loss(
+    name: str, lam: float | None, param: float | None, lam_share: float | None = None
+) -> PairLoss:
+    """The loss a config names with its ``lam``, ``lam_share`` and ``loss_param`` fields.
+
+    A loss whose parameter is ``lam`` takes ``lam``. R^3M (a loss with a ``share_form``)
+    given ``lam_share`` instead, or neither, is its scale-free form: the threshold is the
+    ``lam_share`` quantile of each batch's margins (:data:`LAM_SHARE_DEFAULT` when unset),
+    at CE's gradient mass (``r3mq``). Any other loss takes ``param`` (None: its default) and
+    ignores ``lam`` and ``lam_share``, so one grid can list them beside CE.
 
     Raises:
-        InputError: for an unknown name, a ``param`` given to a loss that takes ``lam`` or
-            no parameter, or a value out of range.
+        InputError: for an unknown name, ``lam`` and ``lam_share`` both given, a ``param``
+            given to a loss that takes ``lam`` or no parameter, or a value out of range.
     """
     info = loss_info(name)
     if info.param == "lam":
         if param is not None:
             raise InputError(f"loss {name!r} takes lam, not loss_param (got {param!r})")
-        return make_loss(name, lam=lam)
+        if lam is not None:
+            check_lam(lam)
+        if lam is not None and lam_share is not None:
+            raise InputError(
+                f"give lam or lam_share, not both (got lam={lam!r}, lam_share={lam_share!r})"
+            )
+        if lam is None and info.share_form is not None:
+            share = LAM_SHARE_DEFAULT if lam_share is None else check_lam_share(lam_share)
+            return make_loss(info.share_form, **{str(loss_info(info.share_form).param): share})
+        if lam_share is not None:
+            raise InputError(f"loss {name!r} takes lam, not lam_share (got {lam_share!r})")
+        return make_loss(name) if lam is None else make_loss(name, lam=lam)
     if param is None:
         return make_loss(name)
     if info.param is None:

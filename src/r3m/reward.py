@@ -24,7 +24,7 @@ from r3m.config import check_finite, check_positive_floats, check_positive_ints
 from r3m.console import show_progress
 from r3m.data import PairStore
 from r3m.errors import InputError
-from r3m.losses import PreferenceLoss, check_lam, configured_loss, segment_return
+from r3m.losses import PreferenceLoss, configured_loss, segment_return
 
 __all__ = [
     "RewardMLP",
@@ -98,8 +98,13 @@ class RewardTrainerConfig:
     loss: str = "r3m"
     """Loss from the registry of r3m.losses: ce (Bradley-Terry), r3m (robust, l1-perturbed),
     cdpo, rdpo, ipo, hinge, ropo, drdpo, holder, smallloss."""
-    lam: float = 0.5
-    """R^3M l1 weight in (0, 1); pairs with margin below log(1/lam - 1) get delta > 0."""
+    lam: float | None = None
+    """R^3M's raw l1 weight in (0, 1) (the paper's parameter): pairs with margin below
+    log(1/lam - 1) get delta > 0. Unset: R^3M at lam_share."""
+    lam_share: float | None = None
+    """R^3M's scale-free form: the share of each batch whose weight is capped (threshold at
+    that quantile of the batch's margins, CE's gradient mass; docs/lam.md). Unset with lam
+    unset: 0.2. Give lam or lam_share, not both."""
     loss_param: float | None = None
     """The parameter of a loss other than R^3M (cdpo/rdpo eps, ipo/hinge target, ropo alpha,
     drdpo beta', holder gamma, smallloss drop share); unset: the registry default."""
@@ -117,8 +122,7 @@ class RewardTrainerConfig:
     """Show a progress bar."""
 
     def __post_init__(self) -> None:
-        check_lam(self.lam)
-        configured_loss(self.loss, self.lam, self.loss_param)
+        configured_loss(self.loss, self.lam, self.loss_param, self.lam_share)
         check_positive_ints(self, ("epochs", "batch_size"))
         check_positive_floats(self, ("lr",))
         check_finite(self, ("weight_decay", "gamma"), low=0.0)
@@ -127,7 +131,7 @@ class RewardTrainerConfig:
 
     def make_loss(self) -> PreferenceLoss:
         """The loss this config names, with its parameter."""
-        return configured_loss(self.loss, self.lam, self.loss_param)
+        return configured_loss(self.loss, self.lam, self.loss_param, self.lam_share)
 
 
 def soft_label_loss(

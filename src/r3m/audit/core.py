@@ -24,10 +24,16 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from r3m.config import check_finite, check_positive_floats, check_positive_ints, check_seed
+from r3m.config import (
+    check_finite,
+    check_positive_floats,
+    check_positive_ints,
+    check_seed,
+    is_number,
+)
 from r3m.data import PairStore
 from r3m.errors import InputError
-from r3m.lam import auto_lam
+from r3m.lam import auto_lam, lam_for_share
 from r3m.losses import r3m_delta
 from r3m.noise import label_ordered_pairs
 from r3m.reward import RewardMLP, RewardTrainer, RewardTrainerConfig
@@ -53,8 +59,12 @@ class AuditConfig:
 
     folds: int = 5
     """Cross-fitting folds; 1 scores every pair with a model trained on it (not advised)."""
-    lam: str = "auto"
-    """R^3M lambda in (0, 1), or auto: set from an estimate of the corruption rate."""
+    lam: str | None = None
+    """R^3M's raw lambda in (0, 1), or auto: set from an estimate of the corruption rate.
+    Unset: auto, unless lam_share is given."""
+    lam_share: float | None = None
+    """Flag this share of the pairs, in (0, 0.5]: R^3M's threshold at that quantile of the
+    held-out CE margins (the scale-free form of lambda, docs/lam.md). Not with lam."""
     head: Literal["linear", "mlp"] = "linear"
     """Reward head on the features: linear (default: with the strong L2 below, a ridge-like
     head; best on HH-RLHF, docs/results/audit.md), or the paper's MLP with two hidden layers
@@ -80,7 +90,16 @@ class AuditConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.folds, int) or self.folds < 1:
             raise InputError(f"folds must be a positive integer, got {self.folds!r}")
-        if self.lam != "auto":
+        if self.lam is not None and self.lam_share is not None:
+            raise InputError(
+                f"give lam or lam_share, not both (got lam={self.lam!r}, "
+                f"lam_share={self.lam_share!r})"
+            )
+        if self.lam_share is not None and (
+            not is_number(self.lam_share) or not 0.0 < self.lam_share <= 0.5
+        ):
+            raise InputError(f"lam_share must lie in (0, 0.5], got {self.lam_share!r}")
+        if self.lam not in (None, "auto"):
             try:
                 value = float(self.lam)
             except ValueError:
@@ -97,6 +116,24 @@ class AuditConfig:
         check_seed(self)
         if not 0.0 <= self.inject_flips < 0.5:
             raise InputError(f"inject_flips must lie in [0, 0.5), got {self.inject_flips!r}")
+
+    def pick_lam(self, margin: NDArray[np.floating], estimate: float) -> float:
+        """The lambda of the audit: ``lam`` as given, the threshold at the ``lam_share``
+        quantile of ``margin``, or (unset / auto) the corruption-rate match ``estimate``."""
+        if self.lam_share is not None:
+            return lam_for_share(margin, self.lam_share)
+        if self.lam in (None, "auto"):
+            return estimate
+        return float(self.lam)
+
+    @property
+    def lam_rule(self) -> str:
+        """How :meth:`pick_lam` chose lambda, in words."""
+        if self.lam_share is not None:
+            return f"share: the {self.lam_share:g} of pairs with the lowest CE margins"
+        if self.lam in (None, "auto"):
+            return "auto: matched to the estimated corruption rate"
+        return "given"
 
 
 @dataclass
@@ -222,7 +259,7 @@ def audit_features(chosen: FloatArray, rejected: FloatArray, config: AuditConfig
     chosen, rejected, injected = with_injected_flips(chosen, rejected, config)
     ce_margin = cross_fit(chosen, rejected, config, "ce", 0.5)
     estimate = auto_lam(ce_margin)
-    lam = estimate[0] if config.lam == "auto" else float(config.lam)
+    lam = config.pick_lam(ce_margin, estimate[0])
     margin = cross_fit(chosen, rejected, config, "r3m", lam)
     return _result(margin, ce_margin, lam, estimate[1], injected, config)
 
@@ -262,7 +299,7 @@ def audit_margins(margin: NDArray[np.floating], config: AuditConfig) -> AuditRes
     injected = injected_flips(scores.size, config)
     scores = np.where(injected, -scores, scores)
     lam, eps = auto_lam(scores)
-    lam = lam if config.lam == "auto" else float(config.lam)
+    lam = config.pick_lam(scores, lam)
     return _result(scores, scores, lam, eps, injected, config)
 
 

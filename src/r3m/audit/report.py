@@ -260,9 +260,7 @@ def run_audit(
         "scorer": "reward_model" if reward_model else "dpo" if dpo_pair else "head",
         "config": dataclasses.asdict(config),
         "lam": result.lam,
-        "lam_rule": "auto: matched to the estimated corruption rate"
-        if config.lam == "auto"
-        else "given",
+        "lam_rule": config.lam_rule,
         "corruption_estimate": result.corruption_estimate,
         "flagged": int((result.delta > 0).sum()),
         "sparsity": result.sparsity,

@@ -19,7 +19,7 @@ from r3m.config import (
     check_seed,
 )
 from r3m.errors import InputError
-from r3m.losses import check_lam, configured_loss, loss_info
+from r3m.losses import configured_loss, loss_info
 from r3m.noise import parse_noise
 from r3m.reward import RewardTrainerConfig
 
@@ -119,9 +119,14 @@ class ControlConfig:
     loss: str = "r3m"
     """Reward loss from the registry of r3m.losses: ce (Bradley-Terry cross-entropy), r3m
     (robust), or cdpo, rdpo, ipo, hinge, ropo, drdpo, holder, smallloss."""
-    lam: float | Literal["auto"] = 0.7
-    """R^3M l1 weight in (0, 1) (ignored by ce), or auto: before each refit, set from the
-    corruption rate fitted to the new pairs' margins under the previous r_hat (r3m.lam)."""
+    lam: float | Literal["auto"] | None = None
+    """R^3M's raw l1 weight in (0, 1) (the paper's parameter; ignored by other losses), or
+    auto: before each refit, set from the corruption rate fitted to the new pairs' margins
+    under the previous r_hat (r3m.lam). Unset: R^3M at lam_share."""
+    lam_share: float | None = None
+    """R^3M's scale-free form: the share of each reward batch whose weight is capped
+    (threshold at that quantile of the batch's margins, CE's gradient mass; docs/lam.md).
+    Unset with lam unset: 0.2. Give lam or lam_share, not both."""
     loss_param: float | None = None
     """The parameter of a loss other than R^3M (see RewardTrainerConfig.loss_param)."""
     reward_epochs: int = 5
@@ -134,8 +139,9 @@ class ControlConfig:
     """Reward Adam L2 weight decay: D0 is refit after every stage, so early pairs are seen
     many times; without decay r_hat memorizes their noisy labels (docs/control.md)."""
     preset: Literal["none", "paper"] = "none"
-    """paper: take reward_epochs, reward_batch_size, reward_lr and lam from the paper's
-    table for this task, noise model and rate (overriding those options)."""
+    """paper: take reward_epochs, reward_batch_size, reward_lr and the raw lam from the
+    paper's table for this task, noise model and rate (overriding those options and
+    lam_share)."""
     segment_length: int | None = None
     """Steps per segment; None: 16 for myopic noise, else 1 (as the paper)."""
     initial_pairs: int = 200
@@ -195,11 +201,12 @@ class ControlConfig:
                     f"segment_length {self.segment_length} is longer than a rollout per "
                     f"environment (ppo n_steps {self.ppo.n_steps}); no pair could be cut"
                 )
-        if self.lam != "auto":
-            check_lam(self.lam)
-        if self.lam == "auto" and loss_info(self.loss).param != "lam":
-            raise InputError(f"lam auto is R^3M's; loss {self.loss!r} does not take lam")
-        configured_loss(self.loss, 0.5 if self.lam == "auto" else self.lam, self.loss_param)
+        if self.lam == "auto":
+            if loss_info(self.loss).param != "lam":
+                raise InputError(f"lam auto is R^3M's; loss {self.loss!r} does not take lam")
+            configured_loss(self.loss, 0.5, self.loss_param, self.lam_share)
+        else:
+            configured_loss(self.loss, self.lam, self.loss_param, self.lam_share)
         check_positive_floats(self, ("reward_lr",))
         check_finite(self, ("reward_weight_decay", "test_fraction"), low=0.0)
         if not 0.0 < self.test_fraction < 1.0:
@@ -225,6 +232,7 @@ class ControlConfig:
         return RewardTrainerConfig(
             loss=self.loss,
             lam=0.5 if self.lam == "auto" else self.lam,
+            lam_share=self.lam_share,
             loss_param=self.loss_param,
             epochs=self.reward_epochs,
             batch_size=self.reward_batch_size,
@@ -279,4 +287,5 @@ def resolve_preset(config: ControlConfig) -> ControlConfig:
         reward_batch_size=row.batch_size,
         reward_lr=row.lr,
         lam=row.lam,
+        lam_share=None if row.lam is not None else config.lam_share,
     )

@@ -43,7 +43,7 @@ from r3m.config import (
 from r3m.errors import InputError
 from r3m.lm.deltas import read_delta_file
 from r3m.lm.local import check_model_folder, save_trained_model, trainer_options
-from r3m.losses import available_losses, check_lam
+from r3m.losses import available_losses, configured_loss
 from r3m.runs import atomic_write_json, atomic_write_text
 
 __all__ = ["METHODS", "REGISTRY", "DPOSettings", "Method", "train_dpo"]
@@ -55,8 +55,13 @@ class DPOSettings:
 
     beta: float = 0.1
     """DPO temperature."""
-    lam: float = 0.5
-    """R^3M lambda in (0, 1) (method r3m)."""
+    lam: float | None = None
+    """R^3M's raw lambda (method r3m) in (0, 1), the paper's parameter. Unset: R^3M at
+    lam_share."""
+    lam_share: float | None = None
+    """R^3M's scale-free form: the share of each batch whose weight is capped (threshold at
+    that quantile of the batch's margins, CE's gradient mass; docs/lam.md). Unset with lam
+    unset: 0.2. Give lam or lam_share, not both."""
     cdpo_eps: float = 0.1
     """Label smoothing of cDPO, in [0, 0.5)."""
     flip_rate: float = 0.1
@@ -88,7 +93,7 @@ class DPOSettings:
     """Train on the CPU (bf16 and gradient checkpointing off)."""
 
     def __post_init__(self) -> None:
-        check_lam(self.lam)
+        configured_loss("r3m", self.lam, None, self.lam_share)  # lam / lam_share as R^3M's
         check_finite(self, ("cdpo_eps", "flip_rate", "filter_threshold"))
         for name in ("cdpo_eps", "flip_rate"):
             if not 0.0 <= getattr(self, name) < 0.5:
@@ -155,6 +160,7 @@ def _robust(loss: str) -> Builder:
             **common,
             r3m_loss=loss,
             lam=settings.lam,
+            lam_share=settings.lam_share,
             cdpo_eps=settings.cdpo_eps,
             loss_param=settings.loss_param,
         )

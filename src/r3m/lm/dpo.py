@@ -6,7 +6,8 @@ only the per-pair loss changes. ``compute_loss`` takes the policy's summed compl
 log-probs with TRL's fused LM head, the reference's with TRL's own
 ``compute_ref_log_probs`` (or the precomputed columns), forms the DPO margin
 ``m = beta * (logratio_chosen - logratio_rejected)`` and calls the registry loss of
-:mod:`r3m.losses` (``"r3m"`` at ``lam``, or ``"cdpo"`` at ``cdpo_eps``); the mean is the
+:mod:`r3m.losses` (``"r3m"`` at ``lam`` or its scale-free form at ``lam_share``, ``"cdpo"`` at
+``cdpo_eps``, ...); the mean is the
 batch loss. It logs TRL's ``rewards/*`` metrics plus ``r3m/sparsity`` and ``r3m/delta_mean``,
 and :meth:`R3MDPOTrainer.write_deltas` writes the final delta of every training row by id.
 
@@ -26,7 +27,7 @@ from trl.trainer.dpo_trainer import DPOTrainer
 
 from r3m.errors import InputError
 from r3m.lm.deltas import BatchMetrics, write_delta_file
-from r3m.losses import PreferenceLoss, check_lam, configured_loss
+from r3m.losses import PreferenceLoss, configured_loss
 
 __all__ = ["R3MDPOConfig", "R3MDPOTrainer"]
 
@@ -42,7 +43,15 @@ class R3MDPOConfig(DPOConfig):
         metadata={"help": "A loss of r3m.losses: r3m (R^3M-DPO), ce, cdpo, rdpo, ipo, hinge, "
                   "ropo, drdpo, holder, smallloss."},
     )  # fmt: skip
-    lam: float = field(default=0.5, metadata={"help": "R^3M lambda in (0, 1)."})
+    lam: float | None = field(
+        default=None,
+        metadata={"help": "R^3M's raw lambda in (0, 1); unset: R^3M at lam_share."},
+    )
+    lam_share: float | None = field(
+        default=None,
+        metadata={"help": "R^3M's scale-free form: the share of each batch whose weight is "
+                  "capped (default 0.2 when lam is unset too); not with lam."},
+    )  # fmt: skip
     r3m_lambda: float | None = field(
         default=None, metadata={"help": "Refused: the old spelling of lam."}
     )
@@ -57,7 +66,6 @@ class R3MDPOConfig(DPOConfig):
         super().__post_init__()  # type: ignore[no-untyped-call]
         if self.r3m_lambda is not None:
             raise InputError("r3m_lambda is now called lam: R3MDPOConfig(lam=...)")
-        check_lam(self.lam)
         if not 0.0 <= self.cdpo_eps < 0.5:
             raise InputError(f"cdpo_eps must lie in [0, 0.5), got {self.cdpo_eps!r}")
         self.pair_loss()
@@ -68,7 +76,7 @@ class R3MDPOConfig(DPOConfig):
         param = self.loss_param
         if param is None and self.r3m_loss == "cdpo":
             param = self.cdpo_eps
-        return configured_loss(self.r3m_loss, self.lam, param)
+        return configured_loss(self.r3m_loss, self.lam, param, self.lam_share)
 
 
 class R3MDPOTrainer(BatchMetrics, DPOTrainer):

@@ -27,7 +27,7 @@ from r3m.data import TextPair
 from r3m.errors import InputError
 from r3m.lm.deltas import BatchMetrics, write_delta_file
 from r3m.lm.settings import RewardSettings
-from r3m.losses import check_lam, configured_loss
+from r3m.losses import configured_loss
 
 __all__ = ["R3MRewardConfig", "R3MRewardTrainer", "train_reward_model"]
 
@@ -39,7 +39,15 @@ class R3MRewardConfig(RewardConfig):
     r3m_loss: str = field(
         default="r3m", metadata={"help": "A loss of r3m.losses: r3m, ce, cdpo, rdpo, ..."}
     )
-    lam: float = field(default=0.5, metadata={"help": "R^3M lambda in (0, 1)."})
+    lam: float | None = field(
+        default=None,
+        metadata={"help": "R^3M's raw lambda in (0, 1); unset: R^3M at lam_share."},
+    )
+    lam_share: float | None = field(
+        default=None,
+        metadata={"help": "R^3M's scale-free form: the share of each batch whose weight is "
+                  "capped (default 0.2 when lam is unset too); not with lam."},
+    )  # fmt: skip
     loss_param: float | None = field(
         default=None, metadata={"help": "The parameter of a loss other than r3m."}
     )
@@ -51,8 +59,7 @@ class R3MRewardConfig(RewardConfig):
         super().__post_init__()  # type: ignore[no-untyped-call]
         if self.r3m_lambda is not None:
             raise InputError("r3m_lambda is now called lam: R3MRewardConfig(lam=...)")
-        check_lam(self.lam)
-        configured_loss(self.r3m_loss, self.lam, self.loss_param)
+        configured_loss(self.r3m_loss, self.lam, self.loss_param, self.lam_share)
 
 
 class R3MRewardTrainer(BatchMetrics, RewardTrainer):
@@ -65,7 +72,9 @@ class R3MRewardTrainer(BatchMetrics, RewardTrainer):
         super().__init__(*args, **kwargs)
         if not isinstance(self.args, R3MRewardConfig):
             raise ValueError("R3MRewardTrainer needs args=R3MRewardConfig(...)")
-        self.pair_loss = configured_loss(self.args.r3m_loss, self.args.lam, self.args.loss_param)
+        self.pair_loss = configured_loss(
+            self.args.r3m_loss, self.args.lam, self.args.loss_param, self.args.lam_share
+        )
 
     def _margins(self, model: Any, inputs: dict[str, Any]) -> tuple[torch.Tensor, Any]:
         offset = inputs.pop("margin", None)
@@ -135,6 +144,7 @@ def train_reward_model(
         **trainer_options(out, settings),
         r3m_loss=settings.loss,
         lam=settings.lam,
+        lam_share=settings.lam_share,
         loss_param=settings.loss_param,
     )
     tokenizer = AutoTokenizer.from_pretrained(str(model_path))

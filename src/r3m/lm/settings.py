@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from r3m.config import check_booleans, check_positive_floats, check_positive_ints, check_seed
-from r3m.losses import check_lam, configured_loss
+from r3m.losses import configured_loss
 
 __all__ = ["RewardSettings", "SFTSettings"]
 
@@ -44,8 +44,12 @@ class RewardSettings:
     loss: str = "r3m"
     """Loss from r3m.losses: r3m (robust), ce (Bradley-Terry), cdpo, rdpo, ipo, hinge, ropo,
     drdpo, holder, smallloss."""
-    lam: float = 0.5
-    """R^3M lambda in (0, 1) (loss r3m)."""
+    lam: float | None = None
+    """R^3M's raw lambda in (0, 1) (the paper's parameter). Unset: R^3M at lam_share."""
+    lam_share: float | None = None
+    """R^3M's scale-free form: the share of each batch whose weight is capped (threshold at
+    that quantile of the batch's margins, CE's gradient mass; docs/lam.md). Unset with lam
+    unset: 0.2. Give lam or lam_share, not both."""
     loss_param: float | None = None
     """The parameter of a loss other than r3m; unset: the registry default."""
     epochs: float = 1.0
@@ -62,8 +66,7 @@ class RewardSettings:
     """Train on the CPU (--no-cpu uses an accelerator)."""
 
     def __post_init__(self) -> None:
-        check_lam(self.lam)
-        configured_loss(self.loss, self.lam, self.loss_param)
+        configured_loss(self.loss, self.lam, self.loss_param, self.lam_share)
         check_positive_floats(self, ("epochs", "lr"))
         check_positive_ints(self, ("batch_size", "max_length"))
         check_seed(self)

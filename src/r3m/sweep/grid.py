@@ -43,6 +43,7 @@ REWARD_FIELDS = (
     "noise",
     "loss",
     "lam",
+    "lam_share",
     "reward_epochs",
     "reward_batch_size",
     "reward_lr",
@@ -88,7 +89,7 @@ class SweepSpec:
 
 # Fields left out of the hash while at these values, so that adding a field to a config
 # keeps the keys of the runs made before it.
-_HASHED_UNLESS = {"loss_param": None}
+_HASHED_UNLESS = {"loss_param": None, "lam_share": None}
 
 
 def _canonical(config: Any) -> dict[str, Any]:
@@ -116,7 +117,7 @@ def _normalize(config: ControlConfig) -> ControlConfig:
             config, **{name: getattr(defaults, name) for name in REWARD_FIELDS}
         )
     elif loss_info(config.loss).param != "lam":
-        config = dataclasses.replace(config, lam=defaults.lam)
+        config = dataclasses.replace(config, lam=defaults.lam, lam_share=defaults.lam_share)
     return dataclasses.replace(config, progress=False)
 
 
@@ -146,6 +147,7 @@ def _build_lm(values: dict[str, Any], where: str) -> Any:
     settings = {k: v for k, v in values.items() if k in setting_fields}
     if values.get("method", "r3m") != "r3m":
         settings.pop("lam", None)  # only R^3M reads lam: equal runs hash equal
+        settings.pop("lam_share", None)
     try:
         return LMRunConfig(
             **{k: v for k, v in values.items() if k in run_fields}, settings=DPOSettings(**settings)

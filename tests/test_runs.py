@@ -148,14 +148,45 @@ def test_mujoco_writes_no_log_file_and_drops_its_known_warning(
     pytest.importorskip("mujoco")
     import warnings
 
-    from r3m.control.envs import make_vec_env
+    from r3m.console import MuJoCoWarning, filter_known_warnings
+    from r3m.control.envs import _mujoco_warning, make_vec_env
+
+    def settotalmass(caught: list[warnings.WarningMessage]) -> int:
+        return sum("settotalmass" in str(w.message) for w in caught)
 
     monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("R3M_VERBOSE", "0")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        venv = make_vec_env("HalfCheetah-v5", 1, 0)
-        venv.reset()
-        venv.close()
+        filter_known_warnings()  # what r3m's entry points do
+        for seed in (0, 1):
+            venv = make_vec_env("HalfCheetah-v5", 1, seed)
+            venv.reset()
+            venv.close()
+        _mujoco_warning("an unknown MuJoCo warning")
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
     assert "settotalmass" not in capfd.readouterr().err
-    assert not [w for w in caught if "settotalmass" in str(w.message)]
+    assert settotalmass(caught) == 0
+    assert [str(w.message) for w in caught if w.category is MuJoCoWarning] == [
+        "an unknown MuJoCo warning"
+    ]  # only the known message is filtered
+    monkeypatch.setenv("R3M_VERBOSE", "1")  # r3m -v: each known warning once
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        filter_known_warnings()
+        for seed in (0, 1):
+            venv = make_vec_env("HalfCheetah-v5", 1, seed)
+            venv.reset()
+            venv.close()
+    assert settotalmass(caught) == 1
+
+
+def test_cli_verbose_flag_sets_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    from r3m.cli import main
+    from r3m.console import VERBOSE_ENV
+
+    monkeypatch.setenv(VERBOSE_ENV, "0")  # restored (unset) after the test
+    assert main(["-v", "data", "check", str(Path(__file__).parent / "nope.jsonl")]) == 2
+    import os
+
+    assert os.environ.get(VERBOSE_ENV) == "1"

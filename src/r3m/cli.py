@@ -17,7 +17,7 @@ from typing import Any, NoReturn
 
 from r3m import __version__
 from r3m.config import UsageError, add_overwrite
-from r3m.console import set_quiet
+from r3m.console import filter_known_warnings, set_quiet, set_verbose
 from r3m.data import FORMATS
 from r3m.errors import InputError
 
@@ -127,6 +127,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="no progress bars or progress lines (results still go to stdout)",
     )
+    parser.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        help="show each known third-party warning once (hidden by default: r3m.console)",
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     add_bandit(sub)
     _add_data_parser(sub)
@@ -151,6 +157,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.quiet:
         set_quiet()
+    if args.verbose:
+        set_verbose()
+    filter_known_warnings()
     handler: Callable[[argparse.Namespace], int] = args.handler
     try:
         return handler(args)

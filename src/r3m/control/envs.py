@@ -14,6 +14,7 @@ from typing import Any
 import gymnasium as gym
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
+from r3m.console import MuJoCoWarning, filter_known_warnings
 from r3m.errors import InputError
 
 __all__ = [
@@ -31,24 +32,17 @@ PAPER_ENVS = ("HalfCheetahBulletEnv-v0", "AntBulletEnv-v0", "HopperBulletEnv-v0"
 _EXAMPLES = "HalfCheetah-v5, Ant-v5, Hopper-v5, " + ", ".join(PAPER_ENVS)
 
 
-KNOWN_MUJOCO_WARNINGS = ("compiler attribute 'settotalmass' is deprecated",)
-"""MuJoCo warnings about gymnasium's own model files, which a user cannot act on: dropped."""
-
-
-class MuJoCoWarning(UserWarning):
-    """A warning MuJoCo raised while r3m ran an environment."""
-
-
 def _mujoco_warning(message: str) -> None:
-    if not any(known in message for known in KNOWN_MUJOCO_WARNINGS):
-        warnings.warn(message, MuJoCoWarning, stacklevel=2)
+    warnings.warn(message, MuJoCoWarning, stacklevel=2)
 
 
 @functools.cache
 def route_mujoco_warnings() -> None:
-    """Send MuJoCo's warnings through Python's ``warnings`` (the known ones dropped by
-    message) instead of its default handler, which prints them and appends them to
-    ``MUJOCO_LOG.TXT`` in the current folder, outside any run folder."""
+    """Send MuJoCo's warnings through Python's ``warnings`` as :class:`MuJoCoWarning` (the
+    known ones filtered by :func:`r3m.console.filter_known_warnings`) instead of its default
+    handler, which prints them and appends them to ``MUJOCO_LOG.TXT`` in the current folder,
+    outside any run folder."""
+    filter_known_warnings()
     try:
         import mujoco
     except ImportError:  # PyBullet-only installs

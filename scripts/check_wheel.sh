@@ -13,13 +13,13 @@ trap 'rm -rf "$WORK"' EXIT
 "$PY" -m twine check --strict "$WORK"/dist/*
 WHEEL=$(ls "$WORK"/dist/*.whl)
 for member in r3m/py.typed r3m/presets/paper_reward.yaml r3m/presets/paper-robotics.yaml \
-    r3m/presets/paper-chosen.yaml r3m/presets/reduced.yaml; do
+    r3m/presets/paper-chosen.yaml r3m/presets/reduced.yaml r3m/presets/lam-e2e.yaml; do
     "$PY" -c "import sys, zipfile; sys.exit(sys.argv[2] not in zipfile.ZipFile(sys.argv[1]).namelist())" \
         "$WHEEL" "$member" || { echo "wheel lacks $member"; exit 1; }
 done
 python3 -m venv "$WORK/venv"
 "$WORK/venv/bin/pip" install -q "torch==2.13.0"
-"$WORK/venv/bin/pip" install -q -c constraints.txt "${WHEEL}[control,sweep,text]"
+"$WORK/venv/bin/pip" install -q -c constraints.txt "${WHEEL}[control,sweep,text,wandb]"
 cd "$WORK"  # away from src/: the installed wheel, not the tree, is what runs
 venv/bin/r3m --version
 venv/bin/r3m --help > /dev/null
@@ -31,6 +31,7 @@ import r3m, r3m.losses, r3m.noise, r3m.data, r3m.stats, r3m.checkpoint
 import r3m.control.loop, r3m.control.envs      # control extra
 import r3m.sweep.runner, ray                   # sweep extra
 import r3m.lm.dpo, r3m.lm.reward, r3m.lm.baselines  # text extra
+import r3m.tracking, wandb                     # wandb extra
 assert 'site-packages' in r3m.__file__, r3m.__file__
 print('wheel', r3m.__version__, 'installs and runs from', r3m.__file__)
 "

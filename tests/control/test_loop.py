@@ -155,6 +155,24 @@ def test_resume_extends_budget_and_refuses_other_options(tmp_path: Path) -> None
         ControlRun(tiny(), tmp_path / "short")
 
 
+def test_a_run_older_than_a_config_field_resumes_as_its_default(tmp_path: Path) -> None:
+    import json
+
+    train_control(tiny(timesteps=2048, lam=0.7), tmp_path / "old")
+    config = tmp_path / "old" / "config.json"
+    saved = json.loads(config.read_text())
+    for added in ("lam_share", "wandb"):  # a config.json written before these fields
+        del saved[added]
+    config.write_text(json.dumps(saved))
+    train_control(tiny(timesteps=4096, lam=0.7), tmp_path / "old", resume=True)
+    train_control(tiny(timesteps=4096, lam=0.7), tmp_path / "new")
+    assert (tmp_path / "old" / "metrics.jsonl").read_text() == (
+        tmp_path / "new" / "metrics.jsonl"
+    ).read_text()
+    with pytest.raises(ValueError, match=r"differs from this command in \['lam'\]"):
+        ControlRun(tiny(timesteps=4096), tmp_path / "old", resume=True)  # lam unset: other run
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [

@@ -22,6 +22,7 @@ from r3m.errors import InputError
 from r3m.losses import configured_loss, loss_info
 from r3m.noise import parse_noise
 from r3m.reward import RewardTrainerConfig
+from r3m.tracking import check_wandb_installed
 
 __all__ = [
     "ControlConfig",
@@ -167,6 +168,9 @@ class ControlConfig:
     """Also write TensorBoard scalars to tb/ (needs the tensorboard package)."""
     progress: bool = True
     """Show a progress bar."""
+    wandb: bool = False
+    """Also log the metric rows to Weights & Biases (needs the wandb package, r3m[wandb]);
+    its files go to the run folder's wandb/."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
     """PPO settings."""
 
@@ -189,7 +193,9 @@ class ControlConfig:
         )
         check_positive_ints(self, ("initial_pairs",))
         check_seed(self)
-        check_booleans(self, ("oracle", "normalize_reward", "tensorboard", "progress"))
+        check_booleans(self, ("oracle", "normalize_reward", "tensorboard", "progress", "wandb"))
+        if self.wandb:
+            check_wandb_installed()
         if not isinstance(self.noise, str):
             raise InputError(f"noise must be a noise spec string, got {self.noise!r}")
         if not isinstance(self.ppo, PPOConfig):

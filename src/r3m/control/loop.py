@@ -58,6 +58,7 @@ from r3m.runs import (
     read_json,
     to_jsonable,
 )
+from r3m.tracking import open_wandb
 
 __all__ = ["ControlRun", "LearnedReward", "load_policy", "train_control"]
 
@@ -120,6 +121,12 @@ def build_ppo(config: ControlConfig, env: Any) -> PPO:
         device="cpu",
         verbose=0,
     )
+
+
+def _added_field_defaults() -> dict[str, Any]:
+    """Every :class:`ControlConfig` field's default in JSON form: a config.json written before
+    a field existed reads as that field's default."""
+    return dict(json.loads(json.dumps(dataclasses.asdict(ControlConfig()))))
 
 
 def _pearson(x: NDArray[np.floating], y: NDArray[np.floating]) -> float:
@@ -195,6 +202,9 @@ class ControlRun:
         """Called with a one-line progress report after every stage (for runs without a bar:
         ``r3m control demo``'s parallel workers)."""
         self.writer: Any = self._tensorboard()
+        self.wandb = (
+            open_wandb(self.run_dir.path, dataclasses.asdict(config)) if config.wandb else None
+        )
 
     @property
     def label(self) -> str:
@@ -223,6 +233,8 @@ class ControlRun:
             for key, value in row.items():
                 if key not in ("kind", "timesteps") and isinstance(value, (int, float)):
                     self.writer.add_scalar(f"{row['kind']}/{key}", value, step)
+        if self.wandb is not None:
+            self.wandb.log(row)
 
     def _evaluate(self) -> NDArray[np.float64]:
         return evaluate_policy(
@@ -288,6 +300,8 @@ class ControlRun:
         self.bar.close()
         if self.writer is not None:
             self.writer.close()
+        if self.wandb is not None:
+            self.wandb.close()
         return self._finish()
 
     def _report_status(self, started: float, start_steps: int) -> None:
@@ -428,7 +442,9 @@ class ControlRun:
             raise InputError(f"{self.run_dir.path}/config.json: not a run config")
         saved.pop("_type", None)
         mine = json.loads(json.dumps(dataclasses.asdict(self.config)))
-        for key in ("progress", "tensorboard", "timesteps"):  # a resume may extend the budget
+        for key, value in _added_field_defaults().items():  # fields newer than the run
+            saved.setdefault(key, value)
+        for key in ("progress", "tensorboard", "wandb", "timesteps"):  # display / budget
             saved.pop(key, None)
             mine.pop(key, None)
         if saved != mine:

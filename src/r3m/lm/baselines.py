@@ -45,6 +45,7 @@ from r3m.lm.deltas import read_delta_file
 from r3m.lm.local import check_model_folder, save_trained_model, trainer_options
 from r3m.losses import available_losses, configured_loss
 from r3m.runs import atomic_write_json, atomic_write_text
+from r3m.tracking import check_wandb_installed
 
 __all__ = ["METHODS", "REGISTRY", "DPOSettings", "Method", "train_dpo"]
 
@@ -91,6 +92,9 @@ class DPOSettings:
     """Training seed."""
     cpu: bool = True
     """Train on the CPU (bf16 and gradient checkpointing off)."""
+    wandb: bool = False
+    """Report to Weights & Biases through transformers' callback (needs the wandb package,
+    r3m[wandb]); its files go to the output folder's wandb/."""
 
     def __post_init__(self) -> None:
         configured_loss("r3m", self.lam, None, self.lam_share)  # lam / lam_share as R^3M's
@@ -101,7 +105,9 @@ class DPOSettings:
         check_positive_floats(self, ("beta", "lr", "epochs"))
         check_positive_ints(self, ("batch_size", "max_length"))
         check_seed(self)
-        check_booleans(self, ("lora", "precompute_ref", "cpu"))
+        check_booleans(self, ("lora", "precompute_ref", "cpu", "wandb"))
+        if self.wandb:
+            check_wandb_installed()
         if not isinstance(self.lora_top_layers, int) or self.lora_top_layers < 0:
             raise InputError(f"lora_top_layers must be >= 0, got {self.lora_top_layers!r}")
 

@@ -66,7 +66,11 @@ def save_trained_model(trainer: Any, out: str | os.PathLike[str]) -> None:
 def trainer_options(out: str | os.PathLike[str], settings: Any) -> dict[str, Any]:
     """The Hugging Face ``TrainingArguments`` every r3m trainer shares, from a settings
     object with ``epochs``, ``lr``, ``batch_size``, ``max_length``, ``seed`` and ``cpu``:
-    no checkpoints (r3m saves the final model), no reporting, a log row every 10 steps."""
+    no checkpoints (r3m saves the final model), a log row every 10 steps, reported to W&B
+    when ``settings.wandb`` (:func:`r3m.tracking.wandb_report_to`), else nowhere."""
+    from r3m.console import quiet
+    from r3m.tracking import wandb_report_to
+
     return {
         "output_dir": str(out),
         "num_train_epochs": settings.epochs,
@@ -75,7 +79,8 @@ def trainer_options(out: str | os.PathLike[str], settings: Any) -> dict[str, Any
         "max_length": settings.max_length,
         "seed": settings.seed,
         "logging_steps": 10,
-        "report_to": [],
+        "report_to": wandb_report_to(settings.wandb, Path(out)),
+        "disable_tqdm": quiet(),
         "save_strategy": "no",
         "use_cpu": settings.cpu,
         "bf16": False,

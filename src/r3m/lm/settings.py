@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 from r3m.config import check_booleans, check_positive_floats, check_positive_ints, check_seed
 from r3m.losses import configured_loss
+from r3m.tracking import check_wandb_installed
 
 __all__ = ["RewardSettings", "SFTSettings"]
 
@@ -29,12 +30,17 @@ class SFTSettings:
     """Train LoRA adapters (rank 64, alpha 16) instead of all weights."""
     cpu: bool = True
     """Train on the CPU (--no-cpu uses an accelerator)."""
+    wandb: bool = False
+    """Report to Weights & Biases through transformers' callback (needs the wandb package,
+    r3m[wandb]); its files go to the output folder's wandb/."""
 
     def __post_init__(self) -> None:
         check_positive_floats(self, ("epochs", "lr"))
         check_positive_ints(self, ("batch_size", "max_length"))
         check_seed(self)
-        check_booleans(self, ("lora", "cpu"))
+        check_booleans(self, ("lora", "cpu", "wandb"))
+        if self.wandb:
+            check_wandb_installed()
 
 
 @dataclass(frozen=True)
@@ -64,10 +70,15 @@ class RewardSettings:
     """Training seed."""
     cpu: bool = True
     """Train on the CPU (--no-cpu uses an accelerator)."""
+    wandb: bool = False
+    """Report to Weights & Biases through transformers' callback (needs the wandb package,
+    r3m[wandb]); its files go to the output folder's wandb/."""
 
     def __post_init__(self) -> None:
         configured_loss(self.loss, self.lam, self.loss_param, self.lam_share)
         check_positive_floats(self, ("epochs", "lr"))
         check_positive_ints(self, ("batch_size", "max_length"))
         check_seed(self)
-        check_booleans(self, ("cpu",))
+        check_booleans(self, ("cpu", "wandb"))
+        if self.wandb:
+            check_wandb_installed()

@@ -37,7 +37,7 @@ from r3m.losses import loss_info
 
 __all__ = ["SweepRun", "SweepSpec", "expand", "load_spec", "run_key"]
 
-DISPLAY_ONLY = ("progress", "tensorboard")
+DISPLAY_ONLY = ("progress", "tensorboard", "wandb")
 """Fields that do not change a run's results (excluded from its key)."""
 REWARD_FIELDS = (
     "noise",
@@ -94,11 +94,12 @@ _HASHED_UNLESS = {"loss_param": None, "lam_share": None}
 
 def _canonical(config: Any) -> dict[str, Any]:
     data = json.loads(json.dumps(dataclasses.asdict(config)))
-    for name in DISPLAY_ONLY:
-        data.pop(name, None)
-    for name, value in _HASHED_UNLESS.items():
-        if name in data and data[name] == value:
-            data.pop(name)
+    for part in (data, data.get("settings") or {}):  # an LM run's settings too
+        for name in DISPLAY_ONLY:
+            part.pop(name, None)
+        for name, value in _HASHED_UNLESS.items():
+            if name in part and part[name] == value:
+                part.pop(name)
     return dict(data)
 
 

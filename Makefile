@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 # pulling a multi-GB CUDA build for the `torch>=2.8` range in pyproject.toml.
 TORCH_SPEC ?= torch==2.13.0
 
-.PHONY: install demo test test-slow lint typecheck bench lm-sentiment clean constraints wheel-check docs
+.PHONY: install demo test test-slow test-compat lint typecheck bench lm-sentiment clean constraints wheel-check docs
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -43,6 +43,10 @@ docs: $(STAMP)
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
 
 # Build the wheel and sdist, twine-check them, install the wheel into an empty venv and run it.
+# The fast tier in a fresh venv with the lowest declared versions (constraints-lowest.txt).
+test-compat:
+	bash scripts/test_compat.sh $(PY)
+
 wheel-check: $(STAMP)
 	bash scripts/check_wheel.sh $(BIN)/python
 

@@ -200,6 +200,24 @@ def test_selection_rule_hand_computed() -> None:
     assert chosen["r3m"].hyperparameters["lam"] == 0.7 and chosen["r3m"].score == 180
 
 
+def test_paired_section_hand_computed() -> None:
+    from r3m.control.report import summarize_groups
+    from r3m.sweep.report import _paired
+
+    runs = [
+        _run("oracle", 0, [0, 200]),
+        _run("oracle", 1, [0, 200]),  # oracle: mean 100, gain over t=0 100
+        _run("ce", 0, [0, 100]), _run("ce", 1, [0, 60]), _run("ce", 2, [0, 80]),
+        _run("r3m", 0, [0, 140]), _run("r3m", 1, [0, 80]),  # seed 2 missing: not paired
+    ]  # fmt: skip
+    groups = {(g.env_id, g.noise, g.method): g for g in summarize_groups(runs)}
+    text = _paired(groups)
+    # normalized: R^3M 0.70, 0.40 vs CE 0.50, 0.30 -> differences 0.20, 0.10: mean 0.15,
+    # 95% interval 0.15 +- t(0.975, 1) * 0.05 = 0.15 +- 0.635
+    assert "| E | n | 2 | +0.150 [-0.485, +0.785] | 2/2 | +0.150 [-0.485, +0.785] | 2/2 |" in text
+    assert _paired({k: v for k, v in groups.items() if k[2] != "ce"}) == ""
+
+
 def test_report_writes_the_table(finished: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["report", str(finished)]) == 0
     table = (finished / "report" / "table.md").read_text()

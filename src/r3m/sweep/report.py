@@ -22,7 +22,7 @@ from r3m.control.config import noise_name_and_rate
 from r3m.control.report import ControlRunData, GroupSummary, load_runs, summarize_groups
 from r3m.errors import InputError
 from r3m.runs import atomic_write_text, claim_output, read_json
-from r3m.stats import summarize
+from r3m.stats import paired, summarize
 
 __all__ = ["Selection", "select", "write_report"]
 
@@ -141,6 +141,36 @@ def _markdown(selections: list[Selection], groups: dict[tuple[str, str, str], An
     return "\n".join(lines) + "\n"
 
 
+def _paired(groups: dict[tuple[str, str, str], Any]) -> str:
+    """R^3M minus CE seed by seed (common random numbers: a seed is the same data, labels
+    and environments for both) on the selected settings: normalized return and its offset
+    variant, mean with 95% interval and the share of seeds where R^3M is ahead."""
+    lines = [
+        "",
+        "Paired R^3M - CE over the seeds both have (the selected settings; mean [95% "
+        "interval], seeds ahead). Bold: the interval excludes 0.",
+        "",
+        "| task | noise | seeds | normalized return | R^3M ahead | offset variant | R^3M ahead |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    rows = 0
+    for (env_id, noise, method), r3m in sorted(groups.items()):
+        ce = groups.get((env_id, noise, "ce"))
+        if method != "r3m" or ce is None or not r3m.normalized:
+            continue
+        seeds = sorted(set(r3m.seeds) & set(ce.seeds))
+        cells = []
+        for field in ("normalized", "normalized_offset"):
+            a, b = (dict(zip(g.seeds, getattr(g, field), strict=True)) for g in (r3m, ce))
+            result = paired([a[s] for s in seeds], [b[s] for s in seeds])
+            d = result.difference
+            text = f"{d.mean:+.3f} [{d.low:+.3f}, {d.high:+.3f}]"
+            cells += [f"**{text}**" if result.excludes_zero else text, f"{result.ahead}/{result.n}"]
+        lines.append(f"| {env_id} | {noise} | {len(seeds)} | " + " | ".join(cells) + " |")
+        rows += 1
+    return "\n".join(lines) + "\n" if rows else ""
+
+
 def _csv(selections: list[Selection], groups: dict[tuple[str, str, str], Any]) -> str:
     rows = [
         "task,noise,rate,method,seeds,normalized_mean,normalized_std,normalized_final_mean,"
@@ -183,7 +213,7 @@ def write_report(
     selections, oracles = select(runs)
     chosen = [r for s in selections for r in s.runs]
     groups = {(g.env_id, g.noise, g.method): g for g in summarize_groups(chosen + oracles)}
-    markdown = _markdown(selections, groups)
+    markdown = _markdown(selections, groups) + _paired(groups)
     written = [
         atomic_write_text(out / "table.md", markdown),
         atomic_write_text(out / "table.csv", _csv(selections, groups)),

@@ -245,11 +245,11 @@ def run_one(
         cdpo_eps=true_rate if method == "cdpo" else 0.1,  # cDPO and rDPO are told the true rate
         filter_threshold=0.0, epochs=args.epochs, lr=lr, batch_size=8, max_length=256,
         lora=True, lora_top_layers=args.lora_top_layers, precompute_ref=True, seed=seed,
-        cpu=args.device == "cpu",
+        device=args.device,
     )  # fmt: skip
     config = LMRunConfig(
         model=str(model), data=str(pairs_file), format="trl", method=method,
-        flip_labels=rate, flip_seed=seed, settings=settings,
+        inject_flips=rate, inject_seed=seed, settings=settings,
     )  # fmt: skip
     start = time.time()
     summary = train_lm_run(config, run)

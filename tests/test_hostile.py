@@ -347,6 +347,16 @@ for label, text, message in [
     ("lam: x", BASE + "grids: [{lam: x}]\n", "lam must lie in the open interval"),
     ("unknown env", "grids: [{env_id: NoSuchEnv-v0}]\n", "unknown environment 'NoSuchEnv-v0'"),
     ("unknown field", BASE + "grids: [{learning_rate: 1}]\n", "unknown field(s) learning_rate"),
+    (
+        "lam and lam_share",
+        BASE + "grids: [{lam: 0.5, lam_share: 0.2}]\n",
+        "give lam or lam_share, not both",
+    ),
+    (
+        "lm renamed field",
+        "pipeline: lm\ngrids: [{model: m, data: d, flip_labels: 0.1}]\n",
+        "flip_labels is now called inject_flips",
+    ),
     ("unknown key", "grid: []\n", "a sweep file needs 'grids'"),
     ("extra key", "grids: [{seed: 0}]\nworkers: 2\n", "unknown key(s) workers"),
     ("retries: -1", "retries: -1\ngrids: [{seed: 0}]\n", "retries must be an integer >= 0"),
@@ -393,10 +403,14 @@ for flags, message, files in [
     (("--lam-share", "1"), "lam_share must lie in the open interval", MODEL),
     (("--lam", "0.1", "--lam-share", "0.2"), "give lam or lam_share, not both", MODEL),
     (("--epochs", "-1"), "epochs must be a finite number > 0", MODEL),
-    (("--flip-labels", "0.6"), "--flip-labels must lie in [0, 0.5)", MODEL),
+    (("--inject-flips", "0.6"), "--inject-flips must lie in [0, 0.5)", MODEL),
     (("--cdpo-eps", "0.5"), "cdpo_eps must lie in [0, 0.5)", MODEL),
     (("--seed", "-1"), "seed must be an integer >= 0", MODEL),
-    (("--loss", "simpo"), "invalid choice: 'simpo'", MODEL),
+    (("--method", "simpo"), "invalid choice: 'simpo'", MODEL),
+    (("--loss", "r3m"), "--loss is now --method", MODEL),
+    (("--flip-labels", "0.1"), "--flip-labels is now --inject-flips", MODEL),
+    (("--no-cpu",), "--no-cpu is now --device cuda", MODEL),
+    (("--device", "tpu"), "invalid choice: 'tpu'", MODEL),
 ]:
     CASES.append(Case(f"lm dpo {' '.join(flags) or message[:30]}", _file(*LM, *flags),
                       message, files=files))  # fmt: skip

@@ -39,6 +39,8 @@ class MuJoCoWarning(UserWarning):
 KNOWN_WARNINGS: tuple[tuple[type[Warning], str], ...] = (
     # gymnasium's own MuJoCo model files use an attribute MuJoCo 3.3+ deprecates
     (MuJoCoWarning, "compiler attribute 'settotalmass' is deprecated"),
+    # wandb's telemetry imports a module that opentelemetry 1.46 deprecates
+    (DeprecationWarning, "The opentelemetry._logs module is deprecated"),
 )
 """``(category, message start)`` of third-party warnings a user cannot act on."""
 

@@ -147,7 +147,7 @@ def test_every_method_runs_from_the_cli(
     args = [
         "lm",
         "dpo",
-        "--loss",
+        "--method",
         method,
         "--model",
         str(tiny_policy),
@@ -159,7 +159,7 @@ def test_every_method_runs_from_the_cli(
         "1",
         "--lr",
         "1e-3",
-        "--flip-labels",
+        "--inject-flips",
         "0.2",
         "--filter-threshold=-1e9",
     ]
@@ -184,7 +184,7 @@ def test_lm_dpo_bad_input_exit_2(tiny_policy: Path, tmp_path: Path) -> None:
     assert main([*base, "--data", str(tmp_path / "missing.jsonl")]) == 2
     data = tmp_path / "d.jsonl"
     data.write_text('{"prompt": "p", "chosen": "c", "rejected": "r"}\n')
-    assert main([*base, "--data", str(data), "--flip-labels", "0.5"]) == 2
+    assert main([*base, "--data", str(data), "--inject-flips", "0.5"]) == 2
     assert main([*base, "--data", str(data), "--lam", "1.5"]) == 2
 
 

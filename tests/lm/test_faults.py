@@ -26,8 +26,8 @@ def test_lm_run_ten_kill_cycles_rerun_identical(tiny_policy: Path, tmp_path: Pat
             for _ in range(40)
         )
     )
-    args = ["lm", "dpo", "--loss", "r3m", "--model", str(tiny_policy), "--data", str(data),
-            "--epochs", "100", "--lr", "1e-3", "--flip-labels", "0.2"]  # fmt: skip
+    args = ["lm", "dpo", "--method", "r3m", "--model", str(tiny_policy), "--data", str(data),
+            "--epochs", "100", "--lr", "1e-3", "--inject-flips", "0.2"]  # fmt: skip
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     assert main([*args, "--out", str(whole)]) == 0
     command = [sys.executable, "-m", "r3m.cli", *args, "--out", str(killed)]

@@ -31,9 +31,9 @@ def test_two_cpu_processes_train_and_write_every_delta_once(
     command = [
         launcher, "launch", "--multi_gpu", "--num_processes", "2", "--num_machines", "1",
         "--mixed_precision", "no", "--dynamo_backend", "no", "-m", "r3m.cli",
-        "lm", "dpo", "--loss", "r3m", "--model", str(tiny_policy), "--data", str(data),
+        "lm", "dpo", "--method", "r3m", "--model", str(tiny_policy), "--data", str(data),
         "--out", str(out), "--epochs", "2", "--lr", "1e-2", "--batch-size", "2",
-        "--lam", "0.5", "--flip-labels", "0.2",
+        "--lam", "0.5", "--inject-flips", "0.2",
     ]  # fmt: skip
     env = {**os.environ, "OMP_NUM_THREADS": "1", "TOKENIZERS_PARALLELISM": "false"}
     done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=600)

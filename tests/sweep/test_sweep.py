@@ -251,7 +251,12 @@ def test_lm_pipeline_sweep(tiny_policy: Path, tmp_path: Path) -> None:
     spec = expand(
         {
             "pipeline": "lm",
-            "base": {"model": str(tiny_policy), "data": str(data), "lr": 1e-3, "flip_labels": 0.25},
+            "base": {
+                "model": str(tiny_policy),
+                "data": str(data),
+                "lr": 1e-3,
+                "inject_flips": 0.25,
+            },
             "grids": [{"method": "r3m", "lam": [0.3, 0.7]}, {"method": "dpo", "lam": [0.3, 0.7]}],
         }
     )

@@ -1,4 +1,4 @@
-"""One entry point for R^3M-DPO and the paper's baselines on TRL (``r3m lm dpo --loss ...``).
+"""One entry point for R^3M-DPO and the paper's baselines on TRL (``r3m lm dpo --method ...``).
 
 | method | what runs |
 |---|---|
@@ -31,10 +31,11 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from r3m.config import (
     check_booleans,
+    check_device,
     check_finite,
     check_positive_floats,
     check_positive_ints,
@@ -90,8 +91,8 @@ class DPOSettings:
     ``precompute_ref_log_probs``) instead of at every step."""
     seed: int = 0
     """Training seed."""
-    cpu: bool = True
-    """Train on the CPU (bf16 and gradient checkpointing off)."""
+    device: Literal["cpu", "cuda"] = "cpu"
+    """Where to train: cpu, or cuda (an accelerator)."""
     wandb: bool = False
     """Report to Weights & Biases through transformers' callback (needs the wandb package,
     r3m[wandb]); its files go to the output folder's wandb/."""
@@ -105,7 +106,8 @@ class DPOSettings:
         check_positive_floats(self, ("beta", "lr", "epochs"))
         check_positive_ints(self, ("batch_size", "max_length"))
         check_seed(self)
-        check_booleans(self, ("lora", "precompute_ref", "cpu", "wandb"))
+        check_booleans(self, ("lora", "precompute_ref", "wandb"))
+        check_device(self)
         if self.wandb:
             check_wandb_installed()
         if not isinstance(self.lora_top_layers, int) or self.lora_top_layers < 0:
@@ -209,7 +211,7 @@ Builder = Callable[[Any, Any, list[dict[str, Any]], dict[str, Any], DPOSettings]
 
 @dataclass(frozen=True)
 class Method:
-    """How one method of ``r3m lm dpo --loss`` is built and what it writes."""
+    """How one method of ``r3m lm dpo --method`` is built and what it writes."""
 
     build: Builder
     """Builds its trainer."""

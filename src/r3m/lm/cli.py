@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from r3m.config import (
+    Renamed,
     UsageError,
     add_config_arguments,
     add_overwrite,
@@ -55,15 +56,15 @@ def _cmd_lm_dpo(args: argparse.Namespace) -> int:
     from r3m.lm.run import LMRunConfig, train_lm_run
 
     settings = config_from_args(DPOSettings, args)
-    if not 0.0 <= args.flip_labels < 0.5:
-        raise UsageError(f"--flip-labels must lie in [0, 0.5), got {args.flip_labels}")
+    if not 0.0 <= args.inject_flips < 0.5:
+        raise UsageError(f"--inject-flips must lie in [0, 0.5), got {args.inject_flips}")
     config = LMRunConfig(
         model=str(args.model),
         data=str(args.data),
         format=args.format,
-        method=args.loss,
-        flip_labels=args.flip_labels,
-        flip_seed=args.flip_seed,
+        method=args.method,
+        inject_flips=args.inject_flips,
+        inject_seed=args.inject_seed,
         settings=settings,
     )
     summary = train_lm_run(config, args.out, overwrite=args.overwrite)
@@ -103,7 +104,7 @@ def _cmd_lm_agreement(args: argparse.Namespace) -> int:
     check_count_flag("--pairs", args.pairs)
     for name in ("config.json", "delta.jsonl"):
         if not (run / name).is_file():
-            raise UsageError(f"--run {run}: no {name} (an r3m lm dpo --loss r3m|cdpo run folder)")
+            raise UsageError(f"--run {run}: no {name} (an r3m lm dpo --method r3m|cdpo run folder)")
     config = read_json(run / "config.json", "run config")
     if not isinstance(config, dict) or not isinstance(config.get("data"), str):
         raise UsageError(f"{run}/config.json: not an r3m lm dpo run config (no 'data' path)")
@@ -234,6 +235,8 @@ def _add_reward(lm_sub: Any) -> None:
     from r3m.lm.settings import RewardSettings
 
     add_config_arguments(reward, RewardSettings)
+    reward.add_argument("--cpu", action=Renamed, new="--device cpu")
+    reward.add_argument("--no-cpu", action=Renamed, new="--device cuda")
     reward.set_defaults(handler=_cmd_lm_reward)
 
 
@@ -248,6 +251,8 @@ def _add_sft(lm_sub: Any) -> None:
     from r3m.lm.settings import SFTSettings
 
     add_config_arguments(sft, SFTSettings)
+    sft.add_argument("--cpu", action=Renamed, new="--device cpu")
+    sft.add_argument("--no-cpu", action=Renamed, new="--device cuda")
     sft.set_defaults(handler=_cmd_lm_sft)
 
 
@@ -268,19 +273,25 @@ def _add_dpo(lm_sub: Any) -> None:
     dpo.add_argument("--out", type=Path, required=True, help="output folder")
     add_overwrite(dpo)
     dpo.add_argument(
-        "--loss",
+        "--method",
         default="r3m",
         choices=list(METHODS),
+        help="r3m (R^3M-DPO), a registry loss, or a baseline trainer (default: r3m)",
     )
+    dpo.add_argument("--loss", action=Renamed, new="--method")
+    dpo.add_argument("--flip-labels", action=Renamed, new="--inject-flips")
+    dpo.add_argument("--flip-seed", action=Renamed, new="--inject-seed")
     dpo.add_argument(
-        "--flip-labels",
+        "--inject-flips",
         type=float,
         default=0.0,
         metavar="EPS",
         help="swap a random EPS share of the pairs first",
     )
-    dpo.add_argument("--flip-seed", type=int, default=0)
+    dpo.add_argument("--inject-seed", type=int, default=0)
     add_config_arguments(dpo, _dpo_settings_class())
+    dpo.add_argument("--cpu", action=Renamed, new="--device cpu")
+    dpo.add_argument("--no-cpu", action=Renamed, new="--device cuda")
     dpo.set_defaults(handler=_cmd_lm_dpo)
 
 
@@ -307,7 +318,7 @@ def _add_agreement(lm_sub: Any) -> None:
     agreement = lm_sub.add_parser(
         "agreement",
         help="judge agreement with the annotated labels on pairs with delta > 0 vs delta = 0",
-        description="The paper's agreement analysis on an r3m lm dpo --loss r3m run folder: its "
+        description="The paper's agreement analysis on an r3m lm dpo --method r3m run folder: its "
         "training pairs as annotated (flips included) and its delta.jsonl.",
     )
     agreement.add_argument("--run", type=Path, required=True, help="run folder with delta.jsonl")

@@ -65,7 +65,7 @@ def save_trained_model(trainer: Any, out: str | os.PathLike[str]) -> None:
 
 def trainer_options(out: str | os.PathLike[str], settings: Any) -> dict[str, Any]:
     """The Hugging Face ``TrainingArguments`` every r3m trainer shares, from a settings
-    object with ``epochs``, ``lr``, ``batch_size``, ``max_length``, ``seed`` and ``cpu``:
+    object with ``epochs``, ``lr``, ``batch_size``, ``max_length``, ``seed`` and ``device``:
     no checkpoints (r3m saves the final model), a log row every 10 steps, reported to W&B
     when ``settings.wandb`` (:func:`r3m.tracking.wandb_report_to`), else nowhere."""
     from r3m.console import quiet
@@ -82,6 +82,6 @@ def trainer_options(out: str | os.PathLike[str], settings: Any) -> dict[str, Any
         "report_to": wandb_report_to(settings.wandb, Path(out)),
         "disable_tqdm": quiet(),
         "save_strategy": "no",
-        "use_cpu": settings.cpu,
+        "use_cpu": settings.device == "cpu",
         "bf16": False,
     }

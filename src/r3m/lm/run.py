@@ -28,9 +28,9 @@ class LMRunConfig:
     """auto, trl, hh or tldr."""
     method: str = "r3m"
     """r3m, dpo, ipo, slic, kto, dropout, filter, rdpo or cdpo."""
-    flip_labels: float = 0.0
+    inject_flips: float = 0.0
     """Swap this random share of pairs first, in [0, 0.5)."""
-    flip_seed: int = 0
+    inject_seed: int = 0
     """Seed of the flips."""
     settings: DPOSettings = field(default_factory=DPOSettings)
     """Training settings."""
@@ -40,15 +40,15 @@ class LMRunConfig:
             raise InputError(f"model and data must be paths, got {self.model!r}, {self.data!r}")
         if not self.model or not self.data:
             raise InputError("an lm run needs model and data")
-        check_seed(self, ("flip_seed",))
+        check_seed(self, ("inject_seed",))
         if not isinstance(self.settings, DPOSettings):
             raise InputError(f"settings must be DPOSettings, got {self.settings!r}")
         if self.method not in METHODS:
             raise InputError(f"unknown method {self.method!r}; valid: {', '.join(METHODS)}")
         if self.format not in FORMATS:
             raise InputError(f"format must be one of {', '.join(FORMATS)}, got {self.format!r}")
-        if not is_number(self.flip_labels) or not 0.0 <= self.flip_labels < 0.5:
-            raise InputError(f"flip_labels must lie in [0, 0.5), got {self.flip_labels!r}")
+        if not is_number(self.inject_flips) or not 0.0 <= self.inject_flips < 0.5:
+            raise InputError(f"inject_flips must lie in [0, 0.5), got {self.inject_flips!r}")
 
 
 def write_flipped(out: Path, ids: list[int]) -> None:
@@ -97,8 +97,8 @@ def train_lm_run(config: LMRunConfig, out: Path, overwrite: bool = False) -> dic
     check_model_folder(config.model)
     pairs = load_pairs(config.data, fmt=config.format)  # type: ignore[arg-type]
     claim_output(out, "lm-dpo", overwrite=overwrite, writes=HF_WRITES, legacy=("config.json",))
-    rng = np.random.default_rng(config.flip_seed)
-    teacher = label_ordered_pairs(f"flip_exact:{config.flip_labels!r}", len(pairs), rng)
+    rng = np.random.default_rng(config.inject_seed)
+    teacher = label_ordered_pairs(f"flip_exact:{config.inject_flips!r}", len(pairs), rng)
     flipped = set(np.flatnonzero(teacher.corrupted).tolist())
     rows = []
     for index, p in enumerate(pairs):

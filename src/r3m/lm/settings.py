@@ -4,8 +4,15 @@ them). Light: no transformers or TRL import, so ``r3m --help`` stays fast."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
-from r3m.config import check_booleans, check_positive_floats, check_positive_ints, check_seed
+from r3m.config import (
+    check_booleans,
+    check_device,
+    check_positive_floats,
+    check_positive_ints,
+    check_seed,
+)
 from r3m.losses import configured_loss
 from r3m.tracking import check_wandb_installed
 
@@ -28,8 +35,8 @@ class SFTSettings:
     """Training seed."""
     lora: bool = False
     """Train LoRA adapters (rank 64, alpha 16) instead of all weights."""
-    cpu: bool = True
-    """Train on the CPU (--no-cpu uses an accelerator)."""
+    device: Literal["cpu", "cuda"] = "cpu"
+    """Where to train: cpu, or cuda (an accelerator)."""
     wandb: bool = False
     """Report to Weights & Biases through transformers' callback (needs the wandb package,
     r3m[wandb]); its files go to the output folder's wandb/."""
@@ -38,7 +45,8 @@ class SFTSettings:
         check_positive_floats(self, ("epochs", "lr"))
         check_positive_ints(self, ("batch_size", "max_length"))
         check_seed(self)
-        check_booleans(self, ("lora", "cpu", "wandb"))
+        check_booleans(self, ("lora", "wandb"))
+        check_device(self)
         if self.wandb:
             check_wandb_installed()
 
@@ -68,8 +76,8 @@ class RewardSettings:
     """Tokens kept per sequence."""
     seed: int = 0
     """Training seed."""
-    cpu: bool = True
-    """Train on the CPU (--no-cpu uses an accelerator)."""
+    device: Literal["cpu", "cuda"] = "cpu"
+    """Where to train: cpu, or cuda (an accelerator)."""
     wandb: bool = False
     """Report to Weights & Biases through transformers' callback (needs the wandb package,
     r3m[wandb]); its files go to the output folder's wandb/."""
@@ -79,6 +87,7 @@ class RewardSettings:
         check_positive_floats(self, ("epochs", "lr"))
         check_positive_ints(self, ("batch_size", "max_length"))
         check_seed(self)
-        check_booleans(self, ("cpu", "wandb"))
+        check_booleans(self, ("wandb",))
+        check_device(self)
         if self.wandb:
             check_wandb_installed()

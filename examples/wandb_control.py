@@ -2,7 +2,7 @@
 (``lam`` unset: the scale-free ``lam_share`` 0.2) on Pendulum-v1 with a stochastic teacher.
 
 W&B is opt in (``wandb=True`` here, ``--wandb`` on the command line) and needs the wandb
-package (``pip install 'r3m[wandb]'``). Without a W&B login, run it offline; ``wandb sync``
+package (``pip install 'r3m-rlhf[wandb]'``). Without a W&B login, run it offline; ``wandb sync``
 uploads the runs later:
 
     WANDB_MODE=offline python examples/wandb_control.py --timesteps 20000

@@ -50,7 +50,7 @@ def test_wandb_is_off_by_default_and_needs_the_package(
     )
     assert main([*TINY, "--wandb", "--out", str(tmp_path / "run")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["r3m: error: --wandb needs the wandb package: pip install 'r3m[wandb]' "
+    assert err == ["r3m: error: --wandb needs the wandb package: pip install 'r3m-rlhf[wandb]' "
                    "(or leave --wandb off)"]  # fmt: skip
     assert not (tmp_path / "run").exists()
 

@@ -28,7 +28,7 @@ PROJECT = "r3m"
 """The W&B project unless ``WANDB_PROJECT`` names another."""
 
 
-_MISSING = "--wandb needs the wandb package: pip install 'r3m[wandb]' (or leave --wandb off)"
+_MISSING = "--wandb needs the wandb package: pip install 'r3m-rlhf[wandb]' (or leave --wandb off)"
 
 
 def check_wandb_installed() -> None:

@@ -169,7 +169,7 @@ class ControlConfig:
     progress: bool = True
     """Show a progress bar."""
     wandb: bool = False
-    """Also log the metric rows to Weights & Biases (needs the wandb package, r3m[wandb]);
+    """Also log the metric rows to Weights & Biases (needs the wandb package, r3m-rlhf[wandb]);
     its files go to the run folder's wandb/."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
     """PPO settings."""

@@ -95,7 +95,7 @@ class DPOSettings:
     """Where to train: cpu, or cuda (an accelerator)."""
     wandb: bool = False
     """Report to Weights & Biases through transformers' callback (needs the wandb package,
-    r3m[wandb]); its files go to the output folder's wandb/."""
+    r3m-rlhf[wandb]); its files go to the output folder's wandb/."""
 
     def __post_init__(self) -> None:
         configured_loss("r3m", self.lam, None, self.lam_share)  # lam / lam_share as R^3M's

@@ -39,7 +39,7 @@ class SFTSettings:
     """Where to train: cpu, or cuda (an accelerator)."""
     wandb: bool = False
     """Report to Weights & Biases through transformers' callback (needs the wandb package,
-    r3m[wandb]); its files go to the output folder's wandb/."""
+    r3m-rlhf[wandb]); its files go to the output folder's wandb/."""
 
     def __post_init__(self) -> None:
         check_positive_floats(self, ("epochs", "lr"))
@@ -80,7 +80,7 @@ class RewardSettings:
     """Where to train: cpu, or cuda (an accelerator)."""
     wandb: bool = False
     """Report to Weights & Biases through transformers' callback (needs the wandb package,
-    r3m[wandb]); its files go to the output folder's wandb/."""
+    r3m-rlhf[wandb]); its files go to the output folder's wandb/."""
 
     def __post_init__(self) -> None:
         configured_loss(self.loss, self.lam, self.loss_param, self.lam_share)

@@ -128,8 +128,9 @@ def test_decoder_encoder_reads_the_layer_after_at(tiny_policy: Path, tmp_path: P
 
 
 def test_intermediate_layers_skip_the_blocks_above(tiny_policy: Path, tmp_path: Path) -> None:
-    """Reading layers 1 and 2 of a 4-block model runs 2 blocks, with the features of a full
-    pass (hidden_states[L] of the whole model)."""
+    """Reading layers 1 and 2 of a 4-block model runs 3 blocks (one above the deepest read,
+    so the layer is never the normed last state), with the features of a full pass
+    (hidden_states[L] of the whole model)."""
     import torch
     from transformers import AutoModel, AutoTokenizer, LlamaConfig, LlamaForCausalLM
 
@@ -149,7 +150,7 @@ def test_intermediate_layers_skip_the_blocks_above(tiny_policy: Path, tmp_path: 
         encoder.model = encoders[0].model  # type: ignore[union-attr]
     texts = ["the answer is good", "bad", "kind good answer"]
     joint = encode_jointly(encoders, texts)  # type: ignore[arg-type]
-    assert len(ran) == 2  # one batch, blocks 0 and 1 only
+    assert len(ran) == 3  # one batch, blocks 0, 1 and 2 only
     assert encoders[0].model.config.num_hidden_layers == 4  # type: ignore[union-attr]
     full = AutoModel.from_pretrained(folder).eval()
     tokenizer = encoders[0].tokenizer  # type: ignore[union-attr]

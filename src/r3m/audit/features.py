@@ -220,7 +220,7 @@ def encode_jointly(
     forward_kwargs: dict[str, Any] = {"output_hidden_states": all_layers}
     blocks = _blocks_needed(encoders)
     if blocks is not None:  # the blocks above the deepest layer read would be wasted work
-        forward_kwargs.update(tie_last_hidden_states=False, use_cache=False)
+        forward_kwargs.update(use_cache=False)
     saved = time.monotonic()
     bar = tqdm(
         total=len(missing),
@@ -258,14 +258,19 @@ def encode_jointly(
 
 
 def _blocks_needed(encoders: Sequence[TextEncoder]) -> int | None:
-    """How many blocks of the shared model a pass must run: the deepest intermediate layer
-    the encoders read, or None when one reads the last layer (run the whole model)."""
+    """How many blocks of the shared model a pass must run: one more than the deepest
+    intermediate layer the encoders read, or None when that is the whole model.
+
+    One more, because some transformers versions (5.0 among them) give the last block's
+    output after the final norm as the last hidden state: with a block above it, the layer
+    read is an intermediate one in every version."""
     config = getattr(encoders[0].model, "config", None)  # no model: everything is cached
     total = getattr(config, "num_hidden_layers", None)
     layers = [enc.layer for enc in encoders]
-    if total is None or any(layer is None or layer >= total for layer in layers):
+    if total is None or any(layer is None for layer in layers):
         return None
-    return max(1, *layers)  # type: ignore[type-var]  # hidden states are recorded by blocks
+    blocks = max(1, *(int(layer) for layer in layers if layer is not None)) + 1
+    return None if blocks >= total else blocks
 
 
 @contextlib.contextmanager

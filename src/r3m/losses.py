@@ -79,12 +79,16 @@ def check_lam(lam: float) -> float:
         ValueError: unless ``0 < lam < 1`` (at ``lam >= 1`` delta is always 0, at
             ``lam <= 0`` it is unbounded).
     """
+    return _open_unit("lam", lam)
+
+
+def _open_unit(name: str, given: float) -> float:
     try:
-        value = float(lam)
+        value = float(given)
     except (TypeError, ValueError):
         value = math.nan
-    if isinstance(lam, bool) or not (0.0 < value < 1.0) or math.isnan(value):
-        raise InputError(f"lam must lie in the open interval (0, 1), got {lam!r}")
+    if isinstance(given, bool) or not (0.0 < value < 1.0) or math.isnan(value):
+        raise InputError(f"{name} must lie in the open interval (0, 1), got {given!r}")
     return value
 
 
@@ -99,13 +103,7 @@ def check_lam_share(share: float) -> float:
     Raises:
         InputError: unless ``0 < share < 1``.
     """
-    try:
-        value = float(share)
-    except (TypeError, ValueError):
-        value = math.nan
-    if isinstance(share, bool) or not (0.0 < value < 1.0) or math.isnan(value):
-        raise InputError(f"lam_share must lie in the open interval (0, 1), got {share!r}")
-    return value
+    return _open_unit("lam_share", share)
 
 
 def r3m_threshold(lam: float) -> float:

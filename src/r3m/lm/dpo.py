@@ -27,6 +27,7 @@ from trl.trainer.dpo_trainer import DPOTrainer
 
 from r3m.errors import InputError
 from r3m.lm.deltas import BatchMetrics, write_delta_file
+from r3m.lm.local import lam_field, lam_share_field
 from r3m.losses import PreferenceLoss, configured_loss
 
 __all__ = ["R3MDPOConfig", "R3MDPOTrainer"]
@@ -43,15 +44,8 @@ class R3MDPOConfig(DPOConfig):
         metadata={"help": "A loss of r3m.losses: r3m (R^3M-DPO), ce, cdpo, rdpo, ipo, hinge, "
                   "ropo, drdpo, holder, smallloss."},
     )  # fmt: skip
-    lam: float | None = field(
-        default=None,
-        metadata={"help": "R^3M's raw lambda in (0, 1); unset: R^3M at lam_share."},
-    )
-    lam_share: float | None = field(
-        default=None,
-        metadata={"help": "R^3M's scale-free form: the share of each batch whose weight is "
-                  "capped (default 0.2 when lam is unset too); not with lam."},
-    )  # fmt: skip
+    lam: float | None = lam_field()
+    lam_share: float | None = lam_share_field()
     r3m_lambda: float | None = field(
         default=None, metadata={"help": "Refused: the old spelling of lam."}
     )

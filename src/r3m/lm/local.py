@@ -3,6 +3,7 @@ one way r3m saves a trained model (weights and plain files, no pickle)."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 from typing import Any
@@ -61,6 +62,23 @@ def save_trained_model(trainer: Any, out: str | os.PathLike[str]) -> None:
     if trainer.accelerator.is_main_process:
         for name in PICKLED:
             (Path(out) / name).unlink(missing_ok=True)
+
+
+def lam_field() -> Any:
+    """The ``lam`` field of r3m's TRL configs (``R3MDPOConfig``, ``R3MRewardConfig``)."""
+    return dataclasses.field(
+        default=None,
+        metadata={"help": "R^3M's raw lambda in (0, 1); unset: R^3M at lam_share."},
+    )
+
+
+def lam_share_field() -> Any:
+    """The ``lam_share`` field of r3m's TRL configs."""
+    return dataclasses.field(
+        default=None,
+        metadata={"help": "R^3M's scale-free form: the share of each batch whose weight is "
+                  "capped (default 0.2 when lam is unset too); not with lam."},
+    )  # fmt: skip
 
 
 def trainer_options(out: str | os.PathLike[str], settings: Any) -> dict[str, Any]:

@@ -26,6 +26,7 @@ from trl.trainer.reward_trainer import RewardTrainer
 from r3m.data import TextPair
 from r3m.errors import InputError
 from r3m.lm.deltas import BatchMetrics, write_delta_file
+from r3m.lm.local import lam_field, lam_share_field
 from r3m.lm.settings import RewardSettings
 from r3m.losses import configured_loss
 
@@ -39,15 +40,8 @@ class R3MRewardConfig(RewardConfig):
     r3m_loss: str = field(
         default="r3m", metadata={"help": "A loss of r3m.losses: r3m, ce, cdpo, rdpo, ..."}
     )
-    lam: float | None = field(
-        default=None,
-        metadata={"help": "R^3M's raw lambda in (0, 1); unset: R^3M at lam_share."},
-    )
-    lam_share: float | None = field(
-        default=None,
-        metadata={"help": "R^3M's scale-free form: the share of each batch whose weight is "
-                  "capped (default 0.2 when lam is unset too); not with lam."},
-    )  # fmt: skip
+    lam: float | None = lam_field()
+    lam_share: float | None = lam_share_field()
     loss_param: float | None = field(
         default=None, metadata={"help": "The parameter of a loss other than r3m."}
     )

@@ -27,7 +27,9 @@ teacher), or named plans:
   DPO and R^3M-DPO at those lrs, corrupted DPO's lr again at beta 0.1, the beta-0.1
   picks at seeds 1-2, IPO and rDPO at beta 0.1, rDPO at 1e-2, cDPO and SLiC-HF at
   2.5e-3, filtering at both, cDPO, SLiC-HF and filtering at beta 0.1, IPO and rDPO at seeds
-  1-2 at beta 0.5 and 0.1).
+  1-2 at beta 0.5 and 0.1);
+- ``lam-share``: R^3M-DPO at the scale-free default (``lam_share`` 0.2, lam unset) at 30%
+  flips, beta 0.1, lr 5e-3 (the committed R^3M-DPO rows' settings), seeds 0-2.
 
 Everything lands in ``--out`` (default runs/lm-sentiment): ``data/`` (pairs, reference eval
 samples), one folder per run and ``results.jsonl`` (one row per finished run, appended as
@@ -76,6 +78,8 @@ def plan(name: str) -> list[str]:
         return [f"{m}:st0.25:0" for m in ("dpo", "r3m")]
     if name == "lam":
         return [f"r3m:0.3:0:{lam}" for lam in (0.3, 0.7, 0.9, 0.1)]
+    if name == "lam-share":  # R^3M-DPO at its default lam_share 0.2, R^3M's committed lr, beta
+        return [f"r3m:0.3:{s}:beta=0.1:share=0.2" for s in (0, 1, 2)]
     if name == "design-c":  # exactly the runs of docs/results/lm.md, design C (with --samples 4)
         return [
             *(f"dpo:0.0:{s}" for s in (0, 1, 2)), *(f"dpo:0.3:{s}" for s in (0, 1, 2)),
@@ -110,7 +114,8 @@ def plan(name: str) -> list[str]:
             "filter:0.3:0:lr=0.0025", "filter:0.3:0:lr=0.01",
         ]  # fmt: skip
     raise SystemExit(
-        f"unknown plan {name!r}; valid: main, baselines, flips, lam, stochastic, design-c"
+        f"unknown plan {name!r}; valid: main, baselines, flips, lam, stochastic, design-c, "
+        "lam-share"
     )
 
 
@@ -485,7 +490,10 @@ def report(results: Path, dest: Path, figure_lam: float = LAM) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "--plan", nargs="*", default=[], help="main, baselines, flips, lam, stochastic, design-c"
+        "--plan",
+        nargs="*",
+        default=[],
+        help="main, baselines, flips, lam, stochastic, design-c, lam-share",
     )
     parser.add_argument(
         "--runs", nargs="*", default=[], help="method:flip:seed[:lam][:lr=LR][:beta=B][:share=Q]"

@@ -21,6 +21,7 @@ nav:
   - Results:
       - Robustness benchmark: results/bench.md
       - A lambda without a grid: results/lam-default.md
+      - Lambda end to end: results/lam-e2e.md
       - Control: results/control.md
       - Audit: results/audit.md
       - Language models: results/lm.md

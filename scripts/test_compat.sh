@@ -3,12 +3,13 @@
 # numpy, transformers, trl, stable-baselines3 and gymnasium (constraints-lowest.txt, exactly),
 # every other dependency resolved within its range, then the fast test tier.
 # A pinned version the package registry does not serve: named on one line, exit 2.
-# Usage: scripts/test_compat.sh [PYTHON]   (COMPAT_VENV: the venv folder, default .venv-compat)
+# Usage: scripts/test_compat.sh [PYTHON]   (COMPAT_VENV: the venv folder, default .venv-compat;
+# COMPAT_LOWEST: the pins, default constraints-lowest.txt)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${1:-python3}
 VENV=${COMPAT_VENV:-.venv-compat}
-LOWEST=constraints-lowest.txt
+LOWEST=${COMPAT_LOWEST:-constraints-lowest.txt}
 PINS=$(grep -v -E '^\s*(#|$)' "$LOWEST")
 for pin in $PINS; do
     name=${pin%%==*}

@@ -56,3 +56,23 @@ def test_every_declared_range_has_an_upper_bound_and_admits_the_tested_set() -> 
             assert requirement.specifier.contains(tested[name], prereleases=True), name
     for name, version in _pins("constraints-lowest.txt").items():
         assert declared[name].specifier.contains(version), name
+
+
+def test_compat_names_a_version_the_registry_does_not_serve(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    pins = tmp_path / "lowest.txt"
+    pins.write_text("numpy==0.0.1\n")
+    venv = tmp_path / "venv"
+    env = {**os.environ, "COMPAT_LOWEST": str(pins), "COMPAT_VENV": str(venv)}
+    result = subprocess.run(
+        ["bash", str(ROOT / "scripts" / "test_compat.sh"), sys.executable],
+        capture_output=True, text=True, env=env, timeout=120,
+    )  # fmt: skip
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.strip().splitlines() == [
+        f"test-compat: the package registry does not serve numpy==0.0.1 ({pins})"
+    ]
+    assert not venv.exists()

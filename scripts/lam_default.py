@@ -52,12 +52,6 @@ def evaluate(rows: list[dict[str, Any]], method: str, param: float) -> list[dict
     return out
 
 
-def _interval(p: Any) -> str:
-    d = p.difference
-    mark = "**" if p.excludes_zero else ""
-    return f"{mark}{d.mean:+.3f}{mark} [{d.low:+.3f}, {d.high:+.3f}]"
-
-
 def markdown(cells: list[dict[str, Any]], method: str, param: float) -> str:
     """The per-cell table and the two counts."""
     lines = [
@@ -70,7 +64,7 @@ def markdown(cells: list[dict[str, Any]], method: str, param: float) -> str:
     ]
     for c in cells:
         lines.append(
-            f"| {c['pool']} | {c['noise']} | {_interval(c['vs_grid'])} | {_interval(c['vs_ce'])} "
+            f"| {c['pool']} | {c['noise']} | {c['vs_grid'].markdown()} | {c['vs_ce'].markdown()} "
             f"| {'yes' if c['within_grid'] else 'no'} | {'yes' if c['below_ce'] else 'no'} |"
         )
     within = sum(c["within_grid"] for c in cells)

@@ -81,3 +81,11 @@ def test_corruption_split_brute_force() -> None:
         "corrupted_among_delta_pos": split.among_flagged,
         "corrupted_among_delta_zero": split.among_unflagged,
     }
+
+
+def test_paired_markdown_cell() -> None:
+    from r3m.stats import paired
+
+    # differences 1.0, 1.1, 0.9: mean 1, SE 0.1 / sqrt(3), t(0.975, 2) = 4.303 -> +-0.248
+    assert paired([1.0, 1.1, 0.9], [0.0, 0.0, 0.0]).markdown() == "**+1.000** [+0.752, +1.248]"
+    assert paired([1.0, 2.0, 3.0], [0.0, 0.0, 0.0]).markdown() == "+2.000 [-0.484, +4.484]"

@@ -41,6 +41,7 @@ __all__ = [
     "bt_loss",
     "cdpo_loss",
     "check_lam",
+    "check_lam_choice",
     "check_lam_share",
     "configured_loss",
     "drdpo_objective",
@@ -104,6 +105,18 @@ def check_lam_share(share: float) -> float:
         InputError: unless ``0 < share < 1``.
     """
     return _open_unit("lam_share", share)
+
+
+def check_lam_choice(lam: object, lam_share: object) -> None:
+    """``lam`` and ``lam_share`` are two spellings of R^3M's one parameter: give at most one.
+
+    Raises:
+        InputError: naming both values.
+    """
+    if lam is not None and lam_share is not None:
+        raise InputError(
+            f"give lam or lam_share, not both (got lam={lam!r}, lam_share={lam_share!r})"
+        )
 
 
 def r3m_threshold(lam: float) -> float:
@@ -690,10 +703,7 @@ def configured_loss(
             raise InputError(f"loss {name!r} takes lam, not loss_param (got {param!r})")
         if lam is not None:
             check_lam(lam)
-        if lam is not None and lam_share is not None:
-            raise InputError(
-                f"give lam or lam_share, not both (got lam={lam!r}, lam_share={lam_share!r})"
-            )
+        check_lam_choice(lam, lam_share)
         if lam is None and info.share_form is not None:
             share = LAM_SHARE_DEFAULT if lam_share is None else check_lam_share(lam_share)
             return make_loss(info.share_form, **{str(loss_info(info.share_form).param): share})

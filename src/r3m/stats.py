@@ -101,6 +101,13 @@ class Paired:
         """Whether the 95% interval of the mean difference excludes 0."""
         return bool(self.difference.low > 0 or self.difference.high < 0)
 
+    def markdown(self) -> str:
+        """``+0.012 [-0.003, +0.027]``: the mean difference and its 95% interval, the mean in
+        bold where the interval excludes 0 (the reports' table cell)."""
+        d = self.difference
+        mark = "**" if self.excludes_zero else ""
+        return f"{mark}{d.mean:+.3f}{mark} [{d.low:+.3f}, {d.high:+.3f}]"
+
 
 def paired(a: ArrayLike, b: ArrayLike) -> Paired:
     """Compare ``a`` and ``b`` pair by pair (same seeds, same data); pairs where either is

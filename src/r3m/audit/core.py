@@ -34,7 +34,7 @@ from r3m.config import (
 from r3m.data import PairStore
 from r3m.errors import InputError
 from r3m.lam import auto_lam, lam_for_share
-from r3m.losses import r3m_delta
+from r3m.losses import check_lam_choice, r3m_delta
 from r3m.noise import label_ordered_pairs
 from r3m.reward import RewardMLP, RewardTrainer, RewardTrainerConfig
 from r3m.stats import auroc, corruption_split
@@ -90,11 +90,7 @@ class AuditConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.folds, int) or self.folds < 1:
             raise InputError(f"folds must be a positive integer, got {self.folds!r}")
-        if self.lam is not None and self.lam_share is not None:
-            raise InputError(
-                f"give lam or lam_share, not both (got lam={self.lam!r}, "
-                f"lam_share={self.lam_share!r})"
-            )
+        check_lam_choice(self.lam, self.lam_share)
         if self.lam_share is not None and (
             not is_number(self.lam_share) or not 0.0 < self.lam_share <= 0.5
         ):

@@ -129,12 +129,6 @@ def compare(rows: list[dict[str, Any]], rule: str, metric: str = "test_acc") -> 
     return out
 
 
-def _cell(c: Comparison) -> str:
-    d = c.difference.difference
-    mark = "**" if c.difference.excludes_zero else ""
-    return f"{mark}{d.mean:+.3f}{mark} [{d.low:+.3f}, {d.high:+.3f}]"
-
-
 def _table(comparisons: list[Comparison]) -> list[str]:
     methods = list(dict.fromkeys(c.method for c in comparisons))
     lines = [
@@ -148,7 +142,7 @@ def _table(comparisons: list[Comparison]) -> list[str]:
         ce = next(iter(cells.values())).ce
         lines.append(
             f"| {pool} | {noise} | {ce:.3f} | "
-            + " | ".join(_cell(cells[m]) if m in cells else "" for m in methods)
+            + " | ".join(cells[m].difference.markdown() if m in cells else "" for m in methods)
             + " |"
         )
     return lines
@@ -215,7 +209,7 @@ def _detection(rows: list[dict[str, Any]]) -> list[str]:
 def console_lines(rows: list[dict[str, Any]], rule: str = "oracle") -> list[str]:
     """One line per ``(pool, noise, method)``: the method's difference to CE."""
     return [
-        f"{c.pool:<16} {c.noise:<20} {c.method:<10} CE {c.ce:.3f}  diff {_cell(c)}"
+        f"{c.pool:<16} {c.noise:<20} {c.method:<10} CE {c.ce:.3f}  diff {c.difference.markdown()}"
         f"  ahead {c.difference.ahead}/{c.difference.n}"
         for c in compare(rows, rule)
     ]

@@ -19,7 +19,7 @@ from r3m.config import (
     check_seed,
 )
 from r3m.errors import InputError
-from r3m.losses import configured_loss, loss_info
+from r3m.losses import check_lam_choice, configured_loss, loss_info
 from r3m.noise import parse_noise
 from r3m.reward import RewardTrainerConfig
 from r3m.tracking import check_wandb_installed
@@ -207,10 +207,11 @@ class ControlConfig:
                     f"segment_length {self.segment_length} is longer than a rollout per "
                     f"environment (ppo n_steps {self.ppo.n_steps}); no pair could be cut"
                 )
+        check_lam_choice(self.lam, self.lam_share)
         if self.lam == "auto":
             if loss_info(self.loss).param != "lam":
                 raise InputError(f"lam auto is R^3M's; loss {self.loss!r} does not take lam")
-            configured_loss(self.loss, 0.5, self.loss_param, self.lam_share)
+            configured_loss(self.loss, 0.5, self.loss_param)
         else:
             configured_loss(self.loss, self.lam, self.loss_param, self.lam_share)
         check_positive_floats(self, ("reward_lr",))

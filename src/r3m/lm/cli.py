@@ -219,6 +219,12 @@ def add_parser(sub: Any) -> None:
     _add_agreement(lm_sub)
 
 
+def _refuse_cpu_flags(parser: argparse.ArgumentParser) -> None:
+    """The settings' old ``--cpu/--no-cpu`` switch, refused with ``--device``."""
+    parser.add_argument("--cpu", action=Renamed, new="--device cpu")
+    parser.add_argument("--no-cpu", action=Renamed, new="--device cuda")
+
+
 def _add_reward(lm_sub: Any) -> None:
     """``lm reward``: a text reward model with R^3M or CE."""
     reward = lm_sub.add_parser(
@@ -235,8 +241,7 @@ def _add_reward(lm_sub: Any) -> None:
     from r3m.lm.settings import RewardSettings
 
     add_config_arguments(reward, RewardSettings)
-    reward.add_argument("--cpu", action=Renamed, new="--device cpu")
-    reward.add_argument("--no-cpu", action=Renamed, new="--device cuda")
+    _refuse_cpu_flags(reward)
     reward.set_defaults(handler=_cmd_lm_reward)
 
 
@@ -251,8 +256,7 @@ def _add_sft(lm_sub: Any) -> None:
     from r3m.lm.settings import SFTSettings
 
     add_config_arguments(sft, SFTSettings)
-    sft.add_argument("--cpu", action=Renamed, new="--device cpu")
-    sft.add_argument("--no-cpu", action=Renamed, new="--device cuda")
+    _refuse_cpu_flags(sft)
     sft.set_defaults(handler=_cmd_lm_sft)
 
 
@@ -290,8 +294,7 @@ def _add_dpo(lm_sub: Any) -> None:
     )
     dpo.add_argument("--inject-seed", type=int, default=0)
     add_config_arguments(dpo, _dpo_settings_class())
-    dpo.add_argument("--cpu", action=Renamed, new="--device cpu")
-    dpo.add_argument("--no-cpu", action=Renamed, new="--device cuda")
+    _refuse_cpu_flags(dpo)
     dpo.set_defaults(handler=_cmd_lm_dpo)
 
 

@@ -148,7 +148,7 @@ def _paired(groups: dict[tuple[str, str, str], Any]) -> str:
     lines = [
         "",
         "Paired R^3M - CE over the seeds both have (the selected settings; mean [95% "
-        "interval], seeds ahead). Bold: the interval excludes 0.",
+        "interval], seeds ahead). Bold: the mean whose interval excludes 0.",
         "",
         "| task | noise | seeds | normalized return | R^3M ahead | offset variant | R^3M ahead |",
         "|---|---|---|---|---|---|---|",
@@ -163,9 +163,7 @@ def _paired(groups: dict[tuple[str, str, str], Any]) -> str:
         for field in ("normalized", "normalized_offset"):
             a, b = (dict(zip(g.seeds, getattr(g, field), strict=True)) for g in (r3m, ce))
             result = paired([a[s] for s in seeds], [b[s] for s in seeds])
-            d = result.difference
-            text = f"{d.mean:+.3f} [{d.low:+.3f}, {d.high:+.3f}]"
-            cells += [f"**{text}**" if result.excludes_zero else text, f"{result.ahead}/{result.n}"]
+            cells += [result.markdown(), f"{result.ahead}/{result.n}"]
         lines.append(f"| {env_id} | {noise} | {len(seeds)} | " + " | ".join(cells) + " |")
         rows += 1
     return "\n".join(lines) + "\n" if rows else ""

@@ -19,7 +19,7 @@ for member in r3m/py.typed r3m/presets/paper_reward.yaml r3m/presets/paper-robot
 done
 python3 -m venv "$WORK/venv"
 "$WORK/venv/bin/pip" install -q "torch==2.13.0"
-"$WORK/venv/bin/pip" install -q -c constraints.txt "${WHEEL}[control,sweep,text,wandb]"
+"$WORK/venv/bin/pip" install -q -c constraints.txt "${WHEEL}[control,sweep,text,wandb,audit]"
 cd "$WORK"  # away from src/: the installed wheel, not the tree, is what runs
 venv/bin/r3m --version
 venv/bin/r3m --help > /dev/null
@@ -32,6 +32,7 @@ import r3m.control.loop, r3m.control.envs      # control extra
 import r3m.sweep.runner, ray                   # sweep extra
 import r3m.lm.dpo, r3m.lm.reward, r3m.lm.baselines  # text extra
 import r3m.tracking, wandb                     # wandb extra
+import r3m.audit.core, cleanlab.filter         # audit extra
 assert 'site-packages' in r3m.__file__, r3m.__file__
 print('wheel', r3m.__version__, 'installs and runs from', r3m.__file__)
 "

@@ -47,7 +47,9 @@ __all__ = [
     "auroc",
     "cross_fit",
     "detection",
+    "fold_ids",
     "injected_flips",
+    "oriented_probabilities",
 ]
 
 FloatArray = NDArray[np.float32]
@@ -86,6 +88,10 @@ class AuditConfig:
     """Seeds folds, injected flips and head training."""
     top: int = 50
     """Suspects shown in the report (all pairs are in suspects.jsonl/csv)."""
+    scorer: Literal["r3m", "cleanlab"] = "r3m"
+    """What ranks and flags the pairs: r3m (R^3M's delta of heads refitted at lambda), or
+    cleanlab (confident learning on the held-out CE probabilities: cleanlab's
+    self-confidence ranks, find_label_issues flags; needs the audit extra)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.folds, int) or self.folds < 1:
@@ -104,6 +110,8 @@ class AuditConfig:
                 ) from None
             if not 0.0 < value < 1.0:
                 raise InputError(f"lam must be 'auto' or lie in (0, 1), got {self.lam!r}")
+        if self.scorer not in ("r3m", "cleanlab"):
+            raise InputError(f"scorer must be 'r3m' or 'cleanlab', got {self.scorer!r}")
         if self.head not in ("linear", "mlp"):
             raise InputError(f"head must be 'linear' or 'mlp', got {self.head!r}")
         check_positive_ints(self, ("ensemble", "epochs", "batch_size", "top"))
@@ -150,11 +158,20 @@ class AuditResult:
     """0-based rank of each pair (0 = most suspicious)."""
     injected: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
     """Pairs swapped by ``inject_flips`` (empty without injection)."""
+    fold: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    """Cross-fitting fold that scored each pair (empty when no head was fitted)."""
+    flagged: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
+    """The suspects the scorer flags (R^3M: delta > 0)."""
+    suspicion: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    """What the ranking sorts by, higher first, and AUROC reads (R^3M: minus the margin;
+    cleanlab: minus its label quality)."""
+    label_quality: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    """cleanlab's label-quality score of each pair (empty unless that scorer ran)."""
 
     @property
     def sparsity(self) -> float:
-        """Share of pairs with delta > 0 (the paper's sparsity rate)."""
-        return float(np.mean(self.delta > 0)) if self.delta.size else float("nan")
+        """Share of pairs flagged (R^3M: delta > 0, the paper's sparsity rate)."""
+        return float(np.mean(self.flagged)) if self.flagged.size else float("nan")
 
     @property
     def accuracy(self) -> float:
@@ -164,17 +181,17 @@ class AuditResult:
 
 def detection(result: AuditResult) -> dict[str, float]:
     """Precision@k and recall@k (k = number of injected flips), AUROC of the ranking, and
-    precision/recall of the flagged set (delta > 0), against the injected truth."""
+    precision/recall of the flagged set, against the injected truth."""
     truth = result.injected
     k = int(truth.sum())
     top = result.rank < k
-    split = corruption_split(result.delta, truth)
+    split = corruption_split(result.flagged.astype(np.float64), truth)
     hits = int((top & truth).sum())
     return {
         "k": k,
         "precision_at_k": hits / k if k else float("nan"),
         "recall_at_k": hits / k if k else float("nan"),
-        "auroc": auroc(-result.margin, truth),
+        "auroc": auroc(result.suspicion, truth),
         "flagged_precision": split.among_flagged,
         "flagged_recall": split.recall,
         "random_precision": k / truth.size if truth.size else float("nan"),
@@ -228,15 +245,25 @@ def cross_fit(
     by ``config.seed``), each scored by heads trained on the other folds with ``loss``
     (``folds=1``: in-sample); ``loss`` is any name of :mod:`r3m.losses`."""
     n = len(first)
-    order = np.random.default_rng(config.seed).permutation(n)
     margins = np.zeros(n)
     if config.folds == 1:
         everything = np.arange(n)
         return _fit_margins(first, second, everything, everything, config, loss, lam, 0)
-    for fold, test in enumerate(np.array_split(order, config.folds)):
-        train = np.setdiff1d(order, test)
+    fold_of = fold_ids(n, config)
+    for fold in range(config.folds):
+        test, train = np.flatnonzero(fold_of == fold), np.flatnonzero(fold_of != fold)
         margins[test] = _fit_margins(first, second, train, test, config, loss, lam, fold)
     return margins
+
+
+def fold_ids(n: int, config: AuditConfig) -> NDArray[np.int64]:
+    """The cross-fitting fold of each of ``n`` pairs (seeded by ``config.seed``; all 0 with
+    one fold)."""
+    fold_of = np.zeros(n, np.int64)
+    order = np.random.default_rng(config.seed).permutation(n)
+    for fold, members in enumerate(np.array_split(order, config.folds)):
+        fold_of[members] = fold
+    return fold_of
 
 
 def audit_features(chosen: FloatArray, rejected: FloatArray, config: AuditConfig) -> AuditResult:
@@ -256,8 +283,46 @@ def audit_features(chosen: FloatArray, rejected: FloatArray, config: AuditConfig
     ce_margin = cross_fit(chosen, rejected, config, "ce", 0.5)
     estimate = auto_lam(ce_margin)
     lam = config.pick_lam(ce_margin, estimate[0])
+    fold = fold_ids(n, config)
+    if config.scorer == "cleanlab":
+        return _cleanlab_result(ce_margin, lam, estimate[1], injected, fold, config)
     margin = cross_fit(chosen, rejected, config, "r3m", lam)
-    return _result(margin, ce_margin, lam, estimate[1], injected, config)
+    return _result(margin, ce_margin, lam, estimate[1], injected, config, fold)
+
+
+def oriented_probabilities(
+    margin: NDArray[np.floating], seed: int
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Pairs as a two-class problem for confident learning: each pair's sides put in a
+    seeded random order, its label the position of the labelled winner, and the class
+    probabilities the held-out Bradley-Terry ``sigmoid(margin)`` in that order (so both
+    classes occur and a per-class threshold means something)."""
+    value = np.asarray(margin, dtype=np.float64)
+    labels = np.random.default_rng([seed, 2]).integers(0, 2, value.size).astype(np.int64)
+    p_label = 0.5 * (1.0 + np.tanh(0.5 * value))  # sigmoid without exp overflow
+    probabilities = np.stack([1.0 - p_label, p_label], axis=1)  # label 1: winner second
+    probabilities[labels == 0] = probabilities[labels == 0, ::-1]
+    return labels, probabilities
+
+
+def _cleanlab_result(
+    ce_margin: NDArray[np.float64],
+    lam: float,
+    eps: float,
+    injected: NDArray[np.bool_],
+    fold: NDArray[np.int64],
+    config: AuditConfig,
+) -> AuditResult:
+    from cleanlab.filter import find_label_issues
+    from cleanlab.rank import get_label_quality_scores
+
+    labels, probabilities = oriented_probabilities(ce_margin, config.seed)
+    quality = get_label_quality_scores(labels, probabilities, method="self_confidence")
+    issues = find_label_issues(labels, probabilities)
+    result = _result(ce_margin, ce_margin, lam, eps, injected, config, fold, -quality)
+    result.flagged = np.asarray(issues, dtype=bool)
+    result.label_quality = np.asarray(quality, dtype=np.float64)
+    return result
 
 
 def injected_flips(n: int, config: AuditConfig) -> NDArray[np.bool_]:
@@ -296,6 +361,8 @@ def audit_margins(margin: NDArray[np.floating], config: AuditConfig) -> AuditRes
     scores = np.where(injected, -scores, scores)
     lam, eps = auto_lam(scores)
     lam = config.pick_lam(scores, lam)
+    if config.scorer == "cleanlab":
+        return _cleanlab_result(scores, lam, eps, injected, np.zeros(0, np.int64), config)
     return _result(scores, scores, lam, eps, injected, config)
 
 
@@ -306,10 +373,13 @@ def _result(
     eps: float,
     injected: NDArray[np.bool_],
     config: AuditConfig,
+    fold: NDArray[np.int64] | None = None,
+    suspicion: NDArray[np.float64] | None = None,
 ) -> AuditResult:
+    """The result ranked by ``suspicion`` (default: R^3M's delta, ties by lowest margin)."""
     n = margin.size
     delta = r3m_delta(torch.from_numpy(margin), lam).numpy()
-    order = np.lexsort((margin, -delta))
+    order = np.lexsort((margin, -delta)) if suspicion is None else np.lexsort((margin, -suspicion))
     rank = np.empty(n, np.int64)
     rank[order] = np.arange(n)
     return AuditResult(
@@ -320,4 +390,7 @@ def _result(
         corruption_estimate=eps,
         rank=rank,
         injected=injected if config.inject_flips > 0 else np.zeros(0, bool),
+        fold=fold if fold is not None else np.zeros(0, np.int64),
+        flagged=delta > 0,
+        suspicion=-margin if suspicion is None else suspicion,
     )

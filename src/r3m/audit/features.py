@@ -350,6 +350,12 @@ class ConcatEncoder:
         return np.concatenate([part.encode(texts) for part in self.parts], axis=1)
 
 
+PRESETS: dict[str, str] = {"fast": "minilm", "strong": "smollm2@20"}
+"""``r3m audit --preset NAME``: the encoder each preset names (the head is the default
+ridge-like linear one in both). fast fits the 5-minute cold budget on a 2-core CPU; strong
+detects more and costs one long SmolLM2 pass; docs/results/audit.md has both measured."""
+
+
 def encoder_for(
     name: str, cache_dir: str | os.PathLike[str] | None, model_dir: str | os.PathLike[str]
 ) -> TextEncoder | ConcatEncoder:

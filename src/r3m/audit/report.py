@@ -2,8 +2,9 @@
 
 Outputs (all built in a temporary folder beside ``out`` and moved into place only when
 complete, so an audit never leaves a partial report): ``suspects.jsonl`` and
-``suspects.csv`` (every pair, most suspicious first: id, rank, delta, margins, flags,
-excerpts), ``delta_hist.png``, ``summary.json`` and ``report.md``.
+``suspects.csv`` (every pair, most suspicious first: id, rank, delta, margins, fold, flags,
+excerpts), ``delta_hist.png``, ``summary.json``, ``report.md`` and ``report.html`` (the
+ranked pairs with their whole responses, to search and sort in a browser).
 """
 
 from __future__ import annotations
@@ -19,12 +20,15 @@ from typing import Any
 import numpy as np
 
 from r3m.audit.core import AuditConfig, AuditResult, audit_features, audit_margins, detection
+from r3m.audit.html import HTML_ROWS, render_html
 from r3m.data import DataError, TextPair, load_pairs
 from r3m.runs import atomic_write_json, atomic_write_text, claim_output, default_cache_dir
 
 __all__ = ["default_cache_dir", "run_audit"]
 
 EXCERPT = 240
+FLAGGED_BY = {"r3m": "delta > 0", "cleanlab": "cleanlab's find_label_issues on the CE margins"}
+"""How each scorer of ``AuditConfig.scorer`` picks its suspects, in words."""
 
 
 def _describe_encoder(name: str) -> str:
@@ -46,27 +50,31 @@ def _excerpt(text: str, tail: bool = False) -> str:
 
 def _rows(pairs: list[TextPair], result: AuditResult) -> list[dict[str, Any]]:
     injected = result.injected if result.injected.size else np.zeros(len(pairs), bool)
+    fold = result.fold if result.fold.size else None
+    quality = result.label_quality if result.label_quality.size else None
     rows = []
     for i in np.argsort(result.rank):
         pair = pairs[i]
         chosen, rejected = (
             (pair.rejected, pair.chosen) if injected[i] else (pair.chosen, pair.rejected)
         )
-        rows.append(
-            {
-                "id": pair.id,
-                "rank": int(result.rank[i]),
-                "delta": round(float(result.delta[i]), 6),
-                "margin": round(float(result.margin[i]), 6),
-                "ce_margin": round(float(result.ce_margin[i]), 6),
-                "flagged": bool(result.delta[i] > 0),
-                "injected_flip": bool(injected[i]),
-                "line": pair.line,
-                "prompt": _excerpt(pair.prompt, tail=True),
-                "chosen": _excerpt(chosen),
-                "rejected": _excerpt(rejected),
-            }
-        )
+        row: dict[str, Any] = {
+            "id": pair.id,
+            "rank": int(result.rank[i]),
+            "delta": round(float(result.delta[i]), 6),
+            "margin": round(float(result.margin[i]), 6),
+            "ce_margin": round(float(result.ce_margin[i]), 6),
+            "flagged": bool(result.flagged[i]),
+            "injected_flip": bool(injected[i]),
+            "fold": int(fold[i]) if fold is not None else None,
+            "line": pair.line,
+            "prompt": _excerpt(pair.prompt, tail=True),
+            "chosen": _excerpt(chosen),
+            "rejected": _excerpt(rejected),
+        }
+        if quality is not None:
+            row["label_quality"] = round(float(quality[i]), 6)
+        rows.append(row)
     return rows
 
 
@@ -92,7 +100,8 @@ def _markdown(summary: dict[str, Any], rows: list[dict[str, Any]], top: int) -> 
         "",
         intro + f"its margin agrees with the label on {s['heldout_accuracy']:.1%} of pairs.",
         "",
-        f"- **Suspects (delta > 0): {s['flagged']} of {s['pairs']}, sparsity {s['sparsity']:.2%}**",
+        f"- **Suspects ({FLAGGED_BY[s['config']['scorer']]}): {s['flagged']} of {s['pairs']}, "
+        f"share {s['sparsity']:.2%}**",
         f"- lambda = {s['lam']:.4f} ({s['lam_rule']}); estimated corruption rate "
         f"{s['corruption_estimate']:.1%}",
         f"- time: {s['seconds']:.1f} s",
@@ -135,11 +144,11 @@ def _histogram(result: AuditResult, path: Path) -> None:
 
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    positive = result.delta[result.delta > 0]
+    positive = result.margin[result.flagged]
     ax.hist(result.margin, bins=60, color="grey", alpha=0.7, label="held-out margin")
     if positive.size:
         ax.hist(
-            result.margin[result.delta > 0],
+            positive,
             bins=30,
             color="tab:red",
             alpha=0.7,
@@ -154,7 +163,7 @@ def _histogram(result: AuditResult, path: Path) -> None:
     ax.set(
         xlabel="r(chosen) - r(rejected)",
         ylabel="pairs",
-        title=f"{positive.size} pairs with delta > 0",
+        title=f"{positive.size} suspects",
     )
     ax.legend(fontsize=8)
     save_figure(fig, path)
@@ -194,8 +203,33 @@ def _score(
     )
 
 
+PROMPT_TAIL = 1500
+"""Characters of each prompt's end that report.html shows (responses: whole)."""
+
+
+def _page_rows(pairs: list[TextPair], rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``rows`` with the whole responses (as ranked, sides as audited) and the prompt's end."""
+    by_id = {pair.id: pair for pair in pairs}
+    page = []
+    for row in rows[:HTML_ROWS]:
+        pair = by_id[row["id"]]
+        chosen, rejected = (
+            (pair.rejected, pair.chosen) if row["injected_flip"] else (pair.chosen, pair.rejected)
+        )
+        prompt = (
+            pair.prompt if len(pair.prompt) <= PROMPT_TAIL else "…" + pair.prompt[-PROMPT_TAIL:]
+        )
+        page.append({**row, "prompt": prompt.strip(), "chosen": chosen, "rejected": rejected})
+    return page
+
+
 def _write_outputs(
-    out: Path, rows: list[dict[str, Any]], result: AuditResult, summary: dict[str, Any], top: int
+    out: Path,
+    pairs: list[TextPair],
+    rows: list[dict[str, Any]],
+    result: AuditResult,
+    summary: dict[str, Any],
+    top: int,
 ) -> None:
     """The audit's files, each by an atomic rename; summary.json, last, marks it complete."""
     buffer = io.StringIO()
@@ -208,10 +242,20 @@ def _write_outputs(
     atomic_write_text(out / "suspects.csv", buffer.getvalue())
     _histogram(result, out / "delta_hist.png")
     atomic_write_text(out / "report.md", _markdown(summary, rows, top))
+    atomic_write_text(
+        out / "report.html", render_html(summary, _page_rows(pairs, rows), result.delta)
+    )
     atomic_write_json(out / "summary.json", summary)
 
 
-AUDIT_FILES = ("suspects.jsonl", "suspects.csv", "delta_hist.png", "report.md", "summary.json")
+AUDIT_FILES = (
+    "suspects.jsonl",
+    "suspects.csv",
+    "delta_hist.png",
+    "report.md",
+    "report.html",
+    "summary.json",
+)
 """What an audit writes into its folder."""
 
 
@@ -227,6 +271,7 @@ def run_audit(
     beta: float = 0.1,
     encoder: str = "minilm",
     overwrite: bool = False,
+    preset: str | None = None,
 ) -> dict[str, Any]:
     """Audit ``data`` into folder ``out``: an audit folder is updated file by file; any
     other existing folder is refused unless ``overwrite`` (and even then only r3m's files
@@ -257,12 +302,13 @@ def run_audit(
         "data": str(data),
         "pairs": len(pairs),
         "features": features,
+        "preset": preset,
         "scorer": "reward_model" if reward_model else "dpo" if dpo_pair else "head",
         "config": dataclasses.asdict(config),
         "lam": result.lam,
         "lam_rule": config.lam_rule,
         "corruption_estimate": result.corruption_estimate,
-        "flagged": int((result.delta > 0).sum()),
+        "flagged": int(result.flagged.sum()),
         "sparsity": result.sparsity,
         "heldout_accuracy": result.accuracy,
         "seconds": time.perf_counter() - start,
@@ -270,5 +316,5 @@ def run_audit(
     if result.injected.size:
         summary["detection"] = detection(result)
     claim_output(out, "audit", **claim)
-    _write_outputs(out, rows, result, summary, config.top)
+    _write_outputs(out, pairs, rows, result, summary, config.top)
     return summary

@@ -9,9 +9,11 @@ the gold reward against the reference's samples on the held-out prompts (win rat
 score, KL to the reference); R^3M runs also report which labels got delta > 0 (flipped share
 among delta > 0 vs delta = 0).
 
-Runs are ``method:flip:seed[:lam][:lr=LR][:beta=B][:share=Q]`` specs (``share=Q``: R^3M at
-``lam_share`` Q instead of a raw lambda) (flip ``st<tau>``: a stochastic
-teacher), or named plans:
+Runs are ``method:flip:seed[:lam][:lr=LR][:beta=B][:share=Q][:clean=MODE]`` specs
+(``share=Q``: R^3M at ``lam_share`` Q instead of a raw lambda; ``clean=drop|flip``: the
+flipped file is audited first (``r3m audit``, fast preset, the run's seed) and the method
+trains on it with the audit's top suspects dropped or flipped back, as many as the audit's
+estimated corruption rate says) (flip ``st<tau>``: a stochastic teacher), or named plans:
 
 - ``main``: the issue's goal at 30% flips: DPO on clean labels, DPO and R^3M-DPO on corrupted
   labels, seeds 0-2;
@@ -29,7 +31,10 @@ teacher), or named plans:
   2.5e-3, filtering at both, cDPO, SLiC-HF and filtering at beta 0.1, IPO and rDPO at seeds
   1-2 at beta 0.5 and 0.1);
 - ``lam-share``: R^3M-DPO at the scale-free default (``lam_share`` 0.2, lam unset) at 30%
-  flips, beta 0.1, lr 5e-3 (the committed R^3M-DPO rows' settings), seeds 0-2.
+  flips, beta 0.1, lr 5e-3 (the committed R^3M-DPO rows' settings), seeds 0-2;
+- ``audit-clean``: audit, clean, then DPO at 30% flips (drop and flip variants), beta 0.1,
+  lr 5e-3 (corrupted DPO's committed settings), seeds 0-2; then R^3M-DPO at its default on the
+  dropped file (both), seeds 0-2.
 
 Everything lands in ``--out`` (default runs/lm-sentiment): ``data/`` (pairs, reference eval
 samples), one folder per run and ``results.jsonl`` (one row per finished run, appended as
@@ -80,6 +85,11 @@ def plan(name: str) -> list[str]:
         return [f"r3m:0.3:0:{lam}" for lam in (0.3, 0.7, 0.9, 0.1)]
     if name == "lam-share":  # R^3M-DPO at its default lam_share 0.2, R^3M's committed lr, beta
         return [f"r3m:0.3:{s}:beta=0.1:share=0.2" for s in (0, 1, 2)]
+    if name == "audit-clean":  # audit -> clean -> DPO, then both (R^3M-DPO on the clean file)
+        return [
+            *(f"dpo:0.3:{s}:beta=0.1:clean={m}" for s in (0, 1, 2) for m in ("drop", "flip")),
+            *(f"r3m:0.3:{s}:beta=0.1:share=0.2:clean=drop" for s in (0, 1, 2)),
+        ]
     if name == "design-c":  # exactly the runs of docs/results/lm.md, design C (with --samples 4)
         return [
             *(f"dpo:0.0:{s}" for s in (0, 1, 2)), *(f"dpo:0.3:{s}" for s in (0, 1, 2)),
@@ -115,7 +125,7 @@ def plan(name: str) -> list[str]:
         ]  # fmt: skip
     raise SystemExit(
         f"unknown plan {name!r}; valid: main, baselines, flips, lam, stochastic, design-c, "
-        "lam-share"
+        "lam-share, audit-clean"
     )
 
 
@@ -178,14 +188,20 @@ class Spec(NamedTuple):
     lr: float | None
     beta: float | None
     share: float | None = None
+    clean: str | None = None
 
 
 def parse_spec(spec: str) -> Spec:
-    """``method:flip:seed[:lam][:lr=LR][:beta=B][:share=Q]`` -> :class:`Spec`."""
+    """``method:flip:seed[:lam][:lr=LR][:beta=B][:share=Q][:clean=MODE]`` -> :class:`Spec`."""
     method, flip, seed, *rest = spec.split(":")
     lam = lr = beta = share = None
+    clean = None
     for field in rest:
-        if field.startswith("share="):
+        if field.startswith("clean="):
+            clean = field[6:]
+            if clean not in ("drop", "flip"):
+                raise SystemExit(f"{spec}: clean= takes drop or flip, got {clean!r}")
+        elif field.startswith("share="):
             share = float(field[6:])
         elif field.startswith("lr="):
             lr = float(field[3:])
@@ -193,16 +209,17 @@ def parse_spec(spec: str) -> Spec:
             beta = float(field[5:])
         else:
             lam = float(field)
-    return Spec(method, flip, int(seed), lam, lr, beta, share)
+    return Spec(method, flip, int(seed), lam, lr, beta, share, clean)
 
 
 def spec_name(spec: str) -> str:
     """Run folder (and results row) name of a spec (``-lrX`` / ``-betaY`` only when given)."""
-    method, flip, seed, lam, lr, beta, share = parse_spec(spec)
+    method, flip, seed, lam, lr, beta, share, clean = parse_spec(spec)
     name = f"{method}-f{flip}-s{seed}" + (f"-lam{lam}" if lam is not None else "")
     name += f"-lr{lr:g}" if lr is not None else ""
     name += f"-beta{beta:g}" if beta is not None else ""
-    return name + (f"-share{share:g}" if share is not None else "")
+    name += f"-share{share:g}" if share is not None else ""
+    return name + (f"-audit{clean}" if clean is not None else "")
 
 
 def stochastic_labels(data: Path, tau: float, seed: int) -> tuple[Path, list[int]]:
@@ -224,6 +241,56 @@ def stochastic_labels(data: Path, tau: float, seed: int) -> tuple[Path, list[int
     return path, flipped
 
 
+def audit_and_clean(
+    pairs_file: Path, work: Path, rate: float, seed: int, mode: str
+) -> tuple[Path, list[int], dict[str, Any]]:
+    """The pairs with ``rate`` of them flipped (as a run with that rate and seed flips them),
+    audited with ``r3m audit``'s fast preset at ``seed`` (``work/audit``), and exported with
+    the top suspects dropped or flipped back (``mode``), as many as the audit's estimated
+    corruption rate (capped at 0.5), all in ``work``; returns the cleaned file, the injected
+    flips' ids, and the audit's numbers on those flips."""
+    import torch
+
+    from r3m.audit.core import AuditConfig
+    from r3m.audit.export import export_clean
+    from r3m.audit.features import PRESETS
+    from r3m.audit.report import run_audit
+    from r3m.data import load_pairs
+    from r3m.lm.run import with_flips
+    from r3m.runs import atomic_write_text
+    from r3m.stats import auroc
+
+    rows, flipped = with_flips(load_pairs(pairs_file, fmt="trl"), rate, seed)
+    if work.exists():
+        shutil.rmtree(work)  # an unfinished run restarts from scratch
+    work.mkdir(parents=True)
+    noisy = work / "noisy.jsonl"
+    atomic_write_text(noisy, "".join(json.dumps(r) + "\n" for r in rows))
+    summary = run_audit(noisy, work / "audit", AuditConfig(seed=seed), encoder=PRESETS["fast"],
+                        preset="fast", threads=torch.get_num_threads())  # fmt: skip
+    suspects = [json.loads(x) for x in (work / "audit" / "suspects.jsonl").read_text().splitlines()]
+    share = min(float(summary["corruption_estimate"]), 0.5)
+    cleaned = work / "clean.jsonl"
+    if round(share * len(rows)) == 0:  # the audit estimates no corruption: train on the file
+        atomic_write_text(cleaned, noisy.read_text())
+        taken: set[int] = set()
+    else:
+        export_clean(noisy, suspects, cleaned, work / "audit" / "removed.jsonl", mode, share)
+        removed = (work / "audit" / "removed.jsonl").read_text().splitlines()
+        taken = {json.loads(x)["id"] for x in removed}
+    truth = np.array([s["id"] in set(flipped) for s in suspects])
+    hits = len(taken & set(flipped))
+    numbers = {
+        "audit_estimate": round(float(summary["corruption_estimate"]), 4),
+        "audit_taken": len(taken),
+        "audit_precision": hits / len(taken) if taken else float("nan"),
+        "audit_recall": hits / len(flipped) if flipped else float("nan"),
+        "audit_auroc": auroc(-np.array([s["rank"] for s in suspects], float), truth),
+        "audit_heldout_accuracy": round(float(summary["heldout_accuracy"]), 4),
+    }
+    return cleaned, flipped, numbers
+
+
 def run_one(
     spec: str, out: Path, model: Path, data: Path, args: argparse.Namespace
 ) -> dict[str, Any]:
@@ -231,7 +298,7 @@ def run_one(
     from r3m.lm.baselines import DPOSettings
     from r3m.lm.run import LMRunConfig, train_lm_run, write_flipped
 
-    method, flip, seed, lam_given, lr_given, beta_given, share = parse_spec(spec)
+    method, flip, seed, lam_given, lr_given, beta_given, share, clean = parse_spec(spec)
     lam = None if share is not None else LAM if lam_given is None else lam_given
     lr = args.lr if lr_given is None else lr_given
     beta = args.beta if beta_given is None else beta_given
@@ -245,6 +312,12 @@ def run_one(
         true_rate = len(stochastic_flips) / len(pairs_file.read_text().splitlines())
     else:
         rate = true_rate = float(flip)
+    audit: dict[str, Any] = {}
+    if clean is not None:  # audit the flipped file, clean it, train on the cleaned file
+        pairs_file, flipped_ids, audit = audit_and_clean(
+            data / "pairs.jsonl", run, rate, seed, clean
+        )
+        rate = 0.0
     settings = DPOSettings(
         beta=beta, lam=lam, lam_share=share, flip_rate=true_rate if method == "rdpo" else 0.1,
         cdpo_eps=true_rate if method == "cdpo" else 0.1,  # cDPO and rDPO are told the true rate
@@ -260,6 +333,8 @@ def run_one(
     summary = train_lm_run(config, run)
     if stochastic_flips is not None:
         write_flipped(run, stochastic_flips)
+    if clean is not None:
+        write_flipped(run, flipped_ids)  # the injected flips, before the audit cleaned them
     trained = time.time() - start
     evals = [json.loads(x) for x in (data / "eval.jsonl").read_text().splitlines()]
     result, responses = sentiment.gold_evaluate(
@@ -278,6 +353,7 @@ def run_one(
         stochastic_flips is not None else "random", "tau": float(flip[2:]) if stochastic_flips
         is not None else None, "seed": seed, "lam": lam, "lr": lr,
         "beta": beta, **({"lam_share": share} if share is not None else {}),
+        **({"clean": clean, **audit} if clean is not None else {}),
         **dataclasses.asdict(result), "train_s": round(trained, 1),
         "total_s": round(time.time() - start, 1), "pairs": summary["pairs"],
         "kept": summary.get("kept"),
@@ -304,6 +380,8 @@ def _settings(row: dict[str, Any]) -> list[str]:
         settings.append(f"beta {row['beta']:g}")
     if row.get("lam_share") is not None:
         settings.append(f"lam_share {row['lam_share']:g}")
+    if row.get("clean") is not None:
+        settings.append(f"audit, {row['clean']}")
     return settings
 
 
@@ -468,7 +546,7 @@ def report(results: Path, dest: Path, figure_lam: float = LAM) -> None:
     # gold judge rewards drift as long as it is towards positive words)
     fig, ax = plt.subplots(figsize=(6.5, 3.8))
     for (_, noise, flip, _), group in sorted(groups.items()):
-        if noise == "random" and flip in (0.0, 0.3):
+        if noise == "random" and flip in (0.0, 0.3) and not group[0].get("clean"):
             base = group[0]["method"] + (" clean" if flip == 0.0 else "")
             marker = {0.1: "o", 2.0: "s"}.get(group[0].get("beta", DEFAULT_BETA), "x")
             ax.scatter([r["kl"] for r in group], [r["winning_score"] for r in group], s=18,

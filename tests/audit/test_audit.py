@@ -127,6 +127,19 @@ def test_cli_audit_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]
         ([{"id": 1, "prompt": "p", "chosen": "c", "rejected": "r"}] * 2, [], "duplicate id 1"),
         (_records(10), ["--inject-flips", "0.5"], "inject_flips must lie in [0, 0.5)"),
         (_records(10), ["--lam", "1.2"], "lam must be 'auto' or lie in (0, 1)"),
+        ([{"prompt": "p", "chosen": "same", "rejected": "same"}] * 3, [], "identical in 3 of 3"),
+        (
+            [
+                {
+                    "chosen": f"\n\nHuman: q{i}\n\nAssistant: a{i}",
+                    "rejected": f"\n\nHuman: q{i}\n\nAssistant:",
+                }
+                for i in range(6)
+            ],
+            [],
+            "every pair has an empty response (6 of 6",
+        ),
+        (_records(10), ["--preset", "fast", "--encoder", "minilm"], "--preset or --encoder"),
     ],
 )
 def test_cli_audit_bad_input_exit_2(

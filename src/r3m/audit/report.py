@@ -292,6 +292,12 @@ def run_audit(
     }
     claim_output(out, "audit", create=False, **claim)  # refuse a foreign folder up front
     pairs = load_pairs(data, fmt=fmt)  # type: ignore[arg-type]
+    empty = sum(1 for pair in pairs if not pair.chosen.strip() or not pair.rejected.strip())
+    if empty == len(pairs):
+        raise DataError(
+            f"{data}: every pair has an empty response ({empty} of {len(pairs)} rows); "
+            "an audit needs pairs of two different, non-empty responses"
+        )
     if len(pairs) < max(2, config.folds):
         raise DataError(
             f"{data}: {len(pairs)} pairs; an audit with {config.folds} folds needs more"

@@ -4,16 +4,17 @@ file, optional random flips, a method and its settings."""
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from r3m.config import check_seed, is_number
-from r3m.data import FORMATS
+from r3m.data import FORMATS, TextPair
 from r3m.errors import InputError
 from r3m.lm.baselines import METHODS, DPOSettings
 
-__all__ = ["LMRunConfig", "read_flipped", "train_lm_run", "write_flipped"]
+__all__ = ["LMRunConfig", "read_flipped", "train_lm_run", "with_flips", "write_flipped"]
 
 
 @dataclass(frozen=True)
@@ -86,25 +87,35 @@ def train_lm_run(config: LMRunConfig, out: Path, overwrite: bool = False) -> dic
         InputError: for a model path that is not a local model folder, bad data, or an
             --out that is not an lm-dpo folder (without ``overwrite``); before writing.
     """
-    import numpy as np
-
     from r3m.data import load_pairs
     from r3m.lm.baselines import train_dpo
     from r3m.lm.local import HF_WRITES, check_model_folder
-    from r3m.noise import label_ordered_pairs
     from r3m.runs import RunDir, claim_output
 
     check_model_folder(config.model)
     pairs = load_pairs(config.data, fmt=config.format)  # type: ignore[arg-type]
     claim_output(out, "lm-dpo", overwrite=overwrite, writes=HF_WRITES, legacy=("config.json",))
-    rng = np.random.default_rng(config.inject_seed)
-    teacher = label_ordered_pairs(f"flip_exact:{config.inject_flips!r}", len(pairs), rng)
+    rows, flipped = with_flips(pairs, config.inject_flips, config.inject_seed)
+    RunDir(out).save_config(config)
+    if flipped:
+        write_flipped(out, flipped)
+    return train_dpo(config.method, config.model, rows, out, config.settings)
+
+
+def with_flips(
+    pairs: Sequence[TextPair], rate: float, seed: int
+) -> tuple[list[dict[str, Any]], list[int]]:
+    """TRL rows (id, prompt, chosen, rejected) of ``pairs`` with exactly ``round(rate * n)``
+    of them swapped (drawn by ``seed``), and the sorted ids of the swapped ones."""
+    import numpy as np
+
+    from r3m.noise import label_ordered_pairs
+
+    rng = np.random.default_rng(seed)
+    teacher = label_ordered_pairs(f"flip_exact:{rate!r}", len(pairs), rng)
     flipped = set(np.flatnonzero(teacher.corrupted).tolist())
     rows = []
     for index, p in enumerate(pairs):
         chosen, rejected = (p.rejected, p.chosen) if index in flipped else (p.chosen, p.rejected)
         rows.append({"id": p.id, "prompt": p.prompt, "chosen": chosen, "rejected": rejected})
-    RunDir(out).save_config(config)
-    if flipped:
-        write_flipped(out, sorted(pairs[i].id for i in flipped))
-    return train_dpo(config.method, config.model, rows, out, config.settings)
+    return rows, sorted(pairs[i].id for i in flipped)

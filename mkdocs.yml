@@ -15,6 +15,7 @@ nav:
       - Robustness benchmark: bench.md
       - Control (PPO on a learned reward): control.md
       - Language models (R^3M-DPO): lm.md
+      - Audit and data cleaning: audit.md
       - Lambda: lam.md
       - Sweeps: sweep.md
       - Tabular theory: theory.md

@@ -106,7 +106,8 @@ def test_cli_audit_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]
             "--folds", "4", "--inject-flips", "0.1", "--epochs", "5"]  # fmt: skip
     assert main(args) == 0
     assert "Preference audit" in capsys.readouterr().out
-    for name in ("report.md", "suspects.jsonl", "suspects.csv", "delta_hist.png", "summary.json"):
+    for name in ("report.md", "report.html", "suspects.jsonl", "suspects.csv", "delta_hist.png",
+                 "summary.json"):  # fmt: skip
         assert (out / name).exists(), name
     rows = [json.loads(line) for line in (out / "suspects.jsonl").read_text().splitlines()]
     assert [r["rank"] for r in rows] == list(range(40))
@@ -114,6 +115,9 @@ def test_cli_audit_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert sorted(r["id"] for r in rows) == list(range(40))
     summary = json.loads((out / "summary.json").read_text())
     assert summary["detection"]["k"] == 4
+    assert summary["preset"] == "fast" and "all-MiniLM-L6-v2" in summary["features"]
+    assert {r["fold"] for r in rows} == {0, 1, 2, 3}
+    assert (out / "report.html").read_text().count("<tr") > 10
     assert list((tmp_path / "cache").glob("minilm-*.npz"))
     assert main(args) == 0  # warm: from the cache, replaces the folder atomically
     assert not list(tmp_path.glob(".audit.*"))

@@ -3,6 +3,8 @@ must hold whatever the data, and the comparison on a known linear reward."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -74,3 +76,24 @@ def test_cleanlab_scorer_flags_with_confident_learning() -> None:
     assert np.all(np.diff(result.label_quality[np.argsort(result.rank)]) >= 0)
     scores = detection(result)
     assert scores["auroc"] > 0.9 and scores["flagged_precision"] > 0.5
+
+
+def test_cleanlab_scorer_without_cleanlab_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import importlib.util
+
+    from tests.audit.test_audit import _records, _write
+
+    from r3m.cli import main
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "cleanlab" else real(name, *a)
+    )
+    data = _write(tmp_path / "prefs.jsonl.gz", _records(10))
+    out = tmp_path / "audit"
+    assert main(["audit", str(data), "--out", str(out), "--scorer", "cleanlab"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "pip install 'r3m-rlhf[audit]'" in err[0], err
+    assert not out.exists()

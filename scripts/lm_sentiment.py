@@ -571,10 +571,13 @@ def main(argv: list[str] | None = None) -> int:
         "--plan",
         nargs="*",
         default=[],
-        help="main, baselines, flips, lam, stochastic, design-c, lam-share",
+        help="main, baselines, flips, lam, stochastic, design-c, lam-share, audit-clean",
     )
     parser.add_argument(
-        "--runs", nargs="*", default=[], help="method:flip:seed[:lam][:lr=LR][:beta=B][:share=Q]"
+        "--runs",
+        nargs="*",
+        default=[],
+        help="method:flip:seed[:lam][:lr=LR][:beta=B][:share=Q][:clean=drop|flip]",
     )
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "lm-sentiment")
     parser.add_argument(

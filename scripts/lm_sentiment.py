@@ -314,8 +314,9 @@ def run_one(
         rate = true_rate = float(flip)
     audit: dict[str, Any] = {}
     if clean is not None:  # audit the flipped file, clean it, train on the cleaned file
+        work = out / "audit-clean" / name
         pairs_file, flipped_ids, audit = audit_and_clean(
-            data / "pairs.jsonl", run, rate, seed, clean
+            data / "pairs.jsonl", work, rate, seed, clean
         )
         rate = 0.0
     settings = DPOSettings(

@@ -7,9 +7,12 @@
    (:func:`r3m.lam.auto_lam` on the held-out CE margins) and confident learning's
    (cleanlab's ``find_label_issues`` share on the same margins, pairs oriented at random),
    each on 2,000 resamples of the pairs (generator seed 0);
-3. the 50 top suspects, whole texts, to ``docs/results/audit/real-strong/top50.md``, beside
-   the reader's verdicts in ``review.jsonl`` there (written by hand, one line per id:
-   ``{"id", "verdict": "mislabeled" | "correct" | "unclear", "why"}``), which it counts.
+3. the 50 top suspects, whole texts, to ``docs/results/audit/real-strong/top50.md``, and a
+   control: 50 pairs drawn at random (generator seed 0) from the rest of the ranking, to
+   ``random50.md``, beside the reader's verdicts in ``review.jsonl`` and
+   ``review-random.jsonl`` there (written by hand, one line per id: ``{"id", "verdict":
+   "mislabeled" | "correct" | "unclear", "why"}``), which it counts with Wilson 95%
+   intervals and a two-sided Fisher exact test of the mislabeled counts.
 """
 
 from __future__ import annotations
@@ -54,15 +57,17 @@ def _estimates(margin: np.ndarray) -> dict[str, Any]:
     return out
 
 
-def _top50(suspects: list[dict[str, Any]], pairs: dict[int, Any], review: dict[int, Any]) -> str:
+def _listing(
+    title: str, rows: list[dict[str, Any]], pairs: dict[int, Any], review: dict[int, Any]
+) -> str:
     lines = [
-        f"# The {TOP} top suspects of the unmodified HH harmless file (`--preset strong`)",
+        f"# {title}",
         "",
         "Whole final turns; the prompt's last 600 characters. Verdict: the reader's "
         "(docs/results/audit.md says how it was judged).",
         "",
     ]
-    for row in suspects[:TOP]:
+    for row in rows:
         pair = pairs[row["id"]]
         verdict = review.get(row["id"], {})
         prompt = pair.prompt if len(pair.prompt) <= 600 else "…" + pair.prompt[-600:]
@@ -84,6 +89,7 @@ def _top50(suspects: list[dict[str, Any]], pairs: dict[int, Any], review: dict[i
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--bootstrap-again", action="store_true", help="redo the intervals")
     args = parser.parse_args()
     if not (RUN / "summary.json").exists():
         code = r3m_main(["audit", str(DATA), "--preset", "strong", "--out", str(RUN),
@@ -95,20 +101,62 @@ def main() -> None:
         shutil.copyfile(RUN / name, DOCS / name)
     suspects = [json.loads(x) for x in (RUN / "suspects.jsonl").read_text("utf-8").splitlines()]
     margin = np.array([r["ce_margin"] for r in sorted(suspects, key=lambda r: r["line"])])
-    estimates = _estimates(margin)
-    review_path = DOCS / "review.jsonl"
-    review = {}
-    if review_path.exists():
-        for line in review_path.read_text("utf-8").splitlines():
-            item = json.loads(line)
-            review[item["id"]] = item
-    counts = {v: sum(1 for r in review.values() if r["verdict"] == v)
-              for v in ("mislabeled", "correct", "unclear")}  # fmt: skip
-    atomic_write_json(DOCS / "estimates.json", {"corruption_share": estimates,
-                                                "review": counts, "resamples": RESAMPLES})  # fmt: skip
+    saved = DOCS / "estimates.json"
+    if saved.exists() and not args.bootstrap_again:  # the bootstrap takes ~15 min: kept
+        estimates = json.loads(saved.read_text("utf-8"))["corruption_share"]
+    else:
+        estimates = _estimates(margin)
+    estimates["auto_lam"]["estimate"] = json.loads((RUN / "summary.json").read_text())[
+        "corruption_estimate"
+    ]
+    pick = np.random.default_rng(0).choice(np.arange(TOP, len(suspects)), TOP, replace=False)
+    samples = {"top": suspects[:TOP], "random": [suspects[i] for i in sorted(pick)]}
     pairs = {p.id: p for p in load_pairs(DATA)}
-    atomic_write_text(DOCS / "top50.md", _top50(suspects, pairs, review) + "\n")
+    counts: dict[str, Any] = {}
+    for name, file, title in (
+        ("top", "review.jsonl", f"The {TOP} top suspects of the unmodified HH harmless file"),
+        ("random", "review-random.jsonl", f"{TOP} pairs at random from the rest (the control)"),
+    ):
+        review = _review(DOCS / file)
+        unreviewed = [r["id"] for r in samples[name] if r["id"] not in review]
+        counts[name] = _counts([review[r["id"]] for r in samples[name] if r["id"] in review])
+        counts[name]["unreviewed"] = unreviewed
+        listing = _listing(title + " (`--preset strong`)", samples[name], pairs, review)
+        atomic_write_text(DOCS / ("top50.md" if name == "top" else "random50.md"), listing + "\n")
+    if not counts["top"]["unreviewed"] and not counts["random"]["unreviewed"]:
+        from scipy.stats import fisher_exact
+
+        table = [
+            [counts[n]["mislabeled"], TOP - counts[n]["mislabeled"]] for n in ("top", "random")
+        ]
+        counts["fisher_p_mislabeled"] = float(fisher_exact(table).pvalue)
+    atomic_write_json(
+        DOCS / "estimates.json",
+        {"corruption_share": estimates, "review": counts, "resamples": RESAMPLES},
+    )
     print(json.dumps({"corruption_share": estimates, "review": counts}, indent=1))
+
+
+def _review(path: Path) -> dict[int, Any]:
+    """The reader's verdicts by id (empty before any are written)."""
+    if not path.exists():
+        return {}
+    items = [json.loads(line) for line in path.read_text("utf-8").splitlines() if line]
+    return {item["id"]: item for item in items}
+
+
+def _counts(verdicts: list[dict[str, Any]]) -> dict[str, Any]:
+    """Each verdict's count, and the mislabeled share's Wilson 95% interval."""
+    from scipy.stats import binomtest
+
+    counts: dict[str, Any] = {
+        v: sum(1 for r in verdicts if r["verdict"] == v)
+        for v in ("mislabeled", "correct", "unclear")
+    }
+    if verdicts:
+        ci = binomtest(counts["mislabeled"], len(verdicts)).proportion_ci(method="wilson")
+        counts["mislabeled_share_ci"] = [round(ci.low, 4), round(ci.high, 4)]
+    return counts
 
 
 if __name__ == "__main__":

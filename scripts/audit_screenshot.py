@@ -1,6 +1,7 @@
 """A screenshot of an audit's report.html in headless Chromium (docs/figures/audit-report.png).
 
-    python scripts/audit_screenshot.py runs/audit/real-strong/report.html docs/figures/audit-report.png
+    python scripts/audit_screenshot.py runs/audit/real-strong/report.html \
+        docs/figures/audit-report.png
 
 Needs Chromium and chromedriver (Debian: apt-get install chromium chromium-driver) and
 selenium (in the dev extra). ``--search TEXT`` types into the page's search box first.

@@ -117,7 +117,7 @@ def test_report_html_in_chromium(tmp_path: Path, browser: Any) -> None:
     headers = [th.text for th in browser.find_elements(By.CSS_SELECTOR, "#suspects th")]
     assert headers[:4] == ["rank", "id", "injected", "delta"]
     assert [int(x) for x in _column(browser, 1)] == list(range(1, 41))  # ranked
-    assert len(browser.find_elements(By.CSS_SELECTOR, "svg")) == 2  # histogram, detection
+    assert len(browser.find_elements(By.CSS_SELECTOR, "svg")) == 3  # delta, margins, detection
     suspects = [json.loads(x) for x in (out / "suspects.jsonl").read_text().splitlines()]
 
     id_header = browser.find_element(By.CSS_SELECTOR, '#suspects th[data-key="id"]')

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["HTML_ROWS", "detection_curve", "render_html"]
+__all__ = ["HTML_ROWS", "delta_histogram", "detection_curve", "margin_histogram", "render_html"]
 
 HTML_ROWS = 5000
 """Most pairs the page lists (the top of the ranking); suspects.jsonl has all."""
@@ -117,9 +117,10 @@ def _ticks(low: float, high: float, axis: str) -> str:
         label = f"{value:.3g}"
         if axis == "x":
             x = _PAD + share * (_WIDTH - 8 - _PAD)
+            anchor = {0.0: "start", 1.0: "end"}.get(share, "middle")  # inside the frame
             parts.append(
                 f'<text x="{x:.1f}" y="{_HEIGHT - _PAD + 13}" font-size="10" '
-                f'text-anchor="middle">{label}</text>'
+                f'text-anchor="{anchor}">{label}</text>'
             )
         else:
             y = (_HEIGHT - _PAD) - share * (_HEIGHT - _PAD - 8)
@@ -130,25 +131,45 @@ def _ticks(low: float, high: float, axis: str) -> str:
     return "".join(parts)
 
 
-def delta_histogram(delta: NDArray[np.floating], bins: int = 30) -> tuple[str, str]:
-    """Inline SVG of the positive deltas' histogram (the zero ones are counted in words)
-    and its caption."""
-    positive = np.asarray(delta, dtype=np.float64)
-    positive = positive[positive > 0]
-    zero = int(np.asarray(delta).size - positive.size)
-    title = f"delta of the {positive.size} pairs with delta > 0 ({zero} pairs have delta = 0)"
-    if not positive.size:
-        return _svg(_axes("delta", "pairs"), title), title
-    counts, edges = np.histogram(positive, bins=bins)
+def _bars(values: NDArray[np.float64], label: str, color: str, bins: int = 30) -> str:
+    """Histogram bars of ``values`` with labelled axes (SVG elements)."""
+    counts, edges = np.histogram(values, bins=bins)
     top = max(int(counts.max()), 1)
     width = (_WIDTH - 8 - _PAD) / bins
     bars = "".join(
         f'<rect x="{_PAD + i * width:.1f}" y="{(_HEIGHT - _PAD) - h:.1f}" '
-        f'width="{max(width - 1, 1):.1f}" height="{h:.1f}" fill="#d62728"/>'
+        f'width="{max(width - 1, 1):.1f}" height="{h:.1f}" fill="{color}"/>'
         for i, h in enumerate(counts / top * (_HEIGHT - _PAD - 8))
     )
-    body = bars + _axes("delta", "pairs") + _ticks(edges[0], edges[-1], "x")
-    return _svg(body + _ticks(0, top, "y"), title), title
+    return bars + _axes(label, "pairs") + _ticks(edges[0], edges[-1], "x") + _ticks(0, top, "y")
+
+
+def delta_histogram(delta: NDArray[np.floating]) -> tuple[str, str]:
+    """Inline SVG of the positive deltas' histogram (the zero ones are counted in words)
+    and its caption."""
+    values = np.asarray(delta, dtype=np.float64)
+    positive = values[values > 0]
+    zero = values.size - positive.size
+    title = f"delta of the {positive.size} pairs with delta > 0 ({zero} pairs have delta = 0)"
+    if not positive.size:
+        return _svg(_axes("delta", "pairs"), title), title
+    return _svg(_bars(positive, "delta", "#d62728"), title), title
+
+
+def margin_histogram(margin: NDArray[np.floating], threshold: float) -> tuple[str, str]:
+    """Inline SVG of the held-out margins' histogram with R^3M's threshold (pairs left of it
+    have delta > 0) and its caption."""
+    values = np.asarray(margin, dtype=np.float64)
+    low, high = float(values.min()), float(values.max())
+    body = _bars(values, "held-out margin r(chosen) - r(rejected)", "#7f7f7f")
+    if high > low and low <= threshold <= high:
+        x = _PAD + (threshold - low) / (high - low) * (_WIDTH - 8 - _PAD)
+        body += (
+            f'<line x1="{x:.1f}" y1="8" x2="{x:.1f}" y2="{_HEIGHT - _PAD}" stroke="#d62728" '
+            'stroke-dasharray="4 3"/>'
+        )
+    title = f"held-out margins; dashed: the threshold log(1/lam - 1) = {threshold:.3g}"
+    return _svg(body, title), title
 
 
 def detection_curve(rank: NDArray[np.integer], truth: NDArray[np.bool_]) -> NDArray[np.float64]:
@@ -183,10 +204,13 @@ def _curve_svg(recall: NDArray[np.float64]) -> tuple[str, str]:
 
 
 def render_html(
-    summary: dict[str, Any], rows: list[dict[str, Any]], delta: NDArray[np.floating]
+    summary: dict[str, Any],
+    rows: list[dict[str, Any]],
+    delta: NDArray[np.floating],
+    margin: NDArray[np.floating] | None = None,
 ) -> str:
     """The page for an audit's ``summary`` and ranked ``rows`` (full texts in ``prompt``,
-    ``chosen``, ``rejected``) and every pair's ``delta``."""
+    ``chosen``, ``rejected``), every pair's ``delta`` and (drawn when given) ``margin``."""
     columns: list[dict[str, Any]] = [
         {"key": "rank", "label": "rank"},
         {"key": "id", "label": "id"},
@@ -204,6 +228,12 @@ def render_html(
     shown = rows[:HTML_ROWS]
     hist, hist_title = delta_histogram(delta)
     figures = [f"<figure>{hist}<figcaption>{html.escape(hist_title)}</figcaption></figure>"]
+    if margin is not None and np.size(margin):
+        lam = float(summary["lam"])
+        spread, spread_title = margin_histogram(margin, float(np.log(1 / lam - 1)))
+        figures.append(
+            f"<figure>{spread}<figcaption>{html.escape(spread_title)}</figcaption></figure>"
+        )
     lines = []
     if "detection" in summary:
         truth = np.array([row["injected_flip"] for row in rows], bool)
@@ -251,8 +281,7 @@ def render_html(
 <p>{summary["pairs"]} pairs, most suspicious first: a large delta means the reward learned
 from the other pairs prefers the <em>rejected</em> response. {" ".join(lines)}{limited}</p>
 <div class="figs">{"".join(figures)}</div>
-<h2>Settings</h2>
-<table id="settings">{table}</table>
+<details><summary>Settings</summary><table id="settings">{table}</table></details>
 <h2>Pairs</h2>
 <input id="search" type="search" placeholder="search id, prompt, responses" aria-label="search">
 <span id="count"></span>

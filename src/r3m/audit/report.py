@@ -243,7 +243,8 @@ def _write_outputs(
     _histogram(result, out / "delta_hist.png")
     atomic_write_text(out / "report.md", _markdown(summary, rows, top))
     atomic_write_text(
-        out / "report.html", render_html(summary, _page_rows(pairs, rows), result.delta)
+        out / "report.html",
+        render_html(summary, _page_rows(pairs, rows), result.delta, result.margin),
     )
     atomic_write_json(out / "summary.json", summary)
 

@@ -123,6 +123,7 @@ def main() -> None:
         counts[name]["unreviewed"] = unreviewed
         listing = _listing(title + " (`--preset strong`)", samples[name], pairs, review)
         atomic_write_text(DOCS / ("top50.md" if name == "top" else "random50.md"), listing + "\n")
+    _embed_table(samples["top"], pairs, _review(DOCS / "review.jsonl"))
     if not counts["top"]["unreviewed"] and not counts["random"]["unreviewed"]:
         from scipy.stats import fisher_exact
 
@@ -135,6 +136,40 @@ def main() -> None:
         {"corruption_share": estimates, "review": counts, "resamples": RESAMPLES},
     )
     print(json.dumps({"corruption_share": estimates, "review": counts}, indent=1))
+
+
+PAGE = ROOT / "docs" / "results" / "audit.md"
+START, END = "<!-- top50:start -->", "<!-- top50:end -->"
+
+
+def _short(text: str, limit: int, tail: bool = False) -> str:
+    flat = " ".join(text.split()).replace("|", "\\|")
+    if len(flat) <= limit:
+        return flat or "(empty)"
+    return "…" + flat[-limit:] if tail else flat[:limit] + "…"
+
+
+def _embed_table(rows: list[dict[str, Any]], pairs: dict[int, Any], review: dict[int, Any]) -> None:
+    """The top suspects as a compact table between the markers of docs/results/audit.md."""
+    lines = [
+        START,
+        "",
+        "| rank | id | verdict | prompt (end) | chosen | rejected |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        pair = pairs[row["id"]]
+        lines.append(
+            f"| {row['rank'] + 1} | {row['id']} | {review.get(row['id'], {}).get('verdict', '-')} "
+            f"| {_short(pair.prompt, 90, tail=True)} | {_short(pair.chosen, 160)} "
+            f"| {_short(pair.rejected, 160)} |"
+        )
+    lines += ["", END]
+    text = PAGE.read_text("utf-8")
+    if START in text and END in text:
+        head, rest = text.split(START, 1)
+        text = head + "\n".join(lines) + rest.split(END, 1)[1]
+        atomic_write_text(PAGE, text)
 
 
 def _review(path: Path) -> dict[int, Any]:

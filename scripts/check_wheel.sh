@@ -13,7 +13,8 @@ trap 'rm -rf "$WORK"' EXIT
 "$PY" -m twine check --strict "$WORK"/dist/*
 WHEEL=$(ls "$WORK"/dist/*.whl)
 for member in r3m/py.typed r3m/presets/paper_reward.yaml r3m/presets/paper-robotics.yaml \
-    r3m/presets/paper-chosen.yaml r3m/presets/reduced.yaml r3m/presets/lam-e2e.yaml; do
+    r3m/presets/paper-chosen.yaml r3m/presets/reduced.yaml r3m/presets/lam-e2e.yaml \
+    r3m/presets/lm-sentiment.yaml r3m/presets/lm-two-samples.yaml; do
     "$PY" -c "import sys, zipfile; sys.exit(sys.argv[2] not in zipfile.ZipFile(sys.argv[1]).namelist())" \
         "$WHEEL" "$member" || { echo "wheel lacks $member"; exit 1; }
 done

@@ -38,6 +38,9 @@ from r3m.losses import loss_info
 
 __all__ = ["SweepRun", "SweepSpec", "expand", "load_spec", "run_key"]
 
+PIPELINES = ("control", "lm", "bench", "sentiment")
+"""What a sweep's runs are: control runs, LM alignment runs on a preference file, benchmark
+cells, or runs of the gold-judged sentiment experiment (:mod:`r3m.lm.experiment`)."""
 DISPLAY_ONLY = ("progress", "tensorboard", "wandb")
 """Fields that do not change a run's results (excluded from its key)."""
 REWARD_FIELDS = (
@@ -160,6 +163,17 @@ def _build_lm(values: dict[str, Any], where: str) -> Any:
         raise SweepSpecError(f"{where}: {err}") from None
 
 
+def _build_sentiment(values: dict[str, Any], where: str) -> Any:
+    """A :class:`~r3m.lm.experiment.SentimentConfig` from a grid point (``spec`` strings
+    and/or run fields, task fields)."""
+    from r3m.lm.experiment import sentiment_config
+
+    try:
+        return sentiment_config(values)
+    except (InputError, TypeError, ValueError) as err:
+        raise SweepSpecError(f"{where}: {err}") from None
+
+
 def _build_bench(values: dict[str, Any], where: str) -> Any:
     """A :class:`~r3m.bench.run.BenchConfig` from a grid point; a scalar given to a tuple
     field (``pools: HalfCheetah-v5``) is a one-value tuple, a list is the tuple itself
@@ -210,9 +224,9 @@ def expand(spec: dict[str, Any], where: str = "sweep") -> SweepSpec:
     if not isinstance(retries, int) or isinstance(retries, bool) or retries < 0:
         raise SweepSpecError(f"{where}: retries must be an integer >= 0, got {retries!r}")
     pipeline = spec.get("pipeline", "control")
-    if pipeline not in ("control", "lm", "bench"):
+    if pipeline not in PIPELINES:
         raise SweepSpecError(
-            f"{where}: pipeline must be 'control', 'lm' or 'bench', got {pipeline!r}"
+            f"{where}: pipeline must be one of {', '.join(PIPELINES)}, got {pipeline!r}"
         )
     runs: dict[str, SweepRun] = {}
     for index, grid in enumerate(grids):
@@ -229,6 +243,11 @@ def expand(spec: dict[str, Any], where: str = "sweep") -> SweepSpec:
             values: dict[str, Any] = {**base, **dict(zip(axes, combination, strict=True))}
             if isinstance(base.get("ppo"), dict) and isinstance(values.get("ppo"), dict):
                 values["ppo"] = {**base["ppo"], **values["ppo"]}
+            if pipeline == "sentiment":
+                config = _build_sentiment(values, place)
+                key = run_key(config)
+                runs.setdefault(key, SweepRun(key, config))
+                continue
             if pipeline == "bench":
                 config = _build_bench(values, place)
                 key = run_key(config)
@@ -279,9 +298,12 @@ def load_spec(path: str | os.PathLike[str]) -> SweepSpec:
             return dataclasses.replace(
                 expand(yaml.safe_load(text), f"presets/{path.stem}"), source=text
             )
-        raise SweepSpecError(
-            f"{path}: no such sweep file (shipped presets: paper-robotics, paper-chosen, reduced)"
+        names = sorted(
+            item.name[:-5]
+            for item in resources.files("r3m.presets").iterdir()
+            if item.name.endswith(".yaml")
         )
+        raise SweepSpecError(f"{path}: no such sweep file (shipped presets: {', '.join(names)})")
     try:
         text = path.read_text("utf-8")
         data = yaml.safe_load(text)

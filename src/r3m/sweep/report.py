@@ -92,6 +92,26 @@ def _cell(group: GroupSummary | None) -> str:
     return f"{summary.mean:.2f} ± {summary.sd:.2f}"
 
 
+def _sentiment_rows(sweep_dir: Path) -> list[dict[str, Any]] | None:
+    """The results rows of a sentiment sweep's finished runs, in grid order (None for any
+    other sweep)."""
+    status = sweep_dir / "sweep.json"
+    if not status.exists():
+        return None
+    stored = read_json(status, "sweep status file")
+    runs = stored.get("runs") if isinstance(stored, dict) else None
+    if not runs or not all((r.get("config") or {}).get("_type") == "SentimentConfig" for r in runs):
+        return None
+    rows = []
+    for run in runs:
+        summary = sweep_dir / "runs" / str(run["key"]) / "summary.json"
+        if summary.exists():
+            rows.append(read_json(summary, "run summary"))
+    if not rows:
+        raise InputError(f"{sweep_dir}: no finished runs to report yet")
+    return rows
+
+
 def _sweep_runs(sweep_dir: Path) -> list[ControlRunData]:
     """The sweep's own runs (sweep.json's keys), not stale folders of an older grid."""
     runs = load_runs([sweep_dir / "runs" if (sweep_dir / "runs").is_dir() else sweep_dir])
@@ -206,6 +226,13 @@ def write_report(
     from r3m.plots import plot_control
 
     out = out or sweep_dir / "report"
+    sentiment = _sentiment_rows(sweep_dir)
+    if sentiment is not None:  # the gold-judged LM experiment: its own table and figures
+        from r3m.lm.experiment_report import figure_lam, write_sentiment_report
+
+        claim_output(out, "report", overwrite=overwrite, legacy=("table.md",))
+        written = write_sentiment_report(sentiment, out, figure_lam(sentiment))
+        return (out / "table.md").read_text("utf-8"), written
     runs = _sweep_runs(sweep_dir)
     claim_output(out, "report", overwrite=overwrite, legacy=("table.md",))
     selections, oracles = select(runs)

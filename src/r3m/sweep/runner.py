@@ -45,8 +45,13 @@ def _train(config: Any, path: Path) -> None:
         from r3m.bench.run import run_bench
 
         run_bench(config, path)
-    else:  # an LM run restarts from the reference (TRL checkpoints are not kept)
-        from r3m.lm.run import train_lm_run
+    else:
+        from r3m.lm.experiment import SentimentConfig, run_sentiment
+
+        if isinstance(config, SentimentConfig):  # data shared beside the sweep's runs/
+            run_sentiment(config, path, path.parent.parent)
+            return
+        from r3m.lm.run import train_lm_run  # restarts from the reference: no TRL checkpoints
 
         train_lm_run(config, path)
 

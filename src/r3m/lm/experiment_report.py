@@ -1,0 +1,239 @@
+"""The tables and figures of the gold-judged LM experiment (docs/results/lm.md).
+
+:func:`write_sentiment_report` turns results rows (one per finished run of
+:mod:`r3m.lm.experiment`) into ``table.md`` (every group of method, noise, rate and lambda:
+mean ± standard error over its seeds; the issue's gap-recovered comparisons), a copy of the
+rows as ``results.jsonl``, and three figures: winning score against the flip rate, the
+lambda sensitivity at 30% flips, and winning score against KL to the reference.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from r3m.lm.experiment import DEFAULT_BETA, DEFAULT_LR, LAM
+from r3m.stats import bootstrap, summarize
+
+__all__ = ["figure_lam", "gap_recovered", "write_sentiment_report"]
+
+
+def figure_lam(rows: list[dict[str, Any]]) -> float:
+    """The R^3M-DPO lambda the flip-rate figure draws: the one with the most random-flip
+    rows (ties: :data:`~r3m.lm.experiment.LAM`, then the smallest)."""
+    counts: dict[float, int] = {}
+    for row in rows:
+        if row["method"] == "r3m" and row.get("noise", "random") == "random" and row["lam"]:
+            counts[row["lam"]] = counts.get(row["lam"], 0) + 1
+    if not counts:
+        return LAM
+    top = max(counts.values())
+    best = sorted(lam for lam, n in counts.items() if n == top)
+    return LAM if LAM in best else best[0]
+
+
+def _mean_se(values: list[float]) -> tuple[float, float]:
+    summary = summarize(values)
+    return summary.mean, summary.se
+
+
+Key = tuple[str, str, float, float | None]  # method, noise, flip rate, lam (R^3M only)
+
+
+def _settings(row: dict[str, Any]) -> list[str]:
+    """The run's lr and beta where they differ from the shared ones (empty: shared)."""
+    settings = [f"lr {row['lr']:g}"] if row.get("lr", DEFAULT_LR) != DEFAULT_LR else []
+    if row.get("beta", DEFAULT_BETA) != DEFAULT_BETA:
+        settings.append(f"beta {row['beta']:g}")
+    if row.get("lam_share") is not None:
+        settings.append(f"lam_share {row['lam_share']:g}")
+    if row.get("clean") is not None:
+        settings.append(f"audit, {row['clean']}")
+    return settings
+
+
+def _key(row: dict[str, Any]) -> Key:
+    noise = row.get("noise", "random")
+    label = "random" if noise == "random" else f"stochastic tau={row['tau']:g}"
+    settings = _settings(row)
+    method = row["method"] + (f" ({', '.join(settings)})" if settings else "")
+    return method, label, row["flip"], row["lam"] if row["method"] == "r3m" else None
+
+
+def _score(group: list[dict[str, Any]], field: str = "winning_score") -> tuple[float, float]:
+    return _mean_se([r[field] for r in group])
+
+
+METHOD_COLORS = ("dpo clean", "dpo", "r3m", "ipo", "rdpo", "cdpo", "slic", "filter")  # C0-C7
+
+# The issue's goal: (robust - corrupted) / (clean - corrupted) at 30% flips, seeds paired.
+GOAL_COMPARISONS: dict[str, tuple[Key, Key, Key]] = {
+    "shared lr 5e-3": (
+        ("dpo", "random", 0.0, None),
+        ("dpo", "random", 0.3, None),
+        ("r3m", "random", 0.3, 0.1),
+    ),
+    "each method's seed-0 lr": (
+        ("dpo (lr 0.01)", "random", 0.0, None),
+        ("dpo (lr 0.0025)", "random", 0.3, None),
+        ("r3m", "random", 0.3, 0.1),
+    ),
+    "beta 0.1, each method's seed-0 lr": (
+        ("dpo (lr 0.01, beta 0.1)", "random", 0.0, None),
+        ("dpo (beta 0.1)", "random", 0.3, None),
+        ("r3m (beta 0.1)", "random", 0.3, 0.1),
+    ),
+}
+
+
+def gap_recovered(groups: dict[Key, list[dict[str, Any]]], keys: tuple[Key, Key, Key]) -> str:
+    """One markdown paragraph: per-seed winning scores of clean-label DPO, corrupted-label DPO
+    and the robust method on the seeds all three have, the paired difference robust - DPO
+    (mean ± SE), the share of the gap recovered with its delta-method standard error, and a
+    bootstrap over seeds (20,000 resamples, generator seed 0) of that share."""
+    by_seed = [{r["seed"]: r["winning_score"] for r in groups.get(k, [])} for k in keys]
+    seeds = sorted(set(by_seed[0]) & set(by_seed[1]) & set(by_seed[2]))
+    if len(seeds) < 2:
+        return "fewer than two seeds with all three runs"
+    clean, corrupted, robust = (np.array([b[s] for s in seeds]) for b in by_seed)
+    gain, gap = robust - corrupted, clean - corrupted
+    share = gain.mean() / gap.mean()
+    jacobian = np.array([1.0 / gap.mean(), -gain.mean() / gap.mean() ** 2])
+    share_se = float(np.sqrt(jacobian @ (np.cov(np.stack([gain, gap])) / len(seeds)) @ jacobian))
+    shares = bootstrap(
+        np.stack([gain, gap], axis=1), lambda x: float(x[:, 0].mean() / x[:, 1].mean())
+    )
+    low68, high68, low90, high90 = np.percentile(shares, [16, 84, 5, 95])
+    gain_mean, gain_se = _mean_se(list(gain))
+
+    def listed(values: np.ndarray) -> str:
+        return " / ".join(f"{v:.3f}" for v in values)
+
+    return (
+        f"seeds {', '.join(map(str, seeds))}: clean {listed(clean)}, corrupted "
+        f"{listed(corrupted)}, robust {listed(robust)}; robust - corrupted {gain_mean:+.3f} ± "
+        f"{gain_se:.3f} (ahead on {int((gain > 0).sum())} of {len(seeds)}); share of the gap "
+        f"recovered {share:.2f} ± {share_se:.2f} (delta method), bootstrap over seeds 68%: "
+        f"{low68:.2f}-{high68:.2f}, 90%: {low90:.2f}-{high90:.2f}, P(share >= 0.5) "
+        f"{float((shares >= 0.5).mean()):.2f}"
+    )
+
+
+def write_sentiment_report(
+    rows: list[dict[str, Any]], dest: Path, figure_lam: float = LAM
+) -> list[Path]:
+    """``table.md``, ``results.jsonl`` (``rows``, in order) and three figures (winning score
+    vs flip rate, with R^3M-DPO at ``figure_lam``; lambda sensitivity at 30% flips; winning
+    score vs KL at 0 and 30% flips) in ``dest``; returns the written paths."""
+    from r3m.plots import pyplot
+
+    plt = pyplot()
+    dest.mkdir(parents=True, exist_ok=True)
+    (dest / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    groups: dict[Key, list[dict[str, Any]]] = {}
+    for row in rows:
+        groups.setdefault(_key(row), []).append(row)
+    lines = [
+        "| method | noise | flipped | lam | seeds | gold win rate | winning score | gold mean | "
+        "KL | flipped among delta>0 / delta=0 | sparsity |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    order = sorted(groups, key=lambda k: (k[1], k[2], k[0], -1.0 if k[3] is None else k[3]))
+    for key in order:
+        group = groups[key]
+        method, noise, flip, lam = key
+        cells = []
+        for field in ("win_rate", "winning_score", "gold_mean", "kl"):
+            mean, se = _score(group, field)
+            cells.append(f"{mean:.3f}" + (f" ± {se:.3f}" if se == se else ""))
+        ident = sparsity = ""
+        if method.startswith("r3m") and "flipped_share_delta_pos" in group[0]:  # not cDPO
+            pos, zero = (
+                _score(group, "flipped_share_delta_pos"),
+                _score(group, "flipped_share_delta_zero"),
+            )
+            ident = " / ".join("-" if v != v else f"{v:.2f}" for v in (pos[0], zero[0]))
+            sparsity = f"{_score(group, 'sparsity')[0]:.2f}"
+        lam_cell = "" if lam is None else f"{lam:g}"
+        lines.append(
+            f"| {method} | {noise} | {flip:.2f} | {lam_cell} | {len(group)} | "
+            + " | ".join(cells) + f" | {ident} | {sparsity} |"
+        )  # fmt: skip
+    lines.append("\nThe goal at 30% flips (R^3M-DPO lam 0.1 against DPO, clean-label DPO):\n")
+    lines += [f"- {label}: {gap_recovered(groups, keys)}" for label, keys in
+              GOAL_COMPARISONS.items()]  # fmt: skip
+    (dest / "table.md").write_text("\n".join(lines) + "\n")
+
+    fig, ax = plt.subplots(figsize=(6.5, 3.5))
+    # the shared lr and beta only: the lr and beta checks have their own tables (every row
+    # of a group shares its method, lr and beta, so the first row speaks for the group)
+    for method in sorted({k[0] for k, g in groups.items() if not _settings(g[0])}):
+        points = sorted(
+            (k[2], _score(g))
+            for k, g in groups.items()
+            if k[0] == method and k[1] == "random" and k[3] in (None, figure_lam)
+        )
+        if method in ("r3m", "dpo"):
+            errors = [0.0 if e != e else e for _, (_, e) in points]
+            label = f"R^3M-DPO (lam {figure_lam:g})" if method == "r3m" else "DPO"
+            ax.errorbar([f for f, _ in points], [v for _, (v, _) in points], errors,
+                        marker="o", capsize=3, label=label)  # fmt: skip
+        else:
+            ax.plot([f for f, _ in points], [v for _, (v, _) in points], "x", label=method)
+    ax.axhline(1.0, color="grey", lw=0.8, ls=":")
+    ax.set(xlabel="share of flipped labels", ylabel="gold winning score vs reference",
+           title=f"lr {DEFAULT_LR:g}, beta {DEFAULT_BETA:g}")  # fmt: skip
+    if ax.get_legend_handles_labels()[0]:  # a grid without shared-setting runs draws none
+        ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))  # beside them
+    fig.tight_layout()
+    fig.savefig(dest / "winning_score_vs_flips.png", dpi=120)
+    plt.close(fig)
+
+    lam_points = sorted(
+        (k[3], _score(g))
+        for k, g in groups.items()
+        if k[0] == "r3m" and k[1] == "random" and k[2] == 0.3 and k[3] is not None
+    )
+    if lam_points:
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        errors = [0.0 if e != e else e for _, (_, e) in lam_points]
+        ax.errorbar([x for x, _ in lam_points], [v for _, (v, _) in lam_points], errors,
+                    marker="o", capsize=3, label="R^3M-DPO, 30% flips")  # fmt: skip
+        for flip, color in ((0.0, "green"), (0.3, "red")):
+            dpo = groups.get(("dpo", "random", flip, None))
+            if dpo:
+                ax.axhline(_score(dpo)[0], ls="--", color=color, label=f"DPO, {flip:.0%} flips")
+        ax.set(xlabel="lambda", ylabel="gold winning score vs reference")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(dest / "lambda_sensitivity.png", dpi=120)
+        plt.close(fig)
+
+    # every run with random flips at 0 or 30%: winning score against KL to the reference (the
+    # gold judge rewards drift as long as it is towards positive words)
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    for (_, noise, flip, _), group in sorted(groups.items()):
+        if noise == "random" and flip in (0.0, 0.3) and not group[0].get("clean"):
+            base = group[0]["method"] + (" clean" if flip == 0.0 else "")
+            marker = {0.1: "o", 2.0: "s"}.get(group[0].get("beta", DEFAULT_BETA), "x")
+            ax.scatter([r["kl"] for r in group], [r["winning_score"] for r in group], s=18,
+                       marker=marker, color=f"C{METHOD_COLORS.index(base)}"
+                       if base in METHOD_COLORS else "grey")  # fmt: skip
+    handles = [plt.Line2D([], [], ls="", marker="x", color=f"C{i}", label=name)
+               for i, name in enumerate(METHOD_COLORS)]  # fmt: skip
+    handles += [plt.Line2D([], [], ls="", marker=m, color="k", label=f"beta {b}")
+                for m, b in (("o", "0.1"), ("x", "0.5"), ("s", "2"))]  # fmt: skip
+    ax.set(xscale="log", xlabel="KL(policy || reference), log scale",
+           ylabel="gold winning score vs reference")  # fmt: skip
+    ax.axhline(1.0, color="grey", lw=0.8, ls=":")
+    ax.legend(handles=handles, fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
+    fig.tight_layout()
+    fig.savefig(dest / "score_vs_kl.png", dpi=120)
+    plt.close(fig)
+    names = ["table.md", "results.jsonl", "winning_score_vs_flips.png", "score_vs_kl.png"]
+    if lam_points:
+        names.append("lambda_sensitivity.png")
+    return [dest / name for name in names]

@@ -49,7 +49,10 @@ DEFAULT_BETA = 0.5
 LAM = 0.5
 """R^3M-DPO's lambda when neither lam nor lam_share is given: threshold log(1/lam - 1) = 0
 caps exactly the pairs the policy disagrees with."""
-PLANS = ("main", "baselines", "flips", "lam", "stochastic", "design-c", "lam-share", "audit-clean")
+PLANS = (
+    "main", "baselines", "flips", "lam", "stochastic", "design-c", "lam-share", "audit-clean",
+    "audit-both",
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -253,11 +256,10 @@ def plan(name: str) -> list[str]:
         return [f"r3m:0.3:0:{lam}" for lam in (0.3, 0.7, 0.9, 0.1)]
     if name == "lam-share":  # R^3M-DPO at its default lam_share 0.2, R^3M's committed lr, beta
         return [f"r3m:0.3:{s}:beta=0.1:share=0.2" for s in (0, 1, 2)]
-    if name == "audit-clean":  # audit -> clean -> DPO, then both (R^3M-DPO on the clean file)
-        return [
-            *(f"dpo:0.3:{s}:beta=0.1:clean={m}" for s in (0, 1, 2) for m in ("drop", "flip")),
-            *(f"r3m:0.3:{s}:beta=0.1:share=0.2:clean=drop" for s in (0, 1, 2)),
-        ]
+    if name == "audit-clean":  # audit -> clean -> DPO at the committed DPO rows' lr and beta
+        return [f"dpo:0.3:{s}:beta=0.1:clean={m}" for s in (0, 1, 2) for m in ("drop", "flip")]
+    if name == "audit-both":  # R^3M-DPO at its default on the audit-dropped file
+        return [f"r3m:0.3:{s}:beta=0.1:share=0.2:clean=drop" for s in (0, 1, 2)]
     if name == "design-c":  # exactly the runs of docs/results/lm.md, design C (four samples)
         return [
             *(f"dpo:0.0:{s}" for s in (0, 1, 2)), *(f"dpo:0.3:{s}" for s in (0, 1, 2)),

@@ -103,6 +103,3 @@ grids:
       - "dpo:0.3:1:beta=0.1:clean=flip"
       - "dpo:0.3:2:beta=0.1:clean=drop"
       - "dpo:0.3:2:beta=0.1:clean=flip"
-      - "r3m:0.3:0:beta=0.1:share=0.2:clean=drop"
-      - "r3m:0.3:1:beta=0.1:share=0.2:clean=drop"
-      - "r3m:0.3:2:beta=0.1:share=0.2:clean=drop"

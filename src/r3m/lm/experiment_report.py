@@ -86,6 +86,21 @@ GOAL_COMPARISONS: dict[str, tuple[Key, Key, Key]] = {
         ("dpo (beta 0.1)", "random", 0.3, None),
         ("r3m (beta 0.1)", "random", 0.3, 0.1),
     ),
+    "beta 0.1, R^3M-DPO at its default lam_share 0.2": (
+        ("dpo (lr 0.01, beta 0.1)", "random", 0.0, None),
+        ("dpo (beta 0.1)", "random", 0.3, None),
+        ("r3m (beta 0.1, lam_share 0.2)", "random", 0.3, None),
+    ),
+    "beta 0.1, audit, drop the estimated share, then DPO": (
+        ("dpo (lr 0.01, beta 0.1)", "random", 0.0, None),
+        ("dpo (beta 0.1)", "random", 0.3, None),
+        ("dpo (beta 0.1, audit, drop)", "random", 0.3, None),
+    ),
+    "beta 0.1, audit, flip back the estimated share, then DPO": (
+        ("dpo (lr 0.01, beta 0.1)", "random", 0.0, None),
+        ("dpo (beta 0.1)", "random", 0.3, None),
+        ("dpo (beta 0.1, audit, flip)", "random", 0.3, None),
+    ),
 }
 
 
@@ -162,7 +177,10 @@ def write_sentiment_report(
             f"| {method} | {noise} | {flip:.2f} | {lam_cell} | {len(group)} | "
             + " | ".join(cells) + f" | {ident} | {sparsity} |"
         )  # fmt: skip
-    lines.append("\nThe goal at 30% flips (R^3M-DPO lam 0.1 against DPO, clean-label DPO):\n")
+    lines.append(
+        "\nThe goal at 30% flips (each robust method against DPO and clean-label DPO, seeds "
+        "paired; the first three: R^3M-DPO at lam 0.1):\n"
+    )
     lines += [f"- {label}: {gap_recovered(groups, keys)}" for label, keys in
               GOAL_COMPARISONS.items()]  # fmt: skip
     (dest / "table.md").write_text("\n".join(lines) + "\n")

@@ -365,7 +365,7 @@ for label, text, message in [
     ("ppo not a mapping", BASE + "grids: [{ppo: 3}]\n", "ppo must be a mapping"),
     ("bad YAML", "grids: [{seed: 0\n", "not valid YAML"),
     ("deep YAML", "grids: " + "[" * 5000 + "]" * 5000 + "\n", "sweep"),
-    ("pipeline", "pipeline: robots\ngrids: [{seed: 0}]\n", "control, lm, bench, sentiment, got 'robots'"),
+    ("pipeline", "pipeline: robots\ngrids: [{seed: 0}]\n", "bench, sentiment, got 'robots'"),
 ]:
     CASES.append(Case(f"sweep {label}", _file("sweep", "{d}/s.yaml", "--out", "{d}/out"),
                       message, files=(("s.yaml", text),)))  # fmt: skip

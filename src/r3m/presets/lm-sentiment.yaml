@@ -95,3 +95,11 @@ grids:
       - "r3m:0.3:0:beta=0.1:share=0.2"
       - "r3m:0.3:1:beta=0.1:share=0.2"
       - "r3m:0.3:2:beta=0.1:share=0.2"
+  # audit, clean, then DPO
+  - spec:
+      - "dpo:0.3:0:beta=0.1:clean=drop"
+      - "dpo:0.3:0:beta=0.1:clean=flip"
+      - "dpo:0.3:1:beta=0.1:clean=drop"
+      - "dpo:0.3:1:beta=0.1:clean=flip"
+      - "dpo:0.3:2:beta=0.1:clean=drop"
+      - "dpo:0.3:2:beta=0.1:clean=flip"

@@ -26,7 +26,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from r3m.config import check_seed, is_number
+from r3m.config import check_positive_floats, check_positive_ints, check_seed, is_number
 from r3m.errors import InputError
 
 __all__ = [
@@ -69,10 +69,7 @@ class SentimentTask:
     """Training epochs of every run."""
 
     def __post_init__(self) -> None:
-        for name in ("samples", "train_prompts", "eval_prompts"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise InputError(f"{name} must be a positive integer, got {value!r}")
+        check_positive_ints(self, ("samples", "train_prompts", "eval_prompts"))
         if self.samples < 2:
             raise InputError(f"samples must be at least 2 (a pair), got {self.samples}")
         if self.train_prompts + self.eval_prompts > 400:
@@ -80,8 +77,7 @@ class SentimentTask:
                 f"train_prompts + eval_prompts must be at most 400, got "
                 f"{self.train_prompts + self.eval_prompts}"
             )
-        if not is_number(self.epochs) or not 0 < self.epochs < math.inf:
-            raise InputError(f"epochs must be a positive number, got {self.epochs!r}")
+        check_positive_floats(self, ("epochs",))
 
     @property
     def data_name(self) -> str:
@@ -128,10 +124,9 @@ class SentimentRun:
         check_seed(self)
         if self.lam is not None and self.lam_share is not None:
             raise InputError("give lam or lam_share, not both")
-        for name in ("lr", "beta"):
-            value = getattr(self, name)
-            if value is not None and (not is_number(value) or not 0 < value < math.inf):
-                raise InputError(f"{name} must be a positive number, got {value!r}")
+        check_positive_floats(
+            self, tuple(n for n in ("lr", "beta") if getattr(self, n) is not None)
+        )
         if self.clean not in (None, "drop", "flip"):
             raise InputError(f"clean must be drop or flip, got {self.clean!r}")
         if self.clean is not None and self.tau is not None:
@@ -204,8 +199,7 @@ class SentimentConfig:
     """Torch threads of the run (the committed rows used 2)."""
 
     def __post_init__(self) -> None:
-        if not isinstance(self.threads, int) or isinstance(self.threads, bool) or self.threads < 1:
-            raise InputError(f"threads must be a positive integer, got {self.threads!r}")
+        check_positive_ints(self, ("threads",))
         if not isinstance(self.lora_top_layers, int) or self.lora_top_layers < 0:
             raise InputError(
                 f"lora_top_layers must be an integer >= 0, got {self.lora_top_layers!r}"

@@ -104,7 +104,8 @@ def test_a_tiny_sentiment_sweep_end_to_end(tiny_policy: Path, tmp_path: Path) ->
     assert sorted(r["name"] for r in rows) == ["dpo-f0.2-s0-lr0.01", "r3m-f0.2-s0-lr0.01"]
     for row in rows:
         assert 0.0 <= row["win_rate"] <= 1.0 and row["prompts"] == 4
-    assert (out / "data-k3-p12-e4" / "done").exists()
+    assert (out / "data" / "k3-p12-e4" / "done").exists()
+    assert main(["sweep", str(spec), "--out", str(out), "--no-progress"]) == 0  # resumes: done
     assert main(["report", str(out)]) == 0
     table = (out / "report" / "table.md").read_text()
     assert (

@@ -82,7 +82,7 @@ class SentimentTask:
     @property
     def data_name(self) -> str:
         """The folder name of this task's pairs and reference samples."""
-        return f"data-k{self.samples}-p{self.train_prompts}-e{self.eval_prompts}"
+        return f"k{self.samples}-p{self.train_prompts}-e{self.eval_prompts}"
 
 
 @dataclass(frozen=True)
@@ -419,7 +419,7 @@ def run_sentiment(config: SentimentConfig, folder: Path, data_root: Path) -> dic
     from r3m.lm import sentiment
     from r3m.lm.baselines import DPOSettings
     from r3m.lm.run import LMRunConfig, train_lm_run, write_flipped
-    from r3m.runs import atomic_write_json
+    from r3m.runs import atomic_write_json, default_cache_dir
 
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # every model is a local folder
     torch.set_num_threads(config.threads)
@@ -427,7 +427,7 @@ def run_sentiment(config: SentimentConfig, folder: Path, data_root: Path) -> dic
     model = (
         Path(config.model)
         if config.model
-        else sentiment.materialize_smollm2(data_root / "models" / "smollm2-135m-instruct")
+        else sentiment.materialize_smollm2(default_cache_dir() / "models" / "smollm2-135m-instruct")
     )
     data = build_data(data_root / task.data_name, model, task, device)
     lam = None if spec.lam_share is not None else LAM if spec.lam is None else spec.lam

@@ -56,8 +56,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
-SWEEP_WRITES = ("spec.yaml", "sweep.json", "runs")
-"""Top-level names ``r3m sweep`` writes into its folder."""
+SWEEP_WRITES = ("spec.yaml", "sweep.json", "runs", "data")
+"""Top-level names ``r3m sweep`` writes into its folder (``data``: what the runs of a
+sentiment sweep share)."""
 
 
 def _cmd_report(args: argparse.Namespace) -> int:

@@ -48,8 +48,8 @@ def _train(config: Any, path: Path) -> None:
     else:
         from r3m.lm.experiment import SentimentConfig, run_sentiment
 
-        if isinstance(config, SentimentConfig):  # data shared beside the sweep's runs/
-            run_sentiment(config, path, path.parent.parent)
+        if isinstance(config, SentimentConfig):  # data shared: the sweep's data/ beside runs/
+            run_sentiment(config, path, path.parent.parent / "data")
             return
         from r3m.lm.run import train_lm_run  # restarts from the reference: no TRL checkpoints
 

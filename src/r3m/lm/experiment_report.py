@@ -101,6 +101,11 @@ GOAL_COMPARISONS: dict[str, tuple[Key, Key, Key]] = {
         ("dpo (beta 0.1)", "random", 0.3, None),
         ("dpo (beta 0.1, audit, flip)", "random", 0.3, None),
     ),
+    "beta 0.1, audit, drop, then R^3M-DPO at its default (both)": (
+        ("dpo (lr 0.01, beta 0.1)", "random", 0.0, None),
+        ("dpo (beta 0.1)", "random", 0.3, None),
+        ("r3m (beta 0.1, lam_share 0.2, audit, drop)", "random", 0.3, None),
+    ),
 }
 
 

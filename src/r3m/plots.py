@@ -37,10 +37,12 @@ def pyplot() -> Any:
     return plt
 
 
-def save_figure(fig: Any, path: str | os.PathLike[str]) -> Path:
-    """Render ``fig`` in the format of ``path``'s suffix, write it atomically, close it."""
+def save_figure(fig: Any, path: str | os.PathLike[str], tight: bool = True) -> Path:
+    """Render ``fig`` in the format of ``path``'s suffix (cropped to its content unless not
+    ``tight``), write it atomically, close it."""
     buffer = io.BytesIO()
-    fig.savefig(buffer, format=Path(path).suffix.lstrip(".") or "png", dpi=120, bbox_inches="tight")
+    crop = {"bbox_inches": "tight"} if tight else {}
+    fig.savefig(buffer, format=Path(path).suffix.lstrip(".") or "png", dpi=120, **crop)
     pyplot().close(fig)
     return atomic_write_bytes(path, buffer.getvalue())
 

@@ -29,13 +29,14 @@ from numpy.typing import NDArray
 from r3m.audit.core import (
     AuditConfig,
     audit_features,
+    cleanlab_result,
     cross_fit,
     oriented_probabilities,
     with_injected_flips,
 )
 from r3m.errors import InputError
 from r3m.losses import available_losses
-from r3m.stats import auroc
+from r3m.stats import auroc, corruption_split
 
 __all__ = ["SHARES", "compare_rankings", "ranking_metrics", "robust_losses"]
 
@@ -64,10 +65,10 @@ def ranking_metrics(
         k = max(1, round(share * score.size))
         row[f"precision@{share:.0%}"] = float(truth[order[:k]].mean())
     if flagged is not None:
-        mask = np.asarray(flagged, dtype=bool)
-        row["flagged_share"] = float(mask.mean())
-        row["flagged_precision"] = float(truth[mask].mean()) if mask.any() else float("nan")
-        row["flagged_recall"] = float(mask[truth].mean()) if truth.any() else float("nan")
+        split = corruption_split(np.asarray(flagged, dtype=np.float64), truth)
+        row["flagged_share"] = split.flagged
+        row["flagged_precision"] = split.among_flagged
+        row["flagged_recall"] = split.recall
     return row
 
 
@@ -84,25 +85,25 @@ def compare_rankings(
     """
     if config.inject_flips <= 0:
         raise InputError("comparing rankings needs injected flips (inject_flips > 0)")
-    from cleanlab.filter import find_label_issues
     from cleanlab.rank import get_label_quality_scores
 
     result = audit_features(chosen, rejected, config)
     truth = result.injected
+    cleanlab = cleanlab_result(
+        result.ce_margin, result.lam, result.corruption_estimate, truth, result.fold, config
+    )
+    labels, probabilities = oriented_probabilities(result.ce_margin, config.seed)
+    normalized = get_label_quality_scores(labels, probabilities, method="normalized_margin")
     rows = [
         {"ranking": "r3m", **ranking_metrics(result.suspicion, truth, result.flagged)},
         {"ranking": "ce", **ranking_metrics(-result.ce_margin, truth)},
+        {"ranking": "cleanlab-self-confidence", **ranking_metrics(cleanlab.suspicion, truth)},
+        {"ranking": "cleanlab-normalized-margin", **ranking_metrics(-normalized, truth)},
+        {
+            "ranking": "cleanlab-find-label-issues",
+            **ranking_metrics(cleanlab.suspicion, truth, cleanlab.flagged),
+        },
     ]
-    labels, probabilities = oriented_probabilities(result.ce_margin, config.seed)
-    for method in ("self_confidence", "normalized_margin"):
-        quality = get_label_quality_scores(labels, probabilities, method=method)
-        name = "cleanlab-" + method.replace("_", "-")
-        rows.append({"ranking": name, **ranking_metrics(-quality, truth)})
-    issues = np.asarray(find_label_issues(labels, probabilities), dtype=bool)
-    quality = get_label_quality_scores(labels, probabilities, method="self_confidence")
-    rows.append(
-        {"ranking": "cleanlab-find-label-issues", **ranking_metrics(-quality, truth, issues)}
-    )
     first, second, _ = with_injected_flips(chosen, rejected, config)
     for name in robust_losses() if losses is None else losses:
         margin = cross_fit(first, second, config, name, 0.5)

@@ -45,6 +45,7 @@ __all__ = [
     "audit_features",
     "audit_margins",
     "auroc",
+    "cleanlab_result",
     "cross_fit",
     "detection",
     "fold_ids",
@@ -285,7 +286,7 @@ def audit_features(chosen: FloatArray, rejected: FloatArray, config: AuditConfig
     lam = config.pick_lam(ce_margin, estimate[0])
     fold = fold_ids(n, config)
     if config.scorer == "cleanlab":
-        return _cleanlab_result(ce_margin, lam, estimate[1], injected, fold, config)
+        return cleanlab_result(ce_margin, lam, estimate[1], injected, fold, config)
     margin = cross_fit(chosen, rejected, config, "r3m", lam)
     return _result(margin, ce_margin, lam, estimate[1], injected, config, fold)
 
@@ -305,7 +306,7 @@ def oriented_probabilities(
     return labels, probabilities
 
 
-def _cleanlab_result(
+def cleanlab_result(
     ce_margin: NDArray[np.float64],
     lam: float,
     eps: float,
@@ -313,6 +314,9 @@ def _cleanlab_result(
     fold: NDArray[np.int64],
     config: AuditConfig,
 ) -> AuditResult:
+    """The audit's result with confident learning as the scorer: held-out CE probabilities
+    (:func:`oriented_probabilities`) ranked by cleanlab's self-confidence (lowest first) and
+    flagged by its ``find_label_issues``; margin and delta are the CE ones."""
     from cleanlab.filter import find_label_issues
     from cleanlab.rank import get_label_quality_scores
 
@@ -362,7 +366,7 @@ def audit_margins(margin: NDArray[np.floating], config: AuditConfig) -> AuditRes
     lam, eps = auto_lam(scores)
     lam = config.pick_lam(scores, lam)
     if config.scorer == "cleanlab":
-        return _cleanlab_result(scores, lam, eps, injected, np.zeros(0, np.int64), config)
+        return cleanlab_result(scores, lam, eps, injected, np.zeros(0, np.int64), config)
     return _result(scores, scores, lam, eps, injected, config)
 
 
@@ -379,7 +383,7 @@ def _result(
     """The result ranked by ``suspicion`` (default: R^3M's delta, ties by lowest margin)."""
     n = margin.size
     delta = r3m_delta(torch.from_numpy(margin), lam).numpy()
-    order = np.lexsort((margin, -delta)) if suspicion is None else np.lexsort((margin, -suspicion))
+    order = np.lexsort((margin, -(delta if suspicion is None else suspicion)))
     rank = np.empty(n, np.int64)
     rank[order] = np.arange(n)
     return AuditResult(

@@ -377,8 +377,9 @@ def audit_and_clean(
         export_clean(noisy, suspects, cleaned, work / "audit" / "removed.jsonl", mode, share)
         removed = (work / "audit" / "removed.jsonl").read_text().splitlines()
         taken = {json.loads(x)["id"] for x in removed}
-    truth = np.array([s["id"] in set(flipped) for s in suspects])
-    hits = len(taken & set(flipped))
+    injected = set(flipped)
+    truth = np.array([s["id"] in injected for s in suspects])
+    hits = len(taken & injected)
     numbers = {
         "audit_estimate": round(float(summary["corruption_estimate"]), 4),
         "audit_taken": len(taken),

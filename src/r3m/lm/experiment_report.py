@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from r3m.lm.experiment import DEFAULT_BETA, DEFAULT_LR, LAM
+from r3m.runs import atomic_write_text
 from r3m.stats import bootstrap, summarize
 
 __all__ = ["figure_lam", "gap_recovered", "write_sentiment_report"]
@@ -148,11 +149,11 @@ def write_sentiment_report(
     """``table.md``, ``results.jsonl`` (``rows``, in order) and three figures (winning score
     vs flip rate, with R^3M-DPO at ``figure_lam``; lambda sensitivity at 30% flips; winning
     score vs KL at 0 and 30% flips) in ``dest``; returns the written paths."""
-    from r3m.plots import pyplot
+    from r3m.plots import pyplot, save_figure
 
     plt = pyplot()
     dest.mkdir(parents=True, exist_ok=True)
-    (dest / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    atomic_write_text(dest / "results.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
     groups: dict[Key, list[dict[str, Any]]] = {}
     for row in rows:
         groups.setdefault(_key(row), []).append(row)
@@ -188,7 +189,7 @@ def write_sentiment_report(
     )
     lines += [f"- {label}: {gap_recovered(groups, keys)}" for label, keys in
               GOAL_COMPARISONS.items()]  # fmt: skip
-    (dest / "table.md").write_text("\n".join(lines) + "\n")
+    atomic_write_text(dest / "table.md", "\n".join(lines) + "\n")
 
     fig, ax = plt.subplots(figsize=(6.5, 3.5))
     # the shared lr and beta only: the lr and beta checks have their own tables (every row
@@ -212,8 +213,7 @@ def write_sentiment_report(
     if ax.get_legend_handles_labels()[0]:  # a grid without shared-setting runs draws none
         ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))  # beside them
     fig.tight_layout()
-    fig.savefig(dest / "winning_score_vs_flips.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, dest / "winning_score_vs_flips.png", tight=False)
 
     lam_points = sorted(
         (k[3], _score(g))
@@ -232,8 +232,7 @@ def write_sentiment_report(
         ax.set(xlabel="lambda", ylabel="gold winning score vs reference")
         ax.legend(fontsize=7)
         fig.tight_layout()
-        fig.savefig(dest / "lambda_sensitivity.png", dpi=120)
-        plt.close(fig)
+        save_figure(fig, dest / "lambda_sensitivity.png", tight=False)
 
     # every run with random flips at 0 or 30%: winning score against KL to the reference (the
     # gold judge rewards drift as long as it is towards positive words)
@@ -254,8 +253,7 @@ def write_sentiment_report(
     ax.axhline(1.0, color="grey", lw=0.8, ls=":")
     ax.legend(handles=handles, fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
     fig.tight_layout()
-    fig.savefig(dest / "score_vs_kl.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, dest / "score_vs_kl.png", tight=False)
     names = ["table.md", "results.jsonl", "winning_score_vs_flips.png", "score_vs_kl.png"]
     if lam_points:
         names.append("lambda_sensitivity.png")

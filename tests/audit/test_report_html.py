@@ -139,3 +139,29 @@ def test_report_html_in_chromium(tmp_path: Path, browser: Any) -> None:
     search.send_keys("no such text")
     assert not browser.find_elements(By.CSS_SELECTOR, "#suspects tbody tr")
     assert not [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
+
+
+def test_a_long_file_lists_the_top_and_draws_every_pair(monkeypatch: pytest.MonkeyPatch) -> None:
+    import r3m.audit.html as page_module
+
+    monkeypatch.setattr(page_module, "HTML_ROWS", 3)
+    rows = [{"rank": i, "id": i, "delta": 0.0, "margin": float(i), "fold": 0, "flagged": False,
+             "injected_flip": i in (0, 5), "prompt": "p", "chosen": "c", "rejected": "r"}
+            for i in range(8)]  # fmt: skip
+    summary = _summary(pairs=8, config={"inject_flips": 0.25},
+                       detection={"k": 2, "auroc": 0.5, "precision_at_k": 0.5,
+                                  "random_precision": 0.25})  # fmt: skip
+    page = render_html(summary, rows, np.zeros(8))
+    start = page.index('id="rows">') + len('id="rows">')
+    assert len(json.loads(page[start : page.index("</script>", start)])) == 3
+    assert "The page lists the top 3; suspects.jsonl has all 8." in page
+    import r3m.audit.report as report_module
+    from r3m.data import TextPair
+
+    monkeypatch.setattr(report_module, "HTML_ROWS", 3)
+    pairs = [TextPair(i, f"prompt {i}", "whole chosen " * 40, "whole rejected", i + 1)
+             for i in range(8)]  # fmt: skip
+    full = report_module._page_rows(pairs, rows)
+    assert len(full) == 8  # every pair reaches the page's counts and curve
+    assert full[0]["rejected"] == "whole chosen " * 40  # injected: sides as audited
+    assert full[4]["chosen"] == "c"  # beyond the listed top: the row as it was

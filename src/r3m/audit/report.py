@@ -208,7 +208,9 @@ PROMPT_TAIL = 1500
 
 
 def _page_rows(pairs: list[TextPair], rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """``rows`` with the whole responses (as ranked, sides as audited) and the prompt's end."""
+    """``rows``, the first :data:`HTML_ROWS` (those the page lists) with the whole responses
+    (sides as audited) and the prompt's end; the rest as they are, for the page's counts and
+    detection curve."""
     by_id = {pair.id: pair for pair in pairs}
     page = []
     for row in rows[:HTML_ROWS]:
@@ -220,7 +222,7 @@ def _page_rows(pairs: list[TextPair], rows: list[dict[str, Any]]) -> list[dict[s
             pair.prompt if len(pair.prompt) <= PROMPT_TAIL else "…" + pair.prompt[-PROMPT_TAIL:]
         )
         page.append({**row, "prompt": prompt.strip(), "chosen": chosen, "rejected": rejected})
-    return page
+    return page + rows[HTML_ROWS:]
 
 
 def _write_outputs(

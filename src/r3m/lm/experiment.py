@@ -196,7 +196,7 @@ class SentimentConfig:
     device: Literal["cpu", "cuda"] = "cpu"
     """Where to train and sample."""
     threads: int = 2
-    """Torch threads of the run (the committed rows used 2)."""
+    """Torch threads of the run (2 in the shipped sweeps)."""
 
     def __post_init__(self) -> None:
         check_positive_ints(self, ("threads",))
@@ -248,9 +248,9 @@ def plan(name: str) -> list[str]:
         return [f"{m}:st0.25:0" for m in ("dpo", "r3m")]
     if name == "lam":
         return [f"r3m:0.3:0:{lam}" for lam in (0.3, 0.7, 0.9, 0.1)]
-    if name == "lam-share":  # R^3M-DPO at its default lam_share 0.2, R^3M's committed lr, beta
+    if name == "lam-share":  # R^3M-DPO at its default lam_share 0.2, lr 5e-3, beta 0.1
         return [f"r3m:0.3:{s}:beta=0.1:share=0.2" for s in (0, 1, 2)]
-    if name == "audit-clean":  # audit -> clean -> DPO at the committed DPO rows' lr and beta
+    if name == "audit-clean":  # audit -> clean -> DPO at lr 5e-3, beta 0.1
         return [f"dpo:0.3:{s}:beta=0.1:clean={m}" for s in (0, 1, 2) for m in ("drop", "flip")]
     if name == "audit-both":  # R^3M-DPO at its default on the audit-dropped file
         return [f"r3m:0.3:{s}:beta=0.1:share=0.2:clean=drop" for s in (0, 1, 2)]

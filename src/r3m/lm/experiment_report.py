@@ -2,7 +2,7 @@
 
 :func:`write_sentiment_report` turns results rows (one per finished run of
 :mod:`r3m.lm.experiment`) into ``table.md`` (every group of method, noise, rate and lambda:
-mean ± standard error over its seeds; the issue's gap-recovered comparisons), a copy of the
+mean ± standard error over its seeds; the gap-recovered comparisons), a copy of the
 rows as ``results.jsonl``, and three figures: winning score against the flip rate, the
 lambda sensitivity at 30% flips, and winning score against KL to the reference.
 """
@@ -70,7 +70,12 @@ def _score(group: list[dict[str, Any]], field: str = "winning_score") -> tuple[f
 
 METHOD_COLORS = ("dpo clean", "dpo", "r3m", "ipo", "rdpo", "cdpo", "slic", "filter")  # C0-C7
 
-# The issue's goal: (robust - corrupted) / (clean - corrupted) at 30% flips, seeds paired.
+# The share of the gap recovered, (robust - corrupted) / (clean - corrupted), at 30% flips,
+# seeds paired: the clean-label and corrupted DPO baselines, then the robust method.
+_BETA01 = (
+    ("dpo (lr 0.01, beta 0.1)", "random", 0.0, None),
+    ("dpo (beta 0.1)", "random", 0.3, None),
+)
 GOAL_COMPARISONS: dict[str, tuple[Key, Key, Key]] = {
     "shared lr 5e-3": (
         ("dpo", "random", 0.0, None),
@@ -82,29 +87,21 @@ GOAL_COMPARISONS: dict[str, tuple[Key, Key, Key]] = {
         ("dpo (lr 0.0025)", "random", 0.3, None),
         ("r3m", "random", 0.3, 0.1),
     ),
-    "beta 0.1, each method's seed-0 lr": (
-        ("dpo (lr 0.01, beta 0.1)", "random", 0.0, None),
-        ("dpo (beta 0.1)", "random", 0.3, None),
-        ("r3m (beta 0.1)", "random", 0.3, 0.1),
-    ),
+    "beta 0.1, each method's seed-0 lr": (*_BETA01, ("r3m (beta 0.1)", "random", 0.3, 0.1)),
     "beta 0.1, R^3M-DPO at its default lam_share 0.2": (
-        ("dpo (lr 0.01, beta 0.1)", "random", 0.0, None),
-        ("dpo (beta 0.1)", "random", 0.3, None),
+        *_BETA01,
         ("r3m (beta 0.1, lam_share 0.2)", "random", 0.3, None),
     ),
     "beta 0.1, audit, drop the estimated share, then DPO": (
-        ("dpo (lr 0.01, beta 0.1)", "random", 0.0, None),
-        ("dpo (beta 0.1)", "random", 0.3, None),
+        *_BETA01,
         ("dpo (beta 0.1, audit, drop)", "random", 0.3, None),
     ),
     "beta 0.1, audit, flip back the estimated share, then DPO": (
-        ("dpo (lr 0.01, beta 0.1)", "random", 0.0, None),
-        ("dpo (beta 0.1)", "random", 0.3, None),
+        *_BETA01,
         ("dpo (beta 0.1, audit, flip)", "random", 0.3, None),
     ),
     "beta 0.1, audit, drop, then R^3M-DPO at its default (both)": (
-        ("dpo (lr 0.01, beta 0.1)", "random", 0.0, None),
-        ("dpo (beta 0.1)", "random", 0.3, None),
+        *_BETA01,
         ("r3m (beta 0.1, lam_share 0.2, audit, drop)", "random", 0.3, None),
     ),
 }

@@ -20,8 +20,11 @@ __all__ = [
     "plot_bandit_rates",
     "plot_bench_heatmap",
     "plot_control",
+    "plot_lam_sensitivity",
     "plot_loss_shape",
     "plot_margin_trajectories",
+    "plot_score_vs_flips",
+    "plot_score_vs_kl",
     "pyplot",
     "save_figure",
 ]
@@ -218,6 +221,8 @@ def plot_margin_trajectories(rows: list[dict[str, Any]], path: str | os.PathLike
     """Margins of clean and corrupted training pairs over epochs (median and 5-95% band,
     mean over seeds), one panel per (noise, setting), with R^3M's thresholds for lambda 0.1,
     0.5 and 0.9 (``log(1/lam - 1)``: 2.2, 0, -2.2)."""
+    from r3m.losses import r3m_threshold
+
     plt = pyplot()
     noises = list(dict.fromkeys(r["noise"] for r in rows))
     settings = list(dict.fromkeys(r["setting"] for r in rows))
@@ -244,7 +249,7 @@ def plot_margin_trajectories(rows: list[dict[str, Any]], path: str | os.PathLike
                     alpha=0.15,
                 )
             for lam, style in ((0.1, ":"), (0.5, "-"), (0.9, "--")):
-                ax.axhline(math.log(1 / lam - 1), color="k", lw=0.7, ls=style)
+                ax.axhline(r3m_threshold(lam), color="k", lw=0.7, ls=style)
             ax.set_title(f"{noise}\n{setting}", fontsize=7)
             ax.tick_params(labelsize=7)
             if i == len(noises) - 1:
@@ -252,3 +257,77 @@ def plot_margin_trajectories(rows: list[dict[str, Any]], path: str | os.PathLike
     axes[0][0].legend(fontsize=6)
     axes[0][0].set_ylabel("oriented margin", fontsize=7)
     return save_figure(fig, path)
+
+
+Point = tuple[float, float, float]  # x, mean, standard error (NaN: drawn without a bar)
+
+
+def _errorbar(ax: Any, points: list[Point], label: str) -> None:
+    errors = [0.0 if e != e else e for _, _, e in points]
+    ax.errorbar([x for x, _, _ in points], [v for _, v, _ in points], errors,
+                marker="o", capsize=3, label=label)  # fmt: skip
+
+
+def plot_score_vs_flips(
+    series: list[tuple[str, list[Point], bool]], path: str | os.PathLike[str], title: str
+) -> Path:
+    """Gold winning score against the share of flipped labels: one series per
+    ``(label, points, with_error_bars)``, in order (crosses where not ``with_error_bars``);
+    the legend beside the axes."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6.5, 3.5))
+    for label, points, bars in series:
+        if bars:
+            _errorbar(ax, points, label)
+        else:
+            ax.plot([x for x, _, _ in points], [v for _, v, _ in points], "x", label=label)
+    ax.axhline(1.0, color="grey", lw=0.8, ls=":")
+    ax.set(xlabel="share of flipped labels", ylabel="gold winning score vs reference",
+           title=title)  # fmt: skip
+    if ax.get_legend_handles_labels()[0]:  # no series, no legend
+        ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
+    fig.tight_layout()
+    return save_figure(fig, path, tight=False)
+
+
+def plot_lam_sensitivity(
+    points: list[Point],
+    baselines: list[tuple[str, float, str]],
+    path: str | os.PathLike[str],
+) -> Path:
+    """R^3M-DPO's gold winning score at 30% flips against lambda, with each
+    ``(label, value, colour)`` baseline as a dashed line."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    _errorbar(ax, points, "R^3M-DPO, 30% flips")
+    for label, value, color in baselines:
+        ax.axhline(value, ls="--", color=color, label=label)
+    ax.set(xlabel="lambda", ylabel="gold winning score vs reference")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return save_figure(fig, path, tight=False)
+
+
+def plot_score_vs_kl(
+    groups: list[tuple[list[float], list[float], str, str]],
+    methods: tuple[str, ...],
+    betas: tuple[tuple[str, str], ...],
+    path: str | os.PathLike[str],
+) -> Path:
+    """Gold winning score against KL(policy || reference), log scale: each ``(kls, scores,
+    marker, colour)`` group as points; the legend names ``methods`` by the colours C0, C1,
+    ... and each ``(marker, beta)``."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    for kls, scores, marker, color in groups:
+        ax.scatter(kls, scores, s=18, marker=marker, color=color)
+    handles = [plt.Line2D([], [], ls="", marker="x", color=f"C{i}", label=name)
+               for i, name in enumerate(methods)]  # fmt: skip
+    handles += [plt.Line2D([], [], ls="", marker=m, color="k", label=f"beta {b}")
+                for m, b in betas]  # fmt: skip
+    ax.set(xscale="log", xlabel="KL(policy || reference), log scale",
+           ylabel="gold winning score vs reference")  # fmt: skip
+    ax.axhline(1.0, color="grey", lw=0.8, ls=":")
+    ax.legend(handles=handles, fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
+    fig.tight_layout()
+    return save_figure(fig, path, tight=False)

@@ -80,13 +80,15 @@ def test_a_bad_sweep_field_is_one_line(tmp_path: Path, capsys: pytest.CaptureFix
         sentiment_config({"spec": "dpo:0.3:0", "samples": 1})
 
 
-def test_the_report_regenerates_the_committed_design_c_table(tmp_path: Path) -> None:
+@pytest.mark.parametrize("folder", ["k4", "two-samples"])
+def test_the_report_regenerates_the_committed_tables(tmp_path: Path, folder: str) -> None:
     from r3m.lm.experiment_report import figure_lam, write_sentiment_report
 
-    rows = [json.loads(x) for x in (RESULTS / "k4" / "results.jsonl").read_text().splitlines()]
+    rows = [json.loads(x) for x in (RESULTS / folder / "results.jsonl").read_text().splitlines()]
     written = write_sentiment_report(rows, tmp_path, figure_lam(rows))
+    assert {p.name for p in written} == {p.name for p in (RESULTS / folder).iterdir()}
     for path in written:
-        assert path.read_bytes() == (RESULTS / "k4" / path.name).read_bytes(), path.name
+        assert path.read_bytes() == (RESULTS / folder / path.name).read_bytes(), path.name
 
 
 def test_a_tiny_sentiment_sweep_end_to_end(tiny_policy: Path, tmp_path: Path) -> None:

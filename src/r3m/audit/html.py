@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from r3m.losses import r3m_threshold
+
 __all__ = ["HTML_ROWS", "delta_histogram", "detection_curve", "margin_histogram", "render_html"]
 
 HTML_ROWS = 5000
@@ -203,6 +205,38 @@ def _curve_svg(recall: NDArray[np.float64]) -> tuple[str, str]:
     return _svg(body, title), title
 
 
+def _figures(
+    summary: dict[str, Any],
+    rows: list[dict[str, Any]],
+    delta: NDArray[np.floating],
+    margin: NDArray[np.floating] | None,
+) -> tuple[list[str], list[str]]:
+    """The page's figures (delta histogram; margin histogram when ``margin`` is given; the
+    detection curve when the audit injected flips) and its sentence on the injected flips."""
+    hist, hist_title = delta_histogram(delta)
+    figures = [f"<figure>{hist}<figcaption>{html.escape(hist_title)}</figcaption></figure>"]
+    if margin is not None and np.size(margin):
+        lam = float(summary["lam"])
+        spread, spread_title = margin_histogram(margin, r3m_threshold(lam))
+        figures.append(
+            f"<figure>{spread}<figcaption>{html.escape(spread_title)}</figcaption></figure>"
+        )
+    lines = []
+    if "detection" in summary:
+        truth = np.array([row["injected_flip"] for row in rows], bool)
+        ranks = np.array([row["rank"] for row in rows])
+        curve, curve_title = _curve_svg(detection_curve(ranks, truth))
+        figures.append(
+            f"<figure>{curve}<figcaption>{html.escape(curve_title)}</figcaption></figure>"
+        )
+        d = summary["detection"]
+        lines.append(
+            f"Injected flips: {d['k']} pairs. AUROC {d['auroc']:.3f}, precision@{d['k']} "
+            f"{d['precision_at_k']:.3f} (random {d['random_precision']:.3f})."
+        )
+    return figures, lines
+
+
 def render_html(
     summary: dict[str, Any],
     rows: list[dict[str, Any]],
@@ -226,27 +260,7 @@ def render_html(
     if summary.get("config", {}).get("inject_flips"):
         columns.insert(2, {"key": "injected_flip", "label": "injected"})
     shown = rows[:HTML_ROWS]
-    hist, hist_title = delta_histogram(delta)
-    figures = [f"<figure>{hist}<figcaption>{html.escape(hist_title)}</figcaption></figure>"]
-    if margin is not None and np.size(margin):
-        lam = float(summary["lam"])
-        spread, spread_title = margin_histogram(margin, float(np.log(1 / lam - 1)))
-        figures.append(
-            f"<figure>{spread}<figcaption>{html.escape(spread_title)}</figcaption></figure>"
-        )
-    lines = []
-    if "detection" in summary:
-        truth = np.array([row["injected_flip"] for row in rows], bool)
-        ranks = np.array([row["rank"] for row in rows])
-        curve, curve_title = _curve_svg(detection_curve(ranks, truth))
-        figures.append(
-            f"<figure>{curve}<figcaption>{html.escape(curve_title)}</figcaption></figure>"
-        )
-        d = summary["detection"]
-        lines.append(
-            f"Injected flips: {d['k']} pairs. AUROC {d['auroc']:.3f}, precision@{d['k']} "
-            f"{d['precision_at_k']:.3f} (random {d['random_precision']:.3f})."
-        )
+    figures, lines = _figures(summary, rows, delta, margin)
     settings = {
         "data": summary["data"],
         "pairs": summary["pairs"],

@@ -408,6 +408,40 @@ def flip_identification(run: Path) -> dict[str, float]:
     }
 
 
+@dataclass(frozen=True)
+class _Labels:
+    """The labels one run trains on."""
+
+    pairs_file: Path
+    """The preference file handed to the trainer."""
+    inject_rate: float
+    """The share of its labels the trainer flips at random (0 for a teacher's or a cleaned
+    file)."""
+    true_rate: float
+    """The share of labels that disagree with the gold order before any cleaning."""
+    flipped: list[int] | None = None
+    """The ids of the wrong labels when they are not the trainer's own injected flips (the
+    stochastic teacher's, or the injected flips the audit then cleaned)."""
+    audit: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """The audit's numbers for the row (cleaned runs only)."""
+
+
+def _labels(spec: SentimentRun, data: Path, folder: Path) -> _Labels:
+    """The run's labels: the stochastic teacher's file (P(gold order) = sigmoid(gap / tau)),
+    or the gold file with ``spec.flip`` of its labels flipped at random, either by the
+    trainer or, for a cleaned run, here, then audited and cleaned in ``folder/audit-clean``."""
+    if spec.tau is not None:
+        pairs_file, flipped = stochastic_labels(data, spec.tau, spec.seed)
+        true_rate = len(flipped) / len(pairs_file.read_text().splitlines())
+        return _Labels(pairs_file, 0.0, true_rate, flipped)
+    if spec.clean is None:
+        return _Labels(data / "pairs.jsonl", spec.flip, spec.flip)
+    cleaned, flipped, audit = audit_and_clean(
+        data / "pairs.jsonl", folder / "audit-clean", spec.flip, spec.seed, spec.clean
+    )
+    return _Labels(cleaned, 0.0, spec.flip, flipped, audit)
+
+
 def run_sentiment(config: SentimentConfig, folder: Path, data_root: Path) -> dict[str, Any]:
     """Train and judge one run in ``folder`` (the trainer's files in ``train/``, the audit's
     in ``audit-clean/``), on the task's data under ``data_root`` (built there once); writes
@@ -438,19 +472,8 @@ def run_sentiment(config: SentimentConfig, folder: Path, data_root: Path) -> dic
         if (folder / part).exists():
             shutil.rmtree(folder / part)  # an unfinished run restarts from scratch
     run = folder / "train"
-    pairs_file, rate, stochastic_flips = data / "pairs.jsonl", 0.0, None
-    if spec.tau is not None:  # the stochastic teacher: P(gold order) = sigmoid(gap / tau)
-        pairs_file, stochastic_flips = stochastic_labels(data, spec.tau, spec.seed)
-        true_rate = len(stochastic_flips) / len(pairs_file.read_text().splitlines())
-    else:
-        rate = true_rate = spec.flip
-    audit: dict[str, Any] = {}
-    flipped_ids: list[int] = []
-    if spec.clean is not None:  # audit the flipped file, clean it, train on the cleaned file
-        pairs_file, flipped_ids, audit = audit_and_clean(
-            data / "pairs.jsonl", folder / "audit-clean", rate, spec.seed, spec.clean
-        )
-        rate = 0.0
+    labels = _labels(spec, data, folder)
+    pairs_file, rate, true_rate = labels.pairs_file, labels.inject_rate, labels.true_rate
     settings = DPOSettings(
         beta=beta, lam=lam, lam_share=spec.lam_share,
         flip_rate=true_rate if spec.method == "rdpo" else 0.1,
@@ -465,10 +488,8 @@ def run_sentiment(config: SentimentConfig, folder: Path, data_root: Path) -> dic
     )  # fmt: skip
     start = time.time()
     summary = train_lm_run(lm_config, run)
-    if stochastic_flips is not None:
-        write_flipped(run, stochastic_flips)
-    if spec.clean is not None:
-        write_flipped(run, flipped_ids)  # the injected flips, before the audit cleaned them
+    if labels.flipped is not None:
+        write_flipped(run, labels.flipped)
     trained = time.time() - start
     evals = [json.loads(x) for x in (data / "eval.jsonl").read_text().splitlines()]
     result, responses = sentiment.gold_evaluate(
@@ -480,10 +501,10 @@ def run_sentiment(config: SentimentConfig, folder: Path, data_root: Path) -> dic
     )
     row: dict[str, Any] = {
         "name": spec.name, "method": spec.method, "flip": true_rate,
-        "noise": "stochastic" if stochastic_flips is not None else "random",
+        "noise": "random" if spec.tau is None else "stochastic",
         "tau": spec.tau, "seed": spec.seed, "lam": lam, "lr": lr, "beta": beta,
         **({"lam_share": spec.lam_share} if spec.lam_share is not None else {}),
-        **({"clean": spec.clean, **audit} if spec.clean is not None else {}),
+        **({"clean": spec.clean, **labels.audit} if spec.clean is not None else {}),
         **dataclasses.asdict(result), "train_s": round(trained, 1),
         "total_s": round(time.time() - start, 1), "pairs": summary["pairs"],
         "kept": summary.get("kept"),

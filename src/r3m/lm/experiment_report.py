@@ -42,6 +42,8 @@ def _mean_se(values: list[float]) -> tuple[float, float]:
 
 
 Key = tuple[str, str, float, float | None]  # method, noise, flip rate, lam (R^3M only)
+Point = tuple[float, float, float]  # x, mean, standard error (NaN for one seed)
+KLGroup = tuple[list[float], list[float], str, str]  # KLs, winning scores, marker, colour
 
 
 def _settings(row: dict[str, Any]) -> list[str]:
@@ -140,20 +142,8 @@ def gap_recovered(groups: dict[Key, list[dict[str, Any]]], keys: tuple[Key, Key,
     )
 
 
-def write_sentiment_report(
-    rows: list[dict[str, Any]], dest: Path, figure_lam: float = LAM
-) -> list[Path]:
-    """``table.md``, ``results.jsonl`` (``rows``, in order) and three figures (winning score
-    vs flip rate, with R^3M-DPO at ``figure_lam``; lambda sensitivity at 30% flips; winning
-    score vs KL at 0 and 30% flips) in ``dest``; returns the written paths."""
-    from r3m.plots import pyplot, save_figure
-
-    plt = pyplot()
-    dest.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(dest / "results.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
-    groups: dict[Key, list[dict[str, Any]]] = {}
-    for row in rows:
-        groups.setdefault(_key(row), []).append(row)
+def _table(groups: dict[Key, list[dict[str, Any]]]) -> str:
+    """``table.md``: one line per group (mean ± SE over its seeds), then the gap comparisons."""
     lines = [
         "| method | noise | flipped | lam | seeds | gold win rate | winning score | gold mean | "
         "KL | flipped among delta>0 / delta=0 | sparsity |",
@@ -186,72 +176,79 @@ def write_sentiment_report(
     )
     lines += [f"- {label}: {gap_recovered(groups, keys)}" for label, keys in
               GOAL_COMPARISONS.items()]  # fmt: skip
-    atomic_write_text(dest / "table.md", "\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"
 
-    fig, ax = plt.subplots(figsize=(6.5, 3.5))
-    # the shared lr and beta only: the lr and beta checks have their own tables (every row
-    # of a group shares its method, lr and beta, so the first row speaks for the group)
+
+def _point(x: float, group: list[dict[str, Any]]) -> Point:
+    return (x, *_score(group))
+
+
+def _flip_series(
+    groups: dict[Key, list[dict[str, Any]]], figure_lam: float
+) -> list[tuple[str, list[Point], bool]]:
+    """The flip-rate figure's series: each method at the shared lr and beta (every row of a
+    group shares its method, lr and beta, so the first row speaks for the group), random
+    flips, R^3M-DPO at ``figure_lam``; DPO and R^3M-DPO with error bars."""
+    series = []
     for method in sorted({k[0] for k, g in groups.items() if not _settings(g[0])}):
         points = sorted(
-            (k[2], _score(g))
+            _point(k[2], g)
             for k, g in groups.items()
             if k[0] == method and k[1] == "random" and k[3] in (None, figure_lam)
         )
-        if method in ("r3m", "dpo"):
-            errors = [0.0 if e != e else e for _, (_, e) in points]
-            label = f"R^3M-DPO (lam {figure_lam:g})" if method == "r3m" else "DPO"
-            ax.errorbar([f for f, _ in points], [v for _, (v, _) in points], errors,
-                        marker="o", capsize=3, label=label)  # fmt: skip
-        else:
-            ax.plot([f for f, _ in points], [v for _, (v, _) in points], "x", label=method)
-    ax.axhline(1.0, color="grey", lw=0.8, ls=":")
-    ax.set(xlabel="share of flipped labels", ylabel="gold winning score vs reference",
-           title=f"lr {DEFAULT_LR:g}, beta {DEFAULT_BETA:g}")  # fmt: skip
-    if ax.get_legend_handles_labels()[0]:  # a grid without shared-setting runs draws none
-        ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))  # beside them
-    fig.tight_layout()
-    save_figure(fig, dest / "winning_score_vs_flips.png", tight=False)
+        label = {"r3m": f"R^3M-DPO (lam {figure_lam:g})", "dpo": "DPO"}.get(method, method)
+        series.append((label, points, method in ("r3m", "dpo")))
+    return series
 
-    lam_points = sorted(
-        (k[3], _score(g))
-        for k, g in groups.items()
-        if k[0] == "r3m" and k[1] == "random" and k[2] == 0.3 and k[3] is not None
-    )
-    if lam_points:
-        fig, ax = plt.subplots(figsize=(5, 3.5))
-        errors = [0.0 if e != e else e for _, (_, e) in lam_points]
-        ax.errorbar([x for x, _ in lam_points], [v for _, (v, _) in lam_points], errors,
-                    marker="o", capsize=3, label="R^3M-DPO, 30% flips")  # fmt: skip
-        for flip, color in ((0.0, "green"), (0.3, "red")):
-            dpo = groups.get(("dpo", "random", flip, None))
-            if dpo:
-                ax.axhline(_score(dpo)[0], ls="--", color=color, label=f"DPO, {flip:.0%} flips")
-        ax.set(xlabel="lambda", ylabel="gold winning score vs reference")
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        save_figure(fig, dest / "lambda_sensitivity.png", tight=False)
 
-    # every run with random flips at 0 or 30%: winning score against KL to the reference (the
-    # gold judge rewards drift as long as it is towards positive words)
-    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+def _kl_groups(groups: dict[Key, list[dict[str, Any]]]) -> list[KLGroup]:
+    """Every group with random flips at 0 or 30% and no audit: its runs' KL and winning
+    score, a marker for its beta and the colour of its method."""
+    drawn = []
     for (_, noise, flip, _), group in sorted(groups.items()):
         if noise == "random" and flip in (0.0, 0.3) and not group[0].get("clean"):
             base = group[0]["method"] + (" clean" if flip == 0.0 else "")
             marker = {0.1: "o", 2.0: "s"}.get(group[0].get("beta", DEFAULT_BETA), "x")
-            ax.scatter([r["kl"] for r in group], [r["winning_score"] for r in group], s=18,
-                       marker=marker, color=f"C{METHOD_COLORS.index(base)}"
-                       if base in METHOD_COLORS else "grey")  # fmt: skip
-    handles = [plt.Line2D([], [], ls="", marker="x", color=f"C{i}", label=name)
-               for i, name in enumerate(METHOD_COLORS)]  # fmt: skip
-    handles += [plt.Line2D([], [], ls="", marker=m, color="k", label=f"beta {b}")
-                for m, b in (("o", "0.1"), ("x", "0.5"), ("s", "2"))]  # fmt: skip
-    ax.set(xscale="log", xlabel="KL(policy || reference), log scale",
-           ylabel="gold winning score vs reference")  # fmt: skip
-    ax.axhline(1.0, color="grey", lw=0.8, ls=":")
-    ax.legend(handles=handles, fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
-    fig.tight_layout()
-    save_figure(fig, dest / "score_vs_kl.png", tight=False)
-    names = ["table.md", "results.jsonl", "winning_score_vs_flips.png", "score_vs_kl.png"]
+            color = f"C{METHOD_COLORS.index(base)}" if base in METHOD_COLORS else "grey"
+            drawn.append(([r["kl"] for r in group], [r["winning_score"] for r in group],
+                          marker, color))  # fmt: skip
+    return drawn
+
+
+def write_sentiment_report(
+    rows: list[dict[str, Any]], dest: Path, figure_lam: float = LAM
+) -> list[Path]:
+    """``table.md``, ``results.jsonl`` (``rows``, in order) and three figures (winning score
+    vs flip rate, with R^3M-DPO at ``figure_lam``; lambda sensitivity at 30% flips; winning
+    score vs KL at 0 and 30% flips) in ``dest``; returns the written paths."""
+    from r3m.plots import plot_lam_sensitivity, plot_score_vs_flips, plot_score_vs_kl
+
+    dest.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(dest / "results.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
+    groups: dict[Key, list[dict[str, Any]]] = {}
+    for row in rows:
+        groups.setdefault(_key(row), []).append(row)
+    atomic_write_text(dest / "table.md", _table(groups))
+    written = [dest / "table.md", dest / "results.jsonl"]
+    title = f"lr {DEFAULT_LR:g}, beta {DEFAULT_BETA:g}"
+    written.append(plot_score_vs_flips(
+        _flip_series(groups, figure_lam), dest / "winning_score_vs_flips.png", title
+    ))  # fmt: skip
+    betas = (("o", "0.1"), ("x", "0.5"), ("s", "2"))
+    written.append(plot_score_vs_kl(_kl_groups(groups), METHOD_COLORS, betas,
+                                    dest / "score_vs_kl.png"))  # fmt: skip
+    lam_points = sorted(
+        _point(k[3], g)
+        for k, g in groups.items()
+        if k[0] == "r3m" and k[1] == "random" and k[2] == 0.3 and k[3] is not None
+    )
     if lam_points:
-        names.append("lambda_sensitivity.png")
-    return [dest / name for name in names]
+        baselines = [
+            (f"DPO, {flip:.0%} flips", _score(dpo)[0], color)
+            for flip, color in ((0.0, "green"), (0.3, "red"))
+            if (dpo := groups.get(("dpo", "random", flip, None)))
+        ]
+        written.append(plot_lam_sensitivity(
+            lam_points, baselines, dest / "lambda_sensitivity.png"
+        ))  # fmt: skip
+    return written

@@ -24,6 +24,7 @@ import hashlib
 import itertools
 import json
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,9 +39,6 @@ from r3m.losses import loss_info
 
 __all__ = ["SweepRun", "SweepSpec", "expand", "load_spec", "run_key"]
 
-PIPELINES = ("control", "lm", "bench", "sentiment")
-"""What a sweep's runs are: control runs, LM alignment runs on a preference file, benchmark
-cells, or runs of the gold-judged sentiment experiment (:mod:`r3m.lm.experiment`)."""
 DISPLAY_ONLY = ("progress", "tensorboard", "wandb")
 """Fields that do not change a run's results (excluded from its key)."""
 REWARD_FIELDS = (
@@ -196,6 +194,37 @@ def _build_bench(values: dict[str, Any], where: str) -> Any:
         raise SweepSpecError(f"{where}: {err}") from None
 
 
+def _build_checked_lm(values: dict[str, Any], where: str) -> Any:
+    """An LM run's config whose model folder exists."""
+    config = _build_lm(values, where)
+    try:
+        check_model_folder(config.model, "model")
+    except InputError as err:
+        raise SweepSpecError(f"{where}: {err}") from None
+    return config
+
+
+def _build_control(values: dict[str, Any], where: str) -> Any:
+    """A control run's config, normalized (fields that do not change the run dropped)."""
+    try:
+        return _normalize(_build(values, where))
+    except SweepSpecError:
+        raise
+    except ValueError as err:
+        raise SweepSpecError(f"{where}: {err}") from None
+
+
+# What a sweep's runs are (its ``pipeline``): control runs, LM alignment runs on a preference
+# file, benchmark cells, or runs of the gold-judged sentiment experiment
+# (:mod:`r3m.lm.experiment`); each builds one run's config from a grid point's field values.
+_BUILDERS: dict[str, Callable[[dict[str, Any], str], Any]] = {
+    "control": _build_control,
+    "lm": _build_checked_lm,
+    "bench": _build_bench,
+    "sentiment": _build_sentiment,
+}
+
+
 def expand(spec: dict[str, Any], where: str = "sweep") -> SweepSpec:
     """Expand a parsed spec into runs (see the module doc).
 
@@ -224,9 +253,9 @@ def expand(spec: dict[str, Any], where: str = "sweep") -> SweepSpec:
     if not isinstance(retries, int) or isinstance(retries, bool) or retries < 0:
         raise SweepSpecError(f"{where}: retries must be an integer >= 0, got {retries!r}")
     pipeline = spec.get("pipeline", "control")
-    if pipeline not in PIPELINES:
+    if pipeline not in _BUILDERS:
         raise SweepSpecError(
-            f"{where}: pipeline must be one of {', '.join(PIPELINES)}, got {pipeline!r}"
+            f"{where}: pipeline must be one of {', '.join(_BUILDERS)}, got {pipeline!r}"
         )
     runs: dict[str, SweepRun] = {}
     for index, grid in enumerate(grids):
@@ -243,31 +272,7 @@ def expand(spec: dict[str, Any], where: str = "sweep") -> SweepSpec:
             values: dict[str, Any] = {**base, **dict(zip(axes, combination, strict=True))}
             if isinstance(base.get("ppo"), dict) and isinstance(values.get("ppo"), dict):
                 values["ppo"] = {**base["ppo"], **values["ppo"]}
-            if pipeline == "sentiment":
-                config = _build_sentiment(values, place)
-                key = run_key(config)
-                runs.setdefault(key, SweepRun(key, config))
-                continue
-            if pipeline == "bench":
-                config = _build_bench(values, place)
-                key = run_key(config)
-                runs.setdefault(key, SweepRun(key, config))
-                continue
-            if pipeline == "lm":
-                config = _build_lm(values, place)
-                try:
-                    check_model_folder(config.model, "model")
-                except InputError as err:
-                    raise SweepSpecError(f"{place}: {err}") from None
-                key = run_key(config)
-                runs.setdefault(key, SweepRun(key, config))
-                continue
-            try:
-                config = _normalize(_build(values, place))
-            except SweepSpecError:
-                raise
-            except ValueError as err:
-                raise SweepSpecError(f"{place}: {err}") from None
+            config = _BUILDERS[pipeline](values, place)
             key = run_key(config)
             runs.setdefault(key, SweepRun(key, config))
     if pipeline == "control":

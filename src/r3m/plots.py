@@ -17,6 +17,7 @@ from r3m.stats import summarize
 
 __all__ = [
     "ema",
+    "plot_audit_margins",
     "plot_bandit_rates",
     "plot_bench_heatmap",
     "plot_control",
@@ -331,3 +332,20 @@ def plot_score_vs_kl(
     ax.legend(handles=handles, fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
     fig.tight_layout()
     return save_figure(fig, path, tight=False)
+
+
+def plot_audit_margins(
+    margin: Any, flagged: Any, threshold: float, path: str | os.PathLike[str]
+) -> Path:
+    """Histogram of an audit's held-out margins, its suspects' (``flagged``) margins over
+    it, and R^3M's ``threshold`` (``histogram.png`` of ``r3m audit``)."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    positive = margin[flagged]
+    ax.hist(margin, bins=60, color="grey", alpha=0.7, label="held-out margin")
+    if positive.size:
+        ax.hist(positive, bins=30, color="tab:red", alpha=0.7, label="margin of suspects")
+    ax.axvline(threshold, color="tab:red", ls="--", label="threshold log(1/lam - 1)")
+    ax.set(xlabel="r(chosen) - r(rejected)", ylabel="pairs", title=f"{positive.size} suspects")
+    ax.legend(fontsize=8)
+    return save_figure(fig, path)

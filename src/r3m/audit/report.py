@@ -140,33 +140,10 @@ def _markdown(summary: dict[str, Any], rows: list[dict[str, Any]], top: int) -> 
 
 
 def _histogram(result: AuditResult, path: Path) -> None:
-    from r3m.plots import pyplot, save_figure
+    from r3m.losses import r3m_threshold
+    from r3m.plots import plot_audit_margins
 
-    plt = pyplot()
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    positive = result.margin[result.flagged]
-    ax.hist(result.margin, bins=60, color="grey", alpha=0.7, label="held-out margin")
-    if positive.size:
-        ax.hist(
-            positive,
-            bins=30,
-            color="tab:red",
-            alpha=0.7,
-            label="margin of suspects",
-        )
-    ax.axvline(
-        float(np.log(1 / result.lam - 1)),
-        color="tab:red",
-        ls="--",
-        label="threshold log(1/lam - 1)",
-    )
-    ax.set(
-        xlabel="r(chosen) - r(rejected)",
-        ylabel="pairs",
-        title=f"{positive.size} suspects",
-    )
-    ax.legend(fontsize=8)
-    save_figure(fig, path)
+    plot_audit_margins(result.margin, result.flagged, r3m_threshold(result.lam), path)
 
 
 def _score(

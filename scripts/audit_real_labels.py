@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from r3m.audit.report import excerpt, markdown_cell, prompt_tail
 from r3m.cli import main as r3m_main
 from r3m.data import load_pairs
 from r3m.lam import auto_lam
@@ -70,7 +71,7 @@ def _listing(
     for row in rows:
         pair = pairs[row["id"]]
         verdict = review.get(row["id"], {})
-        prompt = pair.prompt if len(pair.prompt) <= 600 else "…" + pair.prompt[-600:]
+        prompt = prompt_tail(pair.prompt, 600)
         lines += [
             f"## {row['rank'] + 1}. id {row['id']} (line {row['line']}), delta "
             f"{row['delta']:.3f}, margin {row['margin']:.3f}: "
@@ -143,10 +144,7 @@ START, END = "<!-- top50:start -->", "<!-- top50:end -->"
 
 
 def _short(text: str, limit: int, tail: bool = False) -> str:
-    flat = " ".join(text.split()).replace("|", "\\|")
-    if len(flat) <= limit:
-        return flat or "(empty)"
-    return "…" + flat[-limit:] if tail else flat[:limit] + "…"
+    return excerpt(markdown_cell(text), limit, tail) or "(empty)"
 
 
 def _embed_table(rows: list[dict[str, Any]], pairs: dict[int, Any], review: dict[int, Any]) -> None:

@@ -24,9 +24,12 @@ from r3m.audit.html import HTML_ROWS, render_html
 from r3m.data import DataError, TextPair, load_pairs
 from r3m.runs import atomic_write_json, atomic_write_text, claim_output, default_cache_dir
 
-__all__ = ["default_cache_dir", "run_audit"]
+__all__ = ["default_cache_dir", "excerpt", "markdown_cell", "prompt_tail", "run_audit"]
 
 EXCERPT = 240
+"""Characters of each text that suspects.jsonl/csv and report.md keep."""
+PROMPT_TAIL = 1500
+"""Characters of each prompt's end that report.html shows (responses: whole)."""
 FLAGGED_BY = {"r3m": "delta > 0", "cleanlab": "cleanlab's find_label_issues on the CE margins"}
 """How each scorer of ``AuditConfig.scorer`` picks its suspects, in words."""
 
@@ -41,11 +44,19 @@ def _describe_encoder(name: str) -> str:
     return f"{model} {where} features (token mean, last token)"
 
 
-def _excerpt(text: str, tail: bool = False) -> str:
+def excerpt(text: str, limit: int = EXCERPT, tail: bool = False) -> str:
+    """``text`` on one line (each run of whitespace one space), cut to its first ``limit``
+    characters (its last when ``tail``) with an ellipsis where it was cut."""
     flat = " ".join(text.split())
-    if len(flat) <= EXCERPT:
+    if len(flat) <= limit:
         return flat
-    return "…" + flat[-EXCERPT:] if tail else flat[:EXCERPT] + "…"
+    return "…" + flat[-limit:] if tail else flat[:limit] + "…"
+
+
+def prompt_tail(prompt: str, limit: int = PROMPT_TAIL) -> str:
+    """The last ``limit`` characters of ``prompt`` (lines kept), with an ellipsis where it
+    was cut."""
+    return prompt if len(prompt) <= limit else "…" + prompt[-limit:]
 
 
 def _rows(pairs: list[TextPair], result: AuditResult) -> list[dict[str, Any]]:
@@ -68,9 +79,9 @@ def _rows(pairs: list[TextPair], result: AuditResult) -> list[dict[str, Any]]:
             "injected_flip": bool(injected[i]),
             "fold": int(fold[i]) if fold is not None else None,
             "line": pair.line,
-            "prompt": _excerpt(pair.prompt, tail=True),
-            "chosen": _excerpt(chosen),
-            "rejected": _excerpt(rejected),
+            "prompt": excerpt(pair.prompt, tail=True),
+            "chosen": excerpt(chosen),
+            "rejected": excerpt(rejected),
         }
         if quality is not None:
             row["label_quality"] = round(float(quality[i]), 6)
@@ -78,7 +89,8 @@ def _rows(pairs: list[TextPair], result: AuditResult) -> list[dict[str, Any]]:
     return rows
 
 
-def _cell(text: str) -> str:
+def markdown_cell(text: str) -> str:
+    """``text`` safe inside a markdown table cell (pipes escaped, on one line)."""
     return text.replace("|", "\\|").replace("\n", " ")
 
 
@@ -133,8 +145,8 @@ def _markdown(summary: dict[str, Any], rows: list[dict[str, Any]], top: int) -> 
         mark = " (injected)" if row["injected_flip"] else ""
         lines.append(
             f"| {row['rank'] + 1} | {row['id']}{mark} | {row['delta']:.3f} | {row['margin']:.3f} "
-            f"| {_cell(row['prompt'][-120:])} | {_cell(row['chosen'][:160])} "
-            f"| {_cell(row['rejected'][:160])} |"
+            f"| {markdown_cell(row['prompt'][-120:])} | {markdown_cell(row['chosen'][:160])} "
+            f"| {markdown_cell(row['rejected'][:160])} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -180,10 +192,6 @@ def _score(
     )
 
 
-PROMPT_TAIL = 1500
-"""Characters of each prompt's end that report.html shows (responses: whole)."""
-
-
 def _page_rows(pairs: list[TextPair], rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """``rows``, the first :data:`HTML_ROWS` (those the page lists) with the whole responses
     (sides as audited) and the prompt's end; the rest as they are, for the page's counts and
@@ -195,10 +203,14 @@ def _page_rows(pairs: list[TextPair], rows: list[dict[str, Any]]) -> list[dict[s
         chosen, rejected = (
             (pair.rejected, pair.chosen) if row["injected_flip"] else (pair.chosen, pair.rejected)
         )
-        prompt = (
-            pair.prompt if len(pair.prompt) <= PROMPT_TAIL else "…" + pair.prompt[-PROMPT_TAIL:]
+        page.append(
+            {
+                **row,
+                "prompt": prompt_tail(pair.prompt).strip(),
+                "chosen": chosen,
+                "rejected": rejected,
+            }
         )
-        page.append({**row, "prompt": prompt.strip(), "chosen": chosen, "rejected": rejected})
     return page + rows[HTML_ROWS:]
 
 

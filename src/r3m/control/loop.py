@@ -60,7 +60,7 @@ from r3m.runs import (
 )
 from r3m.tracking import open_wandb
 
-__all__ = ["ControlRun", "LearnedReward", "load_policy", "train_control"]
+__all__ = ["ControlRun", "LearnedReward", "StagedPPO", "load_policy", "train_control"]
 
 CHECKPOINTS = "checkpoints"
 
@@ -93,7 +93,18 @@ class LearnedReward:
         self.scale = float(max(values.std(), 1e-8))
 
 
-def build_ppo(config: ControlConfig, env: Any) -> PPO:
+class StagedPPO(PPO):
+    """SB3's PPO whose rollouts can restart from observations the caller gives: the loop
+    resets the environments (seeded by the run's generator) at each stage boundary."""
+
+    def restart_rollouts(self, obs: Any) -> None:
+        """Collect the next rollout from ``obs`` (the environments just reset), every
+        environment at the start of an episode."""
+        self._last_obs = obs
+        self._last_episode_starts = np.ones(self.n_envs, dtype=bool)
+
+
+def build_ppo(config: ControlConfig, env: Any) -> StagedPPO:
     """SB3's PPO with the run's settings (the paper's table by default) on ``env``."""
     ppo = config.ppo
     policy_kwargs = {
@@ -102,7 +113,7 @@ def build_ppo(config: ControlConfig, env: Any) -> PPO:
         "ortho_init": True,
         "log_std_init": ppo.log_std_init,
     }
-    return PPO(
+    return StagedPPO(
         "MlpPolicy",
         env,
         learning_rate=ppo.learning_rate,
@@ -213,7 +224,7 @@ class ControlRun:
         return ("oracle" if cfg.oracle else cfg.loss) + f" {cfg.env_id} s{cfg.seed}"
 
     # -- building blocks ------------------------------------------------------------------
-    def _new_ppo(self) -> PPO:
+    def _new_ppo(self) -> StagedPPO:
         return build_ppo(self.config, self.wrapped)
 
     def _tensorboard(self) -> Any:
@@ -255,10 +266,13 @@ class ControlRun:
         if self.bar is not None:
             self.bar.set_postfix(true_return=f"{returns.mean():.0f}")
 
-    def _reset_envs(self) -> None:
+    def _reset_envs(self) -> Any:
+        """Reseed and reset the environments; PPO's next rollout starts there. Returns the
+        observations."""
         self.venv.seed(int(self.rng.integers(2**31 - 1)))
-        self.model._last_obs = self.wrapped.reset()  # type: ignore[assignment]
-        self.model._last_episode_starts = np.ones(self.config.ppo.n_envs, dtype=bool)
+        obs = self.wrapped.reset()
+        self.model.restart_rollouts(obs)
+        return obs
 
     # -- the loop ------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
@@ -316,11 +330,10 @@ class ControlRun:
 
     def _initial_stage(self) -> None:
         """Label pairs from one rollout of the untrained policy and fit r_hat on them."""
-        self._reset_envs()
-        obs = self.model._last_obs
+        obs = self._reset_envs()
         for _ in range(self.config.ppo.n_steps):
-            actions, _ = self.model.predict(obs, deterministic=False)  # type: ignore[arg-type]
-            obs = self.wrapped.step(actions)[0]  # type: ignore[assignment]
+            actions, _ = self.model.predict(obs, deterministic=False)
+            obs = self.wrapped.step(actions)[0]
         row: dict[str, Any] = {"kind": "stage", "stage": 0, "timesteps": 0}
         row.update(self._reward_stage(self.buffer.drain(), self.config.initial_pairs))
         self._log(row)

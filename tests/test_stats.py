@@ -89,3 +89,5 @@ def test_paired_markdown_cell() -> None:
     # differences 1.0, 1.1, 0.9: mean 1, SE 0.1 / sqrt(3), t(0.975, 2) = 4.303 -> +-0.248
     assert paired([1.0, 1.1, 0.9], [0.0, 0.0, 0.0]).markdown() == "**+1.000** [+0.752, +1.248]"
     assert paired([1.0, 2.0, 3.0], [0.0, 0.0, 0.0]).markdown() == "+2.000 [-0.484, +4.484]"
+    assert paired([1.5], [0.25]).markdown() == "+1.250 (1 pair, no interval)"
+    assert paired([1.0, float("nan")], [float("nan"), 0.0]).markdown() == "-"

@@ -103,8 +103,13 @@ class Paired:
 
     def markdown(self) -> str:
         """``+0.012 [-0.003, +0.027]``: the mean difference and its 95% interval, the mean in
-        bold where the interval excludes 0 (the reports' table cell)."""
+        bold where the interval excludes 0 (the reports' table cell); ``+0.012 (1 pair, no
+        interval)`` for one pair, ``-`` for none."""
         d = self.difference
+        if self.n == 0:
+            return "-"
+        if self.n == 1:
+            return f"{d.mean:+.3f} (1 pair, no interval)"
         mark = "**" if self.excludes_zero else ""
         return f"{mark}{d.mean:+.3f}{mark} [{d.low:+.3f}, {d.high:+.3f}]"
 

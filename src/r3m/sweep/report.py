@@ -21,6 +21,7 @@ import numpy as np
 from r3m.control.config import noise_name_and_rate
 from r3m.control.report import ControlRunData, GroupSummary, load_runs, summarize_groups
 from r3m.errors import InputError
+from r3m.losses import LAM_SHARE_DEFAULT
 from r3m.runs import atomic_write_text, claim_output, read_json
 from r3m.stats import paired, summarize
 
@@ -53,6 +54,14 @@ def _setting(run: ControlRunData) -> tuple[tuple[str, Any], ...]:
     return tuple(sorted((k, json.dumps(v, sort_keys=True)) for k, v in config.items()))
 
 
+def _value(config: dict[str, Any], name: str) -> Any:
+    """A hyperparameter's value as the tables show it: ``lam`` unset is R^3M's scale-free
+    form at its share (``share 0.2``)."""
+    if name == "lam" and config.get("lam") is None:
+        return f"share {config.get('lam_share') or LAM_SHARE_DEFAULT:g}"
+    return config.get(name)
+
+
 def select(runs: list[ControlRunData]) -> tuple[list[Selection], list[ControlRunData]]:
     """Apply the selection rule; returns the selections and the oracle runs."""
     oracles = [r for r in runs if r.method == "oracle"]
@@ -76,7 +85,7 @@ def select(runs: list[ControlRunData]) -> tuple[list[Selection], list[ControlRun
                 env_id=env_id,
                 noise=noise,
                 method=method,
-                hyperparameters={h: config.get(h) for h in names},
+                hyperparameters={h: _value(config, h) for h in names},
                 score=float(np.mean([r.returns.mean() for r in best_runs])),
                 candidates=len(candidates),
                 runs=best_runs,

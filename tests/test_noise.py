@@ -200,3 +200,33 @@ def test_exact_flip_flips_the_count_and_ordered_pairs_helper() -> None:
     assert stochastic.labels[0] == 1 and stochastic.labels[1] == 0
     with pytest.raises(NoiseSpecError, match="share must lie in"):
         parse_noise("flip_exact:1.5")
+
+
+@pytest.mark.parametrize(
+    "spec",
+    ["stochastic:tau=1", "irrational:p=1/2", "myopic:gamma=0.5", "skip:threshold=0",
+     "equal:threshold=1", "flip:eps=0.1+stochastic:tau=2"],
+)  # fmt: skip
+def test_teachers_that_need_returns_are_refused_on_order_only_pairs(spec: str) -> None:
+    from r3m.noise import label_ordered_pairs, order_only_teacher
+
+    with pytest.raises(NoiseSpecError, match=r"needs each pair's true return gap.*flip:eps=E"):
+        order_only_teacher(spec)
+    with pytest.raises(NoiseSpecError, match="needs each pair's true return gap"):
+        label_ordered_pairs(spec, 10, np.random.default_rng(0))
+
+
+@pytest.mark.parametrize(
+    "spec", ["rational", "flip:eps=0.3", "flip_exact:share=0.2", "mistake:eps=0.1",
+             "flip:eps=0.1+mistake:eps=0.2"],
+)  # fmt: skip
+def test_order_only_teachers_corrupt_as_on_returns(spec: str) -> None:
+    from r3m.noise import label_ordered_pairs, order_only_teacher
+
+    assert not order_only_teacher(spec).needs_returns
+    # the same labels as the teacher on segments whose first side is better by any gap
+    ordered = label_ordered_pairs(spec, 400, np.random.default_rng(5))
+    first, second = np.full((400, 1), 3.0), np.zeros((400, 1))
+    direct = parse_noise(spec)(first, second, np.random.default_rng(5))
+    assert np.array_equal(ordered.labels, direct.labels)
+    assert np.array_equal(ordered.corrupted, ordered.labels == 0)

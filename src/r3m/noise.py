@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 from r3m.errors import InputError
 
 __all__ = [
+    "ORDER_ONLY",
     "Compose",
     "Equal",
     "ExactFlip",
@@ -49,6 +50,7 @@ __all__ = [
     "Stochastic",
     "available_noise_models",
     "label_ordered_pairs",
+    "order_only_teacher",
     "parse_noise",
     "rational_labels",
 ]
@@ -125,6 +127,11 @@ def _finish(labels: FloatArray, kept: BoolArray, rational: FloatArray) -> Labels
 class NoiseModel(Protocol):
     """What every noise model provides; see the module docstring."""
 
+    @property
+    def needs_returns(self) -> bool:
+        """Whether the labels depend on the true returns beyond which side is better."""
+        ...
+
     def __call__(
         self,
         rewards_1: Rewards,
@@ -145,6 +152,9 @@ class _Base:
     """Shared ``__call__``: start from rational labels and apply this model once."""
 
     name: ClassVar[str]
+    needs_returns: ClassVar[bool] = True
+    """Whether the labels depend on the true returns beyond which side is better (a
+    preference file's pairs have only that order)."""
 
     def __call__(
         self,
@@ -186,6 +196,7 @@ class Rational(_Base):
     """The noiseless teacher: the larger true return wins."""
 
     name: ClassVar[str] = "rational"
+    needs_returns: ClassVar[bool] = False
 
     def _transform(
         self, rewards_1: Rewards, rewards_2: Rewards, previous: Labels, rng: np.random.Generator
@@ -287,6 +298,7 @@ class RandomFlip(_Base):
     """Flip probability in [0, 1]."""
 
     name: ClassVar[str] = "flip"
+    needs_returns: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.eps <= 1.0:
@@ -305,6 +317,7 @@ class Mistake(RandomFlip):
     teachers err less often than not; above 0.5 the labels would mostly be wrong)."""
 
     name: ClassVar[str] = "mistake"
+    needs_returns: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.eps <= 0.5:
@@ -321,6 +334,7 @@ class ExactFlip(_Base):
     """Share of labels flipped, in [0, 1]."""
 
     name: ClassVar[str] = "flip_exact"
+    needs_returns: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.share <= 1.0:
@@ -335,19 +349,36 @@ class ExactFlip(_Base):
         return _flip(previous.labels, flip), previous.kept
 
 
+def order_only_teacher(spec: str) -> NoiseModel:
+    """The teacher ``spec`` names, which must need no true returns (:data:`ORDER_ONLY`):
+    what can corrupt pairs known only by their order, as a preference file's.
+
+    Raises:
+        NoiseSpecError: for a bad spec or one that needs returns.
+    """
+    model = parse_noise(spec)
+    if model.needs_returns:
+        raise NoiseSpecError(
+            f"{spec}: needs each pair's true return gap, which pairs known only by their order "
+            f"(a preference file) lack; use {', '.join(ORDER_ONLY)} (or a + of them)"
+        )
+    return model
+
+
 def label_ordered_pairs(
     spec: str, n: int, rng: np.random.Generator, gaps: Rewards | None = None
 ) -> Labels:
     """A teacher's labels for ``n`` pairs whose true order is known (the first side is the
     better one, as a preference file's chosen response), e.g. a file's pairs before flips
     are injected. ``gaps``: the true return gaps, where known (``stochastic`` and
-    ``equal`` need them); without them every gap is 1. Label 0 means the teacher prefers
-    the second side: the pair is swapped.
+    ``equal`` need them); without them only the teachers that need no returns are allowed
+    (:data:`ORDER_ONLY`). Label 0 means the teacher prefers the second side: the pair is
+    swapped.
 
     Raises:
-        NoiseSpecError: for a bad spec.
+        NoiseSpecError: for a bad spec, or one that needs returns when ``gaps`` is None.
     """
-    model = parse_noise(spec)
+    model = parse_noise(spec) if gaps is not None else order_only_teacher(spec)
     first = np.ones((n, 1)) if gaps is None else np.asarray(gaps, dtype=np.float64).reshape(n, 1)
     return model(first, np.zeros((n, 1)), rng)
 
@@ -402,6 +433,11 @@ class Compose(_Base):
 
     name: ClassVar[str] = "compose"
 
+    @property
+    def needs_returns(self) -> bool:  # type: ignore[override]
+        """Whether any stage needs the true returns."""
+        return any(model.needs_returns for model in self.models)
+
     def apply(
         self, rewards_1: Rewards, rewards_2: Rewards, previous: Labels, rng: np.random.Generator
     ) -> Labels:
@@ -425,6 +461,14 @@ _MODELS: dict[str, type[_Base]] = {
         Equal,
     )
 }
+
+
+ORDER_ONLY = tuple(
+    f"{name}:{example}"
+    for name, example in (("flip", "eps=E"), ("flip_exact", "share=S"), ("mistake", "eps=E"))
+)
+"""The teachers defined on pairs known only by their order (no true returns), as spec
+patterns."""
 
 
 def available_noise_models() -> list[str]:

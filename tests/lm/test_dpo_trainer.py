@@ -185,6 +185,10 @@ def test_lm_dpo_bad_input_exit_2(tiny_policy: Path, tmp_path: Path) -> None:
     data = tmp_path / "d.jsonl"
     data.write_text('{"prompt": "p", "chosen": "c", "rejected": "r"}\n')
     assert main([*base, "--data", str(data), "--inject-flips", "0.5"]) == 2
+    assert main([*base, "--data", str(data), "--inject-noise", "irrational:p=1/2"]) == 2
+    assert main([*base, "--data", str(data), "--inject-noise", "flip:eps=0.1",
+                 "--inject-flips", "0.1"]) == 2  # fmt: skip
+    assert not (tmp_path / "o").exists()
     assert main([*base, "--data", str(data), "--lam", "1.5"]) == 2
 
 

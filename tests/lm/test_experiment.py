@@ -114,3 +114,27 @@ def test_a_tiny_sentiment_sweep_end_to_end(tiny_policy: Path, tmp_path: Path) ->
         "| dpo (lr 0.01) | random | 0.20 |" in table
         and "| r3m (lr 0.01) | random | 0.20 |" in table
     )
+
+
+def test_inject_noise_is_a_teacher_spec_and_flips_are_its_shorthand() -> None:
+    from r3m.data import TextPair
+    from r3m.lm.run import LMRunConfig, with_flips, with_teacher
+
+    pairs = [TextPair(i, f"p{i}", f"c{i}", f"r{i}", i + 1) for i in range(40)]
+    assert with_teacher(pairs, "flip_exact:share=0.25", 3) == with_flips(pairs, 0.25, 3)
+    rows, flipped = with_teacher(pairs, "flip:eps=0.5", 1)
+    assert 0 < len(flipped) < 40
+    assert all((r["chosen"][0] == "r") == (r["id"] in flipped) for r in rows)
+    assert with_teacher(pairs, None, 0) == (
+        [{"id": p.id, "prompt": p.prompt, "chosen": p.chosen, "rejected": p.rejected}
+         for p in pairs], [])  # fmt: skip
+    base = {"model": "m", "data": "d"}
+    assert LMRunConfig(**base, inject_flips=0.2).teacher == "flip_exact:0.2"
+    assert LMRunConfig(**base, inject_noise="mistake:eps=0.1").teacher == "mistake:eps=0.1"
+    assert LMRunConfig(**base).teacher is None
+    with pytest.raises(InputError, match="not both"):
+        LMRunConfig(**base, inject_flips=0.2, inject_noise="flip:eps=0.1")
+    with pytest.raises(InputError, match="needs each pair's true return gap"):
+        LMRunConfig(**base, inject_noise="stochastic:tau=1")
+    with pytest.raises(InputError, match="unknown"):
+        LMRunConfig(**base, inject_noise="warp:x=1")

@@ -238,6 +238,17 @@ def test_dry_run_counts_and_estimates(
     assert not list(tmp_path.iterdir())
 
 
+def test_an_lm_run_key_is_stable() -> None:
+    from r3m.lm.baselines import DPOSettings
+    from r3m.lm.run import LMRunConfig
+
+    # the key this run had before LMRunConfig gained inject_noise (fields at their
+    # defaults are left out of the hash, so older sweeps keep their finished runs)
+    config = LMRunConfig(model="m", data="d", method="dpo", inject_flips=0.25,
+                         settings=DPOSettings(lr=1e-3))  # fmt: skip
+    assert run_key(config) == "8c86748430dc"
+
+
 def test_lm_pipeline_sweep(tiny_policy: Path, tmp_path: Path) -> None:
     pytest.importorskip("trl")
     data = tmp_path / "d.jsonl"

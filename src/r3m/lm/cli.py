@@ -64,6 +64,7 @@ def _cmd_lm_dpo(args: argparse.Namespace) -> int:
         format=args.format,
         method=args.method,
         inject_flips=args.inject_flips,
+        inject_noise=args.inject_noise,
         inject_seed=args.inject_seed,
         settings=settings,
     )
@@ -268,8 +269,8 @@ def _add_dpo(lm_sub: Any) -> None:
         "dpo",
         help="align a policy with R^3M-DPO or a baseline (dpo, ipo, slic, kto, dropout, "
         "filter, rdpo, cdpo)",
-        description="Train from a local reference policy on preference pairs; optional random "
-        "label flips (their ids recorded in OUT/flipped.jsonl).",
+        description="Train from a local reference policy on preference pairs; optional injected "
+        "label noise (the swapped pairs' ids recorded in OUT/flipped.jsonl).",
     )
     dpo.add_argument("--model", type=Path, required=True, help="local reference policy folder")
     dpo.add_argument("--data", type=Path, required=True, help="preference JSONL(.gz)")
@@ -290,9 +291,16 @@ def _add_dpo(lm_sub: Any) -> None:
         type=float,
         default=0.0,
         metavar="EPS",
-        help="swap a random EPS share of the pairs first",
+        help="swap exactly an EPS share of the pairs, drawn at random, first",
     )
-    dpo.add_argument("--inject-seed", type=int, default=0)
+    dpo.add_argument(
+        "--inject-noise",
+        default=None,
+        metavar="SPEC",
+        help="instead of --inject-flips: a teacher of r3m.noise applied to the labels first "
+        "(flip:eps=E, flip_exact:share=S, mistake:eps=E, or a + of them)",
+    )
+    dpo.add_argument("--inject-seed", type=int, default=0, help="seed of the injected noise")
     add_config_arguments(dpo, _dpo_settings_class())
     _refuse_cpu_flags(dpo)
     dpo.set_defaults(handler=_cmd_lm_dpo)

@@ -13,8 +13,16 @@ from r3m.config import check_seed, is_number
 from r3m.data import FORMATS, TextPair
 from r3m.errors import InputError
 from r3m.lm.baselines import METHODS, DPOSettings
+from r3m.noise import order_only_teacher
 
-__all__ = ["LMRunConfig", "read_flipped", "train_lm_run", "with_flips", "write_flipped"]
+__all__ = [
+    "LMRunConfig",
+    "read_flipped",
+    "train_lm_run",
+    "with_flips",
+    "with_teacher",
+    "write_flipped",
+]
 
 
 @dataclass(frozen=True)
@@ -30,9 +38,15 @@ class LMRunConfig:
     method: str = "r3m"
     """r3m, dpo, ipo, slic, kto, dropout, filter, rdpo or cdpo."""
     inject_flips: float = 0.0
-    """Swap this random share of pairs first, in [0, 0.5)."""
+    """Swap exactly this share of the pairs first, drawn at random, in [0, 0.5) (the teacher
+    ``flip_exact:share=EPS``)."""
+    inject_noise: str | None = None
+    """Instead of inject_flips: a teacher of :mod:`r3m.noise` applied to the file's labels
+    first, e.g. ``flip:eps=0.2`` (each label swapped with probability 0.2); only the
+    teachers that need no true returns (``flip``, ``flip_exact``, ``mistake`` and their
+    ``+``)."""
     inject_seed: int = 0
-    """Seed of the flips."""
+    """Seed of the injected noise."""
     settings: DPOSettings = field(default_factory=DPOSettings)
     """Training settings."""
 
@@ -50,6 +64,19 @@ class LMRunConfig:
             raise InputError(f"format must be one of {', '.join(FORMATS)}, got {self.format!r}")
         if not is_number(self.inject_flips) or not 0.0 <= self.inject_flips < 0.5:
             raise InputError(f"inject_flips must lie in [0, 0.5), got {self.inject_flips!r}")
+        if self.inject_noise is not None:
+            if not isinstance(self.inject_noise, str):
+                raise InputError(f"inject_noise must be a noise spec, got {self.inject_noise!r}")
+            if self.inject_flips:
+                raise InputError("give inject_flips or inject_noise, not both")
+            order_only_teacher(self.inject_noise)
+
+    @property
+    def teacher(self) -> str | None:
+        """The noise spec applied to the file's labels (None: none)."""
+        if self.inject_noise is not None:
+            return self.inject_noise
+        return f"flip_exact:{self.inject_flips!r}" if self.inject_flips else None
 
 
 def write_flipped(out: Path, ids: list[int]) -> None:
@@ -95,27 +122,40 @@ def train_lm_run(config: LMRunConfig, out: Path, overwrite: bool = False) -> dic
     check_model_folder(config.model)
     pairs = load_pairs(config.data, fmt=config.format)  # type: ignore[arg-type]
     claim_output(out, "lm-dpo", overwrite=overwrite, writes=HF_WRITES, legacy=("config.json",))
-    rows, flipped = with_flips(pairs, config.inject_flips, config.inject_seed)
+    rows, flipped = with_teacher(pairs, config.teacher, config.inject_seed)
     RunDir(out).save_config(config)
     if flipped:
         write_flipped(out, flipped)
     return train_dpo(config.method, config.model, rows, out, config.settings)
 
 
-def with_flips(
-    pairs: Sequence[TextPair], rate: float, seed: int
+def with_teacher(
+    pairs: Sequence[TextPair], spec: str | None, seed: int
 ) -> tuple[list[dict[str, Any]], list[int]]:
-    """TRL rows (id, prompt, chosen, rejected) of ``pairs`` with exactly ``round(rate * n)``
-    of them swapped (drawn by ``seed``), and the sorted ids of the swapped ones."""
+    """TRL rows (id, prompt, chosen, rejected) of ``pairs`` with the pairs the teacher
+    ``spec`` (one that needs no true returns; None: no noise) mislabels swapped, drawn by
+    ``seed``, and the sorted ids of the swapped ones.
+
+    Raises:
+        NoiseSpecError: for a spec that is bad or needs true returns.
+    """
     import numpy as np
 
     from r3m.noise import label_ordered_pairs
 
-    rng = np.random.default_rng(seed)
-    teacher = label_ordered_pairs(f"flip_exact:{rate!r}", len(pairs), rng)
-    flipped = set(np.flatnonzero(teacher.corrupted).tolist())
+    flipped: set[int] = set()
+    if spec is not None:
+        teacher = label_ordered_pairs(spec, len(pairs), np.random.default_rng(seed))
+        flipped = set(np.flatnonzero(teacher.corrupted).tolist())
     rows = []
     for index, p in enumerate(pairs):
         chosen, rejected = (p.rejected, p.chosen) if index in flipped else (p.chosen, p.rejected)
         rows.append({"id": p.id, "prompt": p.prompt, "chosen": chosen, "rejected": rejected})
     return rows, sorted(pairs[i].id for i in flipped)
+
+
+def with_flips(
+    pairs: Sequence[TextPair], rate: float, seed: int
+) -> tuple[list[dict[str, Any]], list[int]]:
+    """:func:`with_teacher` with exactly ``round(rate * n)`` pairs swapped (``flip_exact``)."""
+    return with_teacher(pairs, f"flip_exact:{rate!r}", seed)

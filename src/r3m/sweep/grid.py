@@ -91,7 +91,7 @@ class SweepSpec:
 
 # Fields left out of the hash while at these values, so that adding a field to a config
 # keeps the keys of the runs made before it.
-_HASHED_UNLESS = {"loss_param": None, "lam_share": None}
+_HASHED_UNLESS = {"loss_param": None, "lam_share": None, "inject_noise": None}
 
 
 def _canonical(config: Any) -> dict[str, Any]:

@@ -69,7 +69,10 @@ class LMRunConfig:
                 raise InputError(f"inject_noise must be a noise spec, got {self.inject_noise!r}")
             if self.inject_flips:
                 raise InputError("give inject_flips or inject_noise, not both")
-            order_only_teacher(self.inject_noise)
+            try:
+                order_only_teacher(self.inject_noise)
+            except InputError as err:
+                raise InputError(f"inject_noise: {err}") from None
 
     @property
     def teacher(self) -> str | None:

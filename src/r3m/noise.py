@@ -317,7 +317,6 @@ class Mistake(RandomFlip):
     teachers err less often than not; above 0.5 the labels would mostly be wrong)."""
 
     name: ClassVar[str] = "mistake"
-    needs_returns: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.eps <= 0.5:

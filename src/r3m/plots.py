@@ -261,6 +261,7 @@ def plot_margin_trajectories(rows: list[dict[str, Any]], path: str | os.PathLike
 
 
 Point = tuple[float, float, float]  # x, mean, standard error (NaN: drawn without a bar)
+ScatterGroup = tuple[list[float], list[float], str, str]  # xs, ys, marker, colour
 
 
 def _errorbar(ax: Any, points: list[Point], label: str) -> None:
@@ -310,7 +311,7 @@ def plot_lam_sensitivity(
 
 
 def plot_score_vs_kl(
-    groups: list[tuple[list[float], list[float], str, str]],
+    groups: list[ScatterGroup],
     methods: tuple[str, ...],
     betas: tuple[tuple[str, str], ...],
     path: str | os.PathLike[str],
@@ -338,7 +339,7 @@ def plot_audit_margins(
     margin: Any, flagged: Any, threshold: float, path: str | os.PathLike[str]
 ) -> Path:
     """Histogram of an audit's held-out margins, its suspects' (``flagged``) margins over
-    it, and R^3M's ``threshold`` (``histogram.png`` of ``r3m audit``)."""
+    it, and R^3M's ``threshold`` (``delta_hist.png`` of ``r3m audit``)."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.5))
     positive = margin[flagged]

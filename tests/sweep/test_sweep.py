@@ -242,8 +242,8 @@ def test_an_lm_run_key_is_stable() -> None:
     from r3m.lm.baselines import DPOSettings
     from r3m.lm.run import LMRunConfig
 
-    # the key this run had before LMRunConfig gained inject_noise (fields at their
-    # defaults are left out of the hash, so older sweeps keep their finished runs)
+    # fields at their defaults are left out of the hash, so a field added to LMRunConfig
+    # keeps this key, and a sweep keeps its finished runs
     config = LMRunConfig(model="m", data="d", method="dpo", inject_flips=0.25,
                          settings=DPOSettings(lr=1e-3))  # fmt: skip
     assert run_key(config) == "8c86748430dc"

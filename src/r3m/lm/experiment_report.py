@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from r3m.lm.experiment import DEFAULT_BETA, DEFAULT_LR, LAM
+from r3m.plots import Point, ScatterGroup
 from r3m.runs import atomic_write_text
 from r3m.stats import bootstrap, summarize
 
@@ -42,8 +43,6 @@ def _mean_se(values: list[float]) -> tuple[float, float]:
 
 
 Key = tuple[str, str, float, float | None]  # method, noise, flip rate, lam (R^3M only)
-Point = tuple[float, float, float]  # x, mean, standard error (NaN for one seed)
-KLGroup = tuple[list[float], list[float], str, str]  # KLs, winning scores, marker, colour
 
 
 def _settings(row: dict[str, Any]) -> list[str]:
@@ -201,7 +200,7 @@ def _flip_series(
     return series
 
 
-def _kl_groups(groups: dict[Key, list[dict[str, Any]]]) -> list[KLGroup]:
+def _kl_groups(groups: dict[Key, list[dict[str, Any]]]) -> list[ScatterGroup]:
     """Every group with random flips at 0 or 30% and no audit: its runs' KL and winning
     score, a marker for its beta and the colour of its method."""
     drawn = []

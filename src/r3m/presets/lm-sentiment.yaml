@@ -1,8 +1,9 @@
 # The gold-judged LM experiment of docs/results/lm.md (r3m.lm.experiment), design C: four
 # samples a prompt, 50 training prompts, 2 epochs. Exactly the runs of
-# docs/results/lm/k4/results.jsonl: design C, the lam-share default rows and audit -> clean
-# -> DPO, and audit -> drop -> R^3M-DPO (both). A run is named by its spec method:flip:seed[:lam][:lr=LR][:beta=B][:share=Q]
-# [:clean=MODE]; the pairs and reference samples are built once in the sweep's data/.
+# docs/results/lm/k4/results.jsonl: design C, the lam-share default rows, audit -> clean
+# -> DPO, and audit -> drop -> R^3M-DPO (both). A run is named by its spec
+# method:flip:seed[:lam][:lr=LR][:beta=B][:share=Q][:clean=MODE]; the pairs and reference
+# samples are built once in the sweep's data/.
 # About 11.5 hours on a 2-core CPU with --workers 1 (each run uses 2 torch threads); then
 # r3m report SWEEP_DIR --out docs/results/lm/k4 writes the table and figures.
 name: lm-sentiment

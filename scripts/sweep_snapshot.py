@@ -1,6 +1,6 @@
 """Copy the finished runs of a control sweep into a folder to commit: per run its config,
-metrics, tables, summary and manifest (no checkpoints, no TensorBoard), plus the sweep's spec
-and manifest. A later session continues the sweep from the copy:
+metrics, tables, summary, timing and manifest (no checkpoints, no TensorBoard), plus the
+sweep's spec and manifest. A later session continues the sweep from the copy:
 
     python scripts/sweep_snapshot.py runs/sweeps/lam-e2e docs/results/lam-e2e/sweep
     cp -r docs/results/lam-e2e/sweep runs/sweeps/lam-e2e   # on a machine without the runs
@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 LIGHT = (".r3m-manifest.json", "config.json", "metrics.jsonl", "evals.csv", "stages.csv",
-         "summary.json")  # fmt: skip
+         "summary.json", "timing.json")  # fmt: skip
 
 
 def snapshot(sweep: Path, dest: Path) -> int:

@@ -3,6 +3,7 @@ manifest, the write guard), atomic writes leave no temporary behind, pipes are r
 
 from __future__ import annotations
 
+import dataclasses
 import gzip
 import json
 import subprocess
@@ -16,9 +17,14 @@ from r3m.runs import (
     _CLAIMS,
     MANIFEST,
     TEMP_PREFIX,
+    TIMING,
+    RunClock,
+    Timing,
     atomic_write_bytes,
+    atomic_write_json,
     atomic_write_text,
     claim_output,
+    read_timing,
 )
 
 
@@ -190,3 +196,36 @@ def test_cli_verbose_flag_sets_the_environment(monkeypatch: pytest.MonkeyPatch) 
     import os
 
     assert os.environ.get(VERBOSE_ENV) == "1"
+
+
+def test_run_clock_adds_this_process_to_the_saved_record(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    clock_values = {"cpu": 10.0, "wall": 100.0}
+    monkeypatch.setattr("time.process_time", lambda: clock_values["cpu"])
+    monkeypatch.setattr("time.monotonic", lambda: clock_values["wall"])
+    clock = RunClock()
+    clock_values.update(cpu=12.5, wall=104.0)
+    assert clock.now() == Timing(2.5, 4.0, sessions=1, counted_from_start=True)
+    clock.resume(Timing(60.0, 90.0, sessions=2))  # two earlier processes
+    assert clock.now() == Timing(62.5, 94.0, sessions=3, counted_from_start=True)
+    clock.resume(None)  # a checkpoint written without timing: what came before is unknown
+    assert clock.now() == Timing(2.5, 4.0, sessions=1, counted_from_start=False)
+
+
+def test_timing_round_trips_and_bad_records_are_refused(tmp_path: Path) -> None:
+    assert read_timing(tmp_path) is None
+    record = Timing(1.5, 2.0, sessions=2, counted_from_start=False)
+    atomic_write_json(tmp_path / TIMING, dataclasses.asdict(record))
+    assert read_timing(tmp_path) == record
+    for bad in (
+        [],
+        {"cpu_seconds": 1.0},
+        {"cpu_seconds": -1.0, "wall_seconds": 1.0, "sessions": 1, "counted_from_start": True},
+        {"cpu_seconds": "nan", "wall_seconds": 1.0, "sessions": 1, "counted_from_start": True},
+        {"cpu_seconds": 1.0, "wall_seconds": 1.0, "sessions": 1.5, "counted_from_start": True},
+        {"cpu_seconds": 1.0, "wall_seconds": 1.0, "sessions": 1, "counted_from_start": "yes"},
+    ):
+        atomic_write_json(tmp_path / TIMING, bad)
+        with pytest.raises(InputError, match=r"timing\.json: not a timing record"):
+            read_timing(tmp_path)

@@ -20,6 +20,7 @@ import json
 import math
 import os
 import tempfile
+import time
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -29,7 +30,10 @@ from r3m.errors import InputError
 __all__ = [
     "MANIFEST",
     "TEMP_PREFIX",
+    "TIMING",
+    "RunClock",
     "RunDir",
+    "Timing",
     "atomic_write_bytes",
     "atomic_write_json",
     "atomic_write_text",
@@ -39,6 +43,7 @@ __all__ = [
     "file_sha256",
     "read_json",
     "read_metrics",
+    "read_timing",
     "record_output",
     "to_jsonable",
 ]
@@ -314,3 +319,81 @@ class RunDir:
 
     def __iter__(self) -> Iterator[Path]:
         return iter(sorted(self.path.iterdir()))
+
+
+TIMING = "timing.json"
+"""The file in a run folder that says how much CPU and wall time the run has taken."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Timing:
+    """CPU and wall time a run has taken, summed over the processes that ran it."""
+
+    cpu_seconds: float = 0.0
+    """CPU time of the processes, all their threads (``time.process_time``)."""
+    wall_seconds: float = 0.0
+    """Wall-clock time (``time.monotonic``), waits for a shared CPU included."""
+    sessions: int = 0
+    """How many processes ran it: 1 plus the number of resumes."""
+    counted_from_start: bool = True
+    """False when a resume started from a checkpoint that held no timing: the time before
+    it is missing from the sums."""
+
+    @classmethod
+    def from_dict(cls, value: object) -> Timing:
+        """Parse a saved record (``asdict`` of one).
+
+        Raises:
+            ValueError: for anything else.
+        """
+        if not isinstance(value, dict):
+            raise ValueError(f"not a timing record: {value!r}")
+        cpu, wall = float(value["cpu_seconds"]), float(value["wall_seconds"])
+        sessions, counted = value["sessions"], value["counted_from_start"]
+        if not (math.isfinite(cpu) and math.isfinite(wall) and cpu >= 0 and wall >= 0):
+            raise ValueError(f"timing seconds must be finite and >= 0: {value!r}")
+        if not isinstance(sessions, int) or sessions < 0 or not isinstance(counted, bool):
+            raise ValueError(f"not a timing record: {value!r}")
+        return cls(cpu, wall, sessions, counted)
+
+
+class RunClock:
+    """Times one process's share of a run, on top of what earlier processes recorded.
+
+    Start it when the process takes the run up; :meth:`resume` adds the record of the
+    checkpoint it continues from; :meth:`now` is the total so far, to save with each
+    checkpoint. Time spent after a killed process's last checkpoint is not counted.
+    """
+
+    def __init__(self) -> None:
+        """Start the clocks at zero recorded time."""
+        self.before = Timing()
+        self._cpu, self._wall = time.process_time(), time.monotonic()
+
+    def resume(self, saved: Timing | None) -> None:
+        """Continue from ``saved`` (None: a checkpoint written without timing)."""
+        self.before = saved if saved is not None else Timing(counted_from_start=False)
+
+    def now(self) -> Timing:
+        """The recorded time plus this process's so far."""
+        return Timing(
+            cpu_seconds=self.before.cpu_seconds + time.process_time() - self._cpu,
+            wall_seconds=self.before.wall_seconds + time.monotonic() - self._wall,
+            sessions=self.before.sessions + 1,
+            counted_from_start=self.before.counted_from_start,
+        )
+
+
+def read_timing(folder: str | os.PathLike[str]) -> Timing | None:
+    """The ``timing.json`` of a run folder; None when it has none.
+
+    Raises:
+        InputError: for a file that is not a timing record.
+    """
+    path = Path(folder) / TIMING
+    if not path.exists():
+        return None
+    try:
+        return Timing.from_dict(read_json(path, "timing record"))
+    except (KeyError, TypeError, ValueError) as err:
+        raise InputError(f"{path}: not a timing record ({err})") from None

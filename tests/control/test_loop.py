@@ -19,7 +19,7 @@ from r3m.cli import main
 from r3m.control.config import ControlConfig, PPOConfig, noise_name_and_rate, resolve_preset
 from r3m.control.loop import ControlRun, train_control
 from r3m.control.report import ControlRunData, format_table, load_runs, summarize_groups
-from r3m.runs import read_metrics
+from r3m.runs import read_metrics, read_timing
 
 TINY = {
     "env_id": "Pendulum-v1",
@@ -140,6 +140,11 @@ def test_resume_after_kill_9_equals_uninterrupted(tmp_path: Path) -> None:
     assert (tmp_path / "whole" / "summary.json").read_text() == (
         killed / "summary.json"
     ).read_text()
+    # the time of both processes is summed; the results above do not depend on it
+    whole_time, killed_time = read_timing(tmp_path / "whole"), read_timing(killed)
+    assert whole_time is not None and killed_time is not None
+    assert (whole_time.sessions, killed_time.sessions) == (1, 2)
+    assert killed_time.counted_from_start and killed_time.cpu_seconds > 0
 
 
 def test_resume_extends_budget_and_refuses_other_options(tmp_path: Path) -> None:

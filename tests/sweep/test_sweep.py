@@ -279,3 +279,29 @@ def test_lm_pipeline_sweep(tiny_policy: Path, tmp_path: Path) -> None:
         assert (folder / "summary.json").exists() and (folder / "flipped.jsonl").exists()
     with pytest.raises(SweepSpecError, match="unknown field"):
         expand({"pipeline": "lm", "grids": [{"env_id": "x"}]})
+
+
+def test_compute_section_sums_the_timing_records() -> None:
+    from r3m.runs import Timing
+    from r3m.sweep.report import _compute
+
+    def timed(
+        seed: int, minutes: float | None, env: str = "E", counted: bool = True
+    ) -> ControlRunData:
+        run = _run("ce", seed, [0, 1], env_id=env)
+        timing = None if minutes is None else Timing(60 * minutes, 90 * minutes, 1, counted)
+        return dataclasses.replace(run, timing=timing)
+
+    runs = [
+        timed(0, 30), timed(1, 10), timed(2, 20, counted=False),
+        timed(3, None),  # finished before timing was recorded
+        dataclasses.replace(timed(4, 500), finished=False),  # still running: left out
+        timed(0, 6, env="F"),
+    ]  # fmt: skip
+    text = _compute(runs)
+    # E: 60 CPU-minutes = 1.0 h over 3 runs, median 20 [10, 30]; wall 1.5 x -> 1.5 h
+    assert "| E | 3 | 1.0 | 20.0 [10.0, 30.0] | 1.5 |" in text
+    assert "| F | 1 | 0.1 | 6.0 [6.0, 6.0] | 0.1 |" in text
+    assert "1 finished runs without a timing.json" in text
+    assert "the time before the resume of 1 runs" in text
+    assert _compute([timed(0, None)]) == ""

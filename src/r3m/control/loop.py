@@ -11,7 +11,9 @@ Read top to bottom, :meth:`ControlRun.run` is the whole method:
    ``pairs_per_stage`` pairs of the rest from the TRUE rewards through the noise model and
    add them to D0 (stable ids);
 3. fit r_hat on all of D0 with CE or R^3M, record each pair's delta, log the stage;
-4. checkpoint everything, so ``resume=True`` continues a killed run exactly.
+4. checkpoint everything, so ``resume=True`` continues a killed run exactly, and record the
+   CPU and wall time taken so far in ``timing.json`` (summed over resumes; kept apart from
+   the results, which do not depend on it).
 
 The oracle (``oracle=True``) runs the same loop with the true reward and no steps 0, 2, 3.
 Resetting the environments at stage boundaries (a truncation PPO bootstraps through) is what
@@ -51,7 +53,10 @@ from r3m.losses import make_loss
 from r3m.noise import parse_noise, rational_labels
 from r3m.reward import RewardMLP, RewardTrainer
 from r3m.runs import (
+    TIMING,
+    RunClock,
     RunDir,
+    Timing,
     atomic_write_json,
     atomic_write_text,
     claim_output,
@@ -147,7 +152,8 @@ def _pearson(x: NDArray[np.floating], y: NDArray[np.floating]) -> float:
 
 
 class ControlRun:
-    """One run folder: config.json, metrics.jsonl, checkpoints/, eval.csv, stages.csv, tb/."""
+    """One run folder: config.json, metrics.jsonl, checkpoints/, evals.csv, stages.csv,
+    summary.json, timing.json, tb/."""
 
     def __init__(
         self,
@@ -164,6 +170,7 @@ class ControlRun:
                 that already holds a run (without ``resume``) or someone else's files
                 (without ``overwrite``), or a resume whose config differs from the saved one.
         """
+        self.clock = RunClock()
         config = resolve_preset(config)
         check_env_id(config.env_id)
         check_segment_length(config.env_id, config.segment_steps)
@@ -414,6 +421,7 @@ class ControlRun:
         point latest.json at it atomically."""
         policy = self.model.policy
         legacy_numpy = cast(tuple[Any, ...], np.random.get_state())
+        timing = dataclasses.asdict(self.clock.now())
         tensors = {
             "policy": policy.state_dict(),
             "policy_optimizer": policy.optimizer.state_dict(),
@@ -439,11 +447,13 @@ class ControlRun:
                 "python": to_jsonable(random.getstate()),
             },
             "metrics_rows": len(self.run_dir.metrics()),
+            "timing": timing,
         }
         save_checkpoint(
             self.run_dir.path / CHECKPOINTS, f"stage-{self.stage:06d}", tensors, state, self.stage
         )
         write_tables(self.run_dir.path)
+        atomic_write_json(self.run_dir.path / TIMING, timing)
 
     def _store_arrays(self) -> dict[str, NDArray[Any]]:
         state = self.store.state_dict()
@@ -512,6 +522,8 @@ class ControlRun:
         python = rng["python"]
         random.setstate((python[0], tuple(python[1]), python[2]))
         torch.set_rng_state(tensors["rng_torch"])
+        saved = state.get("timing")  # absent from checkpoints written before it was kept
+        self.clock.resume(None if saved is None else Timing.from_dict(saved))
 
     # -- outputs -------------------------------------------------------------------------
     def _finish(self) -> dict[str, Any]:

@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from r3m.errors import InputError
-from r3m.runs import read_metrics
+from r3m.runs import Timing, read_metrics, read_timing
 from r3m.stats import summarize
 
 __all__ = [
@@ -56,6 +56,10 @@ class ControlRunData:
     """Mean true return at each evaluation."""
     stages: list[dict[str, Any]]
     """Stage rows of metrics.jsonl."""
+    timing: Timing | None = None
+    """Its timing.json (None for runs written before r3m recorded one)."""
+    finished: bool = True
+    """Whether it has its summary.json."""
 
     @property
     def method(self) -> str:
@@ -106,6 +110,8 @@ def load_runs(paths: list[Path]) -> list[ControlRunData]:
                     timesteps=np.array([r["timesteps"] for r in evals], dtype=np.int64),
                     returns=np.array([r["return_mean"] for r in evals], dtype=np.float64),
                     stages=[r for r in rows if r.get("kind") == "stage"],
+                    timing=read_timing(folder),
+                    finished=(folder / "summary.json").exists(),
                 )
             )
     if not found:

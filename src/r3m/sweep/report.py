@@ -198,6 +198,41 @@ def _paired(groups: dict[tuple[str, str, str], Any]) -> str:
     return "\n".join(lines) + "\n" if rows else ""
 
 
+def _compute(runs: list[ControlRunData]) -> str:
+    """CPU and wall time of the sweep's finished runs, per task, from their timing.json."""
+    finished = [r for r in runs if r.finished]
+    timed = [r for r in finished if r.timing is not None]
+    if not timed:
+        return ""
+    lines = [
+        "",
+        "Compute of the finished runs (their timing.json: CPU time of the run's process and "
+        "wall time, summed over resumes; runs in parallel overlap in wall time).",
+        "",
+        "| task | runs timed | CPU-hours | CPU-minutes a run, median [min, max] | wall-hours |",
+        "|---|---|---|---|---|",
+    ]
+    for env_id in sorted({r.env_id for r in timed}):
+        times = [r.timing for r in timed if r.env_id == env_id and r.timing is not None]
+        cpu = np.array([t.cpu_seconds for t in times]) / 60
+        wall = sum(t.wall_seconds for t in times) / 3600
+        lines.append(
+            f"| {env_id} | {len(times)} | {cpu.sum() / 60:.1f} | "
+            f"{np.median(cpu):.1f} [{cpu.min():.1f}, {cpu.max():.1f}] | {wall:.1f} |"
+        )
+    partial = sum(1 for r in timed if r.timing is not None and not r.timing.counted_from_start)
+    missing = []
+    if len(timed) < len(finished):
+        missing.append(f"{len(finished) - len(timed)} finished runs without a timing.json")
+    if partial:
+        missing.append(
+            f"the time before the resume of {partial} runs resumed from a checkpoint without timing"
+        )
+    if missing:
+        lines += ["", "Missing from the sums: " + "; ".join(missing) + "."]
+    return "\n".join(lines) + "\n"
+
+
 def _csv(selections: list[Selection], groups: dict[tuple[str, str, str], Any]) -> str:
     rows = [
         "task,noise,rate,method,seeds,normalized_mean,normalized_std,normalized_final_mean,"
@@ -247,7 +282,7 @@ def write_report(
     selections, oracles = select(runs)
     chosen = [r for s in selections for r in s.runs]
     groups = {(g.env_id, g.noise, g.method): g for g in summarize_groups(chosen + oracles)}
-    markdown = _markdown(selections, groups) + _paired(groups)
+    markdown = _markdown(selections, groups) + _paired(groups) + _compute(runs)
     written = [
         atomic_write_text(out / "table.md", markdown),
         atomic_write_text(out / "table.csv", _csv(selections, groups)),

@@ -334,7 +334,8 @@ class Timing:
     wall_seconds: float = 0.0
     """Wall-clock time (``time.monotonic``), waits for a shared CPU included."""
     sessions: int = 0
-    """How many processes ran it: 1 plus the number of resumes."""
+    """How many processes it sums: 1 plus the number of resumes (those since the record
+    began, when not ``counted_from_start``)."""
     counted_from_start: bool = True
     """False when a resume started from a checkpoint that held no timing: the time before
     it is missing from the sums."""

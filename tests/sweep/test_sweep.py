@@ -226,6 +226,8 @@ def test_report_writes_the_table(finished: Path, capsys: pytest.CaptureFixture[s
     assert csv[0].startswith("task,noise,rate,method,seeds,normalized_mean")
     assert len(csv) == 3
     assert list((finished / "report" / "figures").glob("*.png"))
+    assert "Compute of the finished runs" in table and "| Pendulum-v1 | 10 | " in table
+    assert "Missing from the sums" not in table
 
 
 def test_dry_run_counts_and_estimates(
@@ -236,6 +238,15 @@ def test_dry_run_counts_and_estimates(
     assert "tiny: 10 runs (0 finished" in out and "CPU-hours" in out
     assert "Pendulum-v1:" in out and "PPO steps/s" in out
     assert not list(tmp_path.iterdir())
+
+
+def test_dry_run_sums_the_recorded_time(
+    spec_file: Path, finished: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["sweep", str(spec_file), "--dry-run", "--out", str(finished)]) == 0
+    out = capsys.readouterr().out
+    assert "tiny: 10 runs (10 finished" in out
+    assert "10 of the finished runs recorded" in out and "(their timing.json)" in out
 
 
 def test_an_lm_run_key_is_stable() -> None:

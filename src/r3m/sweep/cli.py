@@ -25,6 +25,11 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             f"{spec.name}: {cost['runs']} runs ({cost['finished']} finished in {out}), "
             f"about {cost['cpu_hours']:.1f} CPU-hours for the rest at the speeds measured here:"
         )
+        if cost["timed_runs"]:
+            print(
+                f"  {cost['timed_runs']} of the finished runs recorded "
+                f"{cost['recorded_cpu_hours']:.1f} CPU-hours (their timing.json)"
+            )
         if cost["lm_runs_not_estimated"]:
             print(f"  ({cost['lm_runs_not_estimated']} LM runs: no speed model, not estimated)")
         for env, speed in cost["speeds"].items():

@@ -25,7 +25,7 @@ from tqdm.auto import tqdm
 from r3m.console import show_progress
 from r3m.control.config import ControlConfig
 from r3m.errors import InputError
-from r3m.runs import atomic_write_json, config_to_dict
+from r3m.runs import atomic_write_json, config_to_dict, read_timing
 from r3m.sweep.grid import SweepSpec
 
 __all__ = ["estimate_cost", "execute", "run_sweep", "sweep_status"]
@@ -199,7 +199,8 @@ def _measure(env_id: str) -> tuple[float, float, int]:
 
 
 def estimate_cost(spec: SweepSpec, out: Path | None = None) -> dict[str, Any]:
-    """Number of runs and CPU-hours from steps/s measured here for each env of the sweep.
+    """Number of runs and CPU-hours from steps/s measured here for each env of the sweep,
+    and the CPU-hours the finished runs recorded in their timing.json.
 
     Training: timesteps / PPO steps/s (x 1.11 for RLHF runs, BENCHMARKS.md); evaluation:
     every eval point runs eval_episodes x max episode steps at evaluation steps/s.
@@ -212,9 +213,13 @@ def estimate_cost(spec: SweepSpec, out: Path | None = None) -> dict[str, Any]:
         if r not in control
     )
     seconds = 0.0
+    timed, recorded = 0, 0.0
     for run in control:
         if out is not None and (out / RUNS / run.key / "summary.json").exists():
             finished += 1
+            timing = read_timing(out / RUNS / run.key)
+            if timing is not None:
+                timed, recorded = timed + 1, recorded + timing.cpu_seconds
             continue
         cfg = run.config
         train_sps, eval_sps, episode = speeds[cfg.env_id]
@@ -227,6 +232,8 @@ def estimate_cost(spec: SweepSpec, out: Path | None = None) -> dict[str, Any]:
         "lm_runs_not_estimated": len(spec.runs) - len(control),
         "finished": finished,
         "cpu_hours": seconds / 3600,
+        "timed_runs": timed,
+        "recorded_cpu_hours": recorded / 3600,
         "speeds": {
             env: {"ppo_steps_per_s": round(s[0]), "eval_steps_per_s": round(s[1])}
             for env, s in speeds.items()

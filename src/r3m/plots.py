@@ -189,6 +189,34 @@ def plot_control(runs: list[Any], out_dir: str | os.PathLike[str]) -> list[Path]
     return written
 
 
+def plot_paired_cells(
+    cells: list[tuple[str, Any]], path: str | os.PathLike[str], xlabel: str
+) -> Path:
+    """One row per ``(label, Paired)`` cell, top to bottom: the mean paired difference with
+    its 95% interval (a dot alone for a single pair), a line at 0, and the pairs where the
+    first method is ahead (``k/n``) at the right; red where the interval excludes 0 above
+    it, blue below it."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(7.0, 0.45 * len(cells) + 1.2))
+    for row, (_, result) in enumerate(cells):
+        d = result.difference
+        if result.n == 0:
+            continue
+        colour = "grey"
+        if result.n > 1 and result.excludes_zero:
+            colour = "tab:red" if d.mean > 0 else "tab:blue"
+        if result.n > 1:
+            ax.plot([d.low, d.high], [row, row], color=colour, lw=2)
+        ax.plot([d.mean], [row], "o", color=colour)
+        ax.annotate(f"{result.ahead}/{result.n}", (1.01, row), xycoords=("axes fraction", "data"),
+                    va="center", fontsize=8)  # fmt: skip
+    ax.axvline(0.0, color="black", lw=0.8)
+    ax.set_yticks(range(len(cells)), [label for label, _ in cells], fontsize=8)
+    ax.set_ylim(len(cells) - 0.5, -0.5)
+    ax.set_xlabel(xlabel)
+    return save_figure(fig, path)
+
+
 def plot_bench_heatmap(comparisons: list[Any], path: str | os.PathLike[str], rule: str) -> Path:
     """``r3m bench``'s heatmap: methods x (pool, noise), colour the mean paired difference
     of test accuracy to CE; a dot marks cells whose 95% interval excludes 0."""

@@ -202,7 +202,7 @@ def test_selection_rule_hand_computed() -> None:
 
 def test_paired_section_hand_computed() -> None:
     from r3m.control.report import summarize_groups
-    from r3m.sweep.report import _paired
+    from r3m.sweep.report import _paired, _paired_cells
 
     runs = [
         _run("oracle", 0, [0, 200]),
@@ -211,11 +211,11 @@ def test_paired_section_hand_computed() -> None:
         _run("r3m", 0, [0, 140]), _run("r3m", 1, [0, 80]),  # seed 2 missing: not paired
     ]  # fmt: skip
     groups = {(g.env_id, g.noise, g.method): g for g in summarize_groups(runs)}
-    text = _paired(groups)
+    text = _paired(_paired_cells(groups))
     # normalized: R^3M 0.70, 0.40 vs CE 0.50, 0.30 -> differences 0.20, 0.10: mean 0.15,
     # 95% interval 0.15 +- t(0.975, 1) * 0.05 = 0.15 +- 0.635
     assert "| E | n | 2 | +0.150 [-0.485, +0.785] | 2/2 | +0.150 [-0.485, +0.785] | 2/2 |" in text
-    assert _paired({k: v for k, v in groups.items() if k[2] != "ce"}) == ""
+    assert _paired(_paired_cells({k: v for k, v in groups.items() if k[2] != "ce"})) == ""
 
 
 def test_report_writes_the_table(finished: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -226,6 +226,7 @@ def test_report_writes_the_table(finished: Path, capsys: pytest.CaptureFixture[s
     assert csv[0].startswith("task,noise,rate,method,seeds,normalized_mean")
     assert len(csv) == 3
     assert list((finished / "report" / "figures").glob("*.png"))
+    assert (finished / "report" / "figures" / "paired.png").read_bytes()[:4] == b"\x89PNG"
     assert "Compute of the finished runs" in table and "| Pendulum-v1 | 10 | " in table
     assert "Missing from the sums" not in table
 
@@ -316,3 +317,17 @@ def test_compute_section_sums_the_timing_records() -> None:
     assert "1 finished runs without a timing.json" in text
     assert "the time before the resume of 1 runs" in text
     assert _compute([timed(0, None)]) == ""
+
+
+def test_paired_figure_draws_cells_of_any_size(tmp_path: Path) -> None:
+    from r3m.plots import plot_paired_cells
+    from r3m.stats import paired
+
+    cells = [
+        ("none", paired([], [])),
+        ("one pair", paired([1.0], [0.5])),
+        ("ahead", paired([1.0, 1.2, 1.1], [0.5, 0.6, 0.55])),
+        ("level", paired([1.0, 0.2, 0.6], [0.6, 0.6, 0.6])),
+    ]
+    path = plot_paired_cells(cells, tmp_path / "paired.png", "difference")
+    assert path.read_bytes()[:4] == b"\x89PNG"

@@ -23,7 +23,7 @@ from r3m.control.report import ControlRunData, GroupSummary, load_runs, summariz
 from r3m.errors import InputError
 from r3m.losses import LAM_SHARE_DEFAULT
 from r3m.runs import atomic_write_text, claim_output, read_json
-from r3m.stats import paired, summarize
+from r3m.stats import Paired, paired, summarize
 
 __all__ = ["Selection", "select", "write_report"]
 
@@ -170,10 +170,31 @@ def _markdown(selections: list[Selection], groups: dict[tuple[str, str, str], An
     return "\n".join(lines) + "\n"
 
 
-def _paired(groups: dict[tuple[str, str, str], Any]) -> str:
+def _paired_cells(
+    groups: dict[tuple[str, str, str], Any],
+) -> list[tuple[str, str, int, Paired, Paired]]:
+    """Per (task, noise) with CE and R^3M: the seeds both have, and R^3M - CE over them in
+    normalized return and in its offset variant."""
+    cells = []
+    for (env_id, noise, method), r3m in sorted(groups.items()):
+        ce = groups.get((env_id, noise, "ce"))
+        if method != "r3m" or ce is None or not r3m.normalized:
+            continue
+        seeds = sorted(set(r3m.seeds) & set(ce.seeds))
+        results = []
+        for field in ("normalized", "normalized_offset"):
+            a, b = (dict(zip(g.seeds, getattr(g, field), strict=True)) for g in (r3m, ce))
+            results.append(paired([a[s] for s in seeds], [b[s] for s in seeds]))
+        cells.append((env_id, noise, len(seeds), results[0], results[1]))
+    return cells
+
+
+def _paired(cells: list[tuple[str, str, int, Paired, Paired]]) -> str:
     """R^3M minus CE seed by seed (common random numbers: a seed is the same data, labels
     and environments for both) on the selected settings: normalized return and its offset
     variant, mean with 95% interval and the share of seeds where R^3M is ahead."""
+    if not cells:
+        return ""
     lines = [
         "",
         "Paired R^3M - CE over the seeds both have (the selected settings; mean [95% "
@@ -182,20 +203,11 @@ def _paired(groups: dict[tuple[str, str, str], Any]) -> str:
         "| task | noise | seeds | normalized return | R^3M ahead | offset variant | R^3M ahead |",
         "|---|---|---|---|---|---|---|",
     ]
-    rows = 0
-    for (env_id, noise, method), r3m in sorted(groups.items()):
-        ce = groups.get((env_id, noise, "ce"))
-        if method != "r3m" or ce is None or not r3m.normalized:
-            continue
-        seeds = sorted(set(r3m.seeds) & set(ce.seeds))
-        cells = []
-        for field in ("normalized", "normalized_offset"):
-            a, b = (dict(zip(g.seeds, getattr(g, field), strict=True)) for g in (r3m, ce))
-            result = paired([a[s] for s in seeds], [b[s] for s in seeds])
-            cells += [result.markdown(), f"{result.ahead}/{result.n}"]
-        lines.append(f"| {env_id} | {noise} | {len(seeds)} | " + " | ".join(cells) + " |")
-        rows += 1
-    return "\n".join(lines) + "\n" if rows else ""
+    for env_id, noise, seeds, plain, offset in cells:
+        numbers = [plain.markdown(), f"{plain.ahead}/{plain.n}"]
+        numbers += [offset.markdown(), f"{offset.ahead}/{offset.n}"]
+        lines.append(f"| {env_id} | {noise} | {seeds} | " + " | ".join(numbers) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def _compute(runs: list[ControlRunData]) -> str:
@@ -267,7 +279,7 @@ def write_report(
         InputError: for a folder without control runs, a torn sweep.json, or an --out that
             is not a report folder (without ``overwrite``).
     """
-    from r3m.plots import plot_control
+    from r3m.plots import plot_control, plot_paired_cells
 
     out = out or sweep_dir / "report"
     sentiment = _sentiment_rows(sweep_dir)
@@ -282,10 +294,19 @@ def write_report(
     selections, oracles = select(runs)
     chosen = [r for s in selections for r in s.runs]
     groups = {(g.env_id, g.noise, g.method): g for g in summarize_groups(chosen + oracles)}
-    markdown = _markdown(selections, groups) + _paired(groups) + _compute(runs)
+    cells = _paired_cells(groups)
+    markdown = _markdown(selections, groups) + _paired(cells) + _compute(runs)
     written = [
         atomic_write_text(out / "table.md", markdown),
         atomic_write_text(out / "table.csv", _csv(selections, groups)),
         *plot_control(chosen + oracles, out / "figures"),
     ]
+    if cells:
+        written.append(
+            plot_paired_cells(
+                [(f"{env_id} {noise}", plain) for env_id, noise, _, plain, _ in cells],
+                out / "figures" / "paired.png",
+                "R^3M - CE, normalized return (mean, 95% interval; seeds R^3M ahead)",
+            )
+        )
     return markdown, written

@@ -331,3 +331,24 @@ def test_paired_figure_draws_cells_of_any_size(tmp_path: Path) -> None:
     ]
     path = plot_paired_cells(cells, tmp_path / "paired.png", "difference")
     assert path.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_snapshot_copies_what_is_light_of_finished_runs(
+    finished: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import importlib.util
+
+    root = Path(__file__).resolve().parents[2]
+    spec = importlib.util.spec_from_file_location("snap", root / "scripts/sweep_snapshot.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert module.snapshot(finished, tmp_path / "copy") == 10
+    run = sorted((tmp_path / "copy" / "runs").iterdir())[0]
+    names = {p.name for p in run.iterdir()}
+    assert {"config.json", "metrics.jsonl", "summary.json", "timing.json"} <= names
+    assert "checkpoints" not in names and "tb" not in names
+    # the copy is a sweep folder again: the dry run counts every run as finished
+    copy = str(tmp_path / "copy")
+    assert main(["sweep", str(finished / "spec.yaml"), "--dry-run", "--out", copy]) == 0
+    assert "10 runs (10 finished" in capsys.readouterr().out

@@ -203,9 +203,9 @@ def plot_paired_cells(
         if result.n == 0:
             continue
         colour = "grey"
-        if result.n > 1 and result.excludes_zero:
-            colour = "tab:red" if d.mean > 0 else "tab:blue"
         if result.n > 1:
+            if result.excludes_zero:
+                colour = "tab:red" if d.mean > 0 else "tab:blue"
             ax.plot([d.low, d.high], [row, row], color=colour, lw=2)
         ax.plot([d.mean], [row], "o", color=colour)
         ax.annotate(f"{result.ahead}/{result.n}", (1.01, row), xycoords=("axes fraction", "data"),

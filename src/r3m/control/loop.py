@@ -522,7 +522,7 @@ class ControlRun:
         python = rng["python"]
         random.setstate((python[0], tuple(python[1]), python[2]))
         torch.set_rng_state(tensors["rng_torch"])
-        saved = state.get("timing")  # absent from checkpoints written before it was kept
+        saved = state.get("timing")  # None: the checkpoint holds no timing record
         self.clock.resume(None if saved is None else Timing.from_dict(saved))
 
     # -- outputs -------------------------------------------------------------------------

@@ -57,7 +57,7 @@ class ControlRunData:
     stages: list[dict[str, Any]]
     """Stage rows of metrics.jsonl."""
     timing: Timing | None = None
-    """Its timing.json (None for runs written before r3m recorded one)."""
+    """Its timing.json (None where the folder has none)."""
     finished: bool = True
     """Whether it has its summary.json."""
 

@@ -213,7 +213,7 @@ def _paired(cells: list[tuple[str, str, int, Paired, Paired]]) -> str:
 def _compute(runs: list[ControlRunData]) -> str:
     """CPU and wall time of the sweep's finished runs, per task, from their timing.json."""
     finished = [r for r in runs if r.finished]
-    timed = [r for r in finished if r.timing is not None]
+    timed = [(r.env_id, r.timing) for r in finished if r.timing is not None]
     if not timed:
         return ""
     lines = [
@@ -224,15 +224,15 @@ def _compute(runs: list[ControlRunData]) -> str:
         "| task | runs timed | CPU-hours | CPU-minutes a run, median [min, max] | wall-hours |",
         "|---|---|---|---|---|",
     ]
-    for env_id in sorted({r.env_id for r in timed}):
-        times = [r.timing for r in timed if r.env_id == env_id and r.timing is not None]
+    for env_id in sorted({env for env, _ in timed}):
+        times = [t for env, t in timed if env == env_id]
         cpu = np.array([t.cpu_seconds for t in times]) / 60
         wall = sum(t.wall_seconds for t in times) / 3600
         lines.append(
             f"| {env_id} | {len(times)} | {cpu.sum() / 60:.1f} | "
             f"{np.median(cpu):.1f} [{cpu.min():.1f}, {cpu.max():.1f}] | {wall:.1f} |"
         )
-    partial = sum(1 for r in timed if r.timing is not None and not r.timing.counted_from_start)
+    partial = sum(not t.counted_from_start for _, t in timed)
     missing = []
     if len(timed) < len(finished):
         missing.append(f"{len(finished) - len(timed)} finished runs without a timing.json")

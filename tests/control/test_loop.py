@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -53,6 +54,19 @@ def test_same_seed_same_metrics(tmp_path: Path) -> None:
     assert a == (tmp_path / "b" / "metrics.jsonl").read_text()
     train_control(tiny(seed=1), tmp_path / "c")
     assert a != (tmp_path / "c" / "metrics.jsonl").read_text()
+
+
+def test_run_leaves_nothing_in_the_temp_dir(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SB3's learn() at verbose 0 makes an empty SB3-<date> folder in the temp dir unless
+    the model has its own logger; a run calls learn() once a stage."""
+    temp = tmp_path / "temp"
+    temp.mkdir()
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
+    train_control(tiny(), tmp_path / "run")
+    assert sorted(p.name for p in temp.iterdir() if p.name.startswith("SB3-")) == []
 
 
 def test_run_folder_contents_and_protocol(tmp_path: Path) -> None:

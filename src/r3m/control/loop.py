@@ -35,6 +35,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 from stable_baselines3 import PPO
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import set_random_seed
 from tqdm.auto import tqdm
 
@@ -65,7 +66,15 @@ from r3m.runs import (
 )
 from r3m.tracking import open_wandb
 
-__all__ = ["ControlRun", "LearnedReward", "StagedPPO", "load_policy", "train_control"]
+__all__ = [
+    "ControlRun",
+    "LearnedReward",
+    "StagedPPO",
+    "build_ppo",
+    "load_policy",
+    "silent_logger",
+    "train_control",
+]
 
 CHECKPOINTS = "checkpoints"
 
@@ -109,8 +118,16 @@ class StagedPPO(PPO):
         self._last_episode_starts = np.ones(self.n_envs, dtype=bool)
 
 
+def silent_logger() -> Logger:
+    """An SB3 logger with no outputs, for ``model.set_logger``. Without one, every
+    ``learn()`` call at ``verbose=0`` creates an empty ``SB3-<date>`` folder in the system's
+    temporary directory (SB3's ``configure``), one per stage of every run here."""
+    return Logger(folder=None, output_formats=[])
+
+
 def build_ppo(config: ControlConfig, env: Any) -> StagedPPO:
-    """SB3's PPO with the run's settings (the paper's table by default) on ``env``."""
+    """SB3's PPO with the run's settings (the paper's table by default) on ``env``; its
+    logger writes nowhere (r3m logs the run itself: metrics.jsonl, TensorBoard, W&B)."""
     ppo = config.ppo
     policy_kwargs = {
         "net_arch": {"pi": list(ppo.hidden), "vf": list(ppo.hidden)},
@@ -118,7 +135,7 @@ def build_ppo(config: ControlConfig, env: Any) -> StagedPPO:
         "ortho_init": True,
         "log_std_init": ppo.log_std_init,
     }
-    return StagedPPO(
+    model = StagedPPO(
         "MlpPolicy",
         env,
         learning_rate=ppo.learning_rate,
@@ -137,6 +154,8 @@ def build_ppo(config: ControlConfig, env: Any) -> StagedPPO:
         device="cpu",
         verbose=0,
     )
+    model.set_logger(silent_logger())
+    return model
 
 
 def _added_field_defaults() -> dict[str, Any]:

@@ -181,10 +181,12 @@ def _measure(env_id: str) -> tuple[float, float, int]:
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from r3m.control.envs import make_vec_env
+    from r3m.control.loop import silent_logger
 
     torch.set_num_threads(1)
     venv = make_vec_env(env_id, 4, 0)
     model = PPO("MlpPolicy", venv, n_steps=512, batch_size=64, device="cpu", seed=0)
+    model.set_logger(silent_logger())
     start = time.perf_counter()
     model.learn(2048)
     train_sps = 2048 / (time.perf_counter() - start)

@@ -143,7 +143,8 @@ def test_internal_errors_are_not_reported_as_bad_input(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """Only r3m's InputError means bad input (exit 2, one line); a ValueError, KeyError or
-    an unexpected OSError from inside is a bug and propagates with its traceback."""
+    an unexpected OSError from inside is a bug and propagates with its traceback. Ctrl-C is
+    one line and exit 130."""
     import errno
 
     import r3m.data
@@ -165,6 +166,10 @@ def test_internal_errors_are_not_reported_as_bad_input(
     boom(OSError(errno.ENOSPC, "No space left on device", "out/a.json"))
     assert main(["data", "check", "x.jsonl"]) == 1
     assert capsys.readouterr().err == "r3m: error: out/a.json: No space left on device\n"
+    boom(KeyboardInterrupt())
+    assert main(["data", "check", "x.jsonl"]) == 130
+    err = capsys.readouterr().err
+    assert err.startswith("r3m: interrupted (") and err.count("\n") == 1
 
 
 def test_quiet_turns_progress_off_here_and_in_workers(monkeypatch: pytest.MonkeyPatch) -> None:

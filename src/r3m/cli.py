@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from r3m import __version__
-from r3m.config import UsageError, add_overwrite
+from r3m.config import EXIT_INTERRUPTED, UsageError, add_overwrite
 from r3m.console import filter_known_warnings, set_quiet, set_verbose
 from r3m.data import FORMATS
 from r3m.errors import InputError
@@ -151,8 +151,8 @@ ENVIRONMENT_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EROFS, err
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code: 2 for bad input (:class:`r3m.errors.InputError`,
-    one line on stderr), 1 for a full disk or a permission refused (one line). Any other
-    exception is a bug and propagates with its traceback."""
+    one line on stderr), 1 for a full disk or a permission refused (one line), 130 for
+    Ctrl-C (one line). Any other exception is a bug and propagates with its traceback."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.quiet:
@@ -166,6 +166,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except InputError as err:
         print(f"r3m: error: {_one_line(str(err))}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(
+            "r3m: interrupted (a control run continues from its last checkpoint with "
+            "--resume, a sweep with the same command)",
+            file=sys.stderr,
+        )
+        return EXIT_INTERRUPTED
     except OSError as err:
         if err.errno not in ENVIRONMENT_ERRNOS:
             raise

@@ -25,6 +25,7 @@ from typing import Any, TypeVar
 from r3m.errors import InputError
 
 __all__ = [
+    "EXIT_INTERRUPTED",
     "UsageError",
     "add_config_arguments",
     "add_overwrite",
@@ -40,6 +41,9 @@ __all__ = [
 ]
 
 C = TypeVar("C")
+
+EXIT_INTERRUPTED = 130
+"""Exit code of a command stopped by Ctrl-C (128 + SIGINT, as shells report it)."""
 
 
 class UsageError(InputError):

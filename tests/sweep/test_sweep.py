@@ -161,6 +161,41 @@ def test_killed_sweep_restarted_ends_equal(finished: Path, spec_file: Path, tmp_
     assert _metrics(out) == _metrics(finished)
 
 
+def _snapshot(folder: Path) -> dict[str, tuple[int, int]]:
+    return {str(p): (p.stat().st_size, p.stat().st_mtime_ns) for p in folder.rglob("*")}
+
+
+def test_ctrl_c_stops_the_sweep_at_once_and_it_continues(
+    finished: Path, spec_file: Path, tmp_path: Path
+) -> None:
+    """Ctrl-C reaches the whole process group: the sweep cancels the queued runs, terminates
+    its workers, says in one line how far it got, and exits 130; nothing is left running,
+    and the same command finishes the grid with the uninterrupted sweep's results."""
+    out = tmp_path / "interrupted"
+    command = [sys.executable, "-m", "r3m.cli", "sweep", str(spec_file), "--out", str(out),
+               "--workers", "2", "--no-progress"]  # fmt: skip
+    process = subprocess.Popen(command, start_new_session=True, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 180
+    while time.time() < deadline and process.poll() is None:
+        if list(out.glob("runs/*/checkpoints/latest.json")):
+            break
+        time.sleep(0.05)
+    os.killpg(process.pid, signal.SIGINT)
+    _, stderr = process.communicate(timeout=30)
+    assert process.returncode == 130, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("tiny: stopped, "), stderr
+    assert f"/10 runs finished -> {out}; the same command continues" in lines[0]
+    finished_before = len(list(out.glob("runs/*/summary.json")))
+    assert finished_before < 10, "sweep finished before the interrupt"
+    before = _snapshot(out)
+    time.sleep(2)
+    assert _snapshot(out) == before, "a worker kept writing after the sweep stopped"
+    assert main(["sweep", str(spec_file), "--out", str(out), "--workers", "2",
+                 "--no-progress"]) == 0  # fmt: skip
+    assert _metrics(out) == _metrics(finished)
+
+
 def test_ray_engine_same_results(finished: Path, tmp_path: Path) -> None:
     pytest.importorskip("ray")
     spec = expand({**TINY, "grids": [{"loss": "r3m", "lam": 0.5, "seed": [0, 1]}]})

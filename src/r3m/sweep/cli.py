@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
-from r3m.config import add_overwrite, check_count_flag
+from r3m.config import EXIT_INTERRUPTED, add_overwrite, check_count_flag
 
 __all__ = ["add_parser"]
 
@@ -14,7 +15,7 @@ __all__ = ["add_parser"]
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from r3m.runs import atomic_write_text, claim_output
     from r3m.sweep.grid import load_spec
-    from r3m.sweep.runner import estimate_cost, run_sweep
+    from r3m.sweep.runner import estimate_cost, run_sweep, sweep_status
 
     check_count_flag("--workers", args.workers)
     spec = load_spec(args.spec)
@@ -45,14 +46,24 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     atomic_write_text(
         out / "spec.yaml", spec_text if spec_text.endswith("\n") else spec_text + "\n"
     )
-    rows = run_sweep(
-        spec,
-        out,
-        workers=args.workers,
-        use_ray=args.ray,
-        ray_address=args.ray_address,
-        progress=not args.no_progress,
-    )
+    try:
+        rows = run_sweep(
+            spec,
+            out,
+            workers=args.workers,
+            use_ray=args.ray,
+            ray_address=args.ray_address,
+            progress=not args.no_progress,
+        )
+    except KeyboardInterrupt:
+        rows = sweep_status(spec, out)
+        done = sum(r["status"] == "finished" for r in rows)
+        print(
+            f"{spec.name}: stopped, {done}/{len(rows)} runs finished -> {out}; the same "
+            "command continues (a run that was in progress resumes from its last checkpoint)",
+            file=sys.stderr,
+        )
+        return EXIT_INTERRUPTED
     failed = [r for r in rows if r["status"] == "failed"]
     done = sum(r["status"] == "finished" for r in rows)
     print(f"{spec.name}: {done}/{len(rows)} runs finished, {len(failed)} failed -> {out}")

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator
@@ -90,14 +92,38 @@ def sweep_status(spec: SweepSpec, out: Path) -> list[dict[str, Any]]:
     return rows
 
 
+def _init_worker() -> None:
+    """Worker initializer. Ctrl-C in a terminal reaches the whole process group; the main
+    process stops the workers itself (see :func:`_local`), so they ignore it. tqdm's bars
+    in a worker share a thread lock, not its default multiprocessing one: a named
+    semaphore that a terminated worker would leave behind for the resource tracker to
+    report."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    tqdm.set_lock(threading.RLock())
+
+
 def _local(
     tasks: list[tuple[str, ControlConfig, str]], workers: int, retries: int
 ) -> Iterator[tuple[str, dict[str, Any]]]:
+    """Runs in ``workers`` spawned processes. On Ctrl-C (or when the caller stops reading)
+    the queued runs are cancelled and the workers terminated: a run in progress keeps its
+    last checkpoint and resumes from it next time."""
     context = multiprocessing.get_context("spawn")  # no fork after torch is loaded
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+    before = set(multiprocessing.active_children())
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker)
+    try:
         futures = {pool.submit(execute, c, f, retries): key for key, c, f in tasks}
         for future in as_completed(futures):
             yield futures[future], future.result()
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        workers_started = set(multiprocessing.active_children()) - before
+        for process in workers_started:
+            process.terminate()
+        for process in workers_started:
+            process.join()
+        raise
+    pool.shutdown()
 
 
 def _ray(
@@ -163,13 +189,15 @@ def run_sweep(
         unit="run",
         disable=not show_progress(progress),
     )
-    for key, result in results:
-        rows[key].update(result)
-        save()
-        bar.update(1)
-        if on_result is not None:
-            on_result(key, result)
-    bar.close()
+    try:
+        for key, result in results:
+            rows[key].update(result)
+            save()
+            bar.update(1)
+            if on_result is not None:
+                on_result(key, result)
+    finally:
+        bar.close()
     return list(rows.values())
 
 

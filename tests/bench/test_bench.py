@@ -188,6 +188,24 @@ def test_text_pool_holds_fixed_pairs_and_admits_only_label_flips(
         BenchConfig(pools=("text:/no/such/file.jsonl",))
 
 
+def test_bench_cells_in_worker_processes_equal_one_process(tmp_path: Path) -> None:
+    data = tmp_path / "prefs.jsonl"
+    data.write_text(
+        "".join(
+            json.dumps({"prompt": f"q{i}", "chosen": f"kind {i}", "rejected": f"rude {i}"}) + "\n"
+            for i in range(30)
+        )
+    )
+    config = BenchConfig(pools=(f"text:{data}",), noises=("flip:eps=0.2",), methods=("ce", "r3m"),
+                         seeds=2, train_pairs=50, val_pairs=50, test_pairs=50,
+                         weight_decays=(0.0,), epochs=(5,), workers=1)  # fmt: skip
+    one = run_bench(config, tmp_path / "one", cache=tmp_path / "cache")
+    two = run_bench(
+        dataclasses.replace(config, workers=2), tmp_path / "two", cache=tmp_path / "cache"
+    )
+    assert len(one) == 12 and sorted(map(json.dumps, one)) == sorted(map(json.dumps, two))
+
+
 def test_from_rows_regenerates_the_table_byte_for_byte(tmp_path: Path) -> None:
     import gzip
     import shutil

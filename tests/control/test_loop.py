@@ -274,7 +274,7 @@ def test_demo_runs_three_methods_and_prints_table(
 
     assert DEMO.env_id == "HalfCheetah-v5" and DEMO.timesteps == 200_000
     assert set(demo_configs()) == {"oracle", "ce", "r3m"}
-    written = run_demo(tmp_path, base=tiny(timesteps=1024), workers=1)
+    written = run_demo(tmp_path, base=tiny(timesteps=1024), workers=2)  # worker processes
     out = capsys.readouterr().out
     for method in ("oracle", "ce", "r3m"):
         assert f"| {method} | 1 | 1024 |" in out

@@ -23,7 +23,6 @@ import json
 import os
 import time
 from collections.abc import Generator
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -49,6 +48,7 @@ from r3m.runs import (
     to_jsonable,
 )
 from r3m.stats import auroc
+from r3m.workers import run_in_processes
 
 __all__ = ["NOISES", "BenchConfig", "quick_config", "run_bench"]
 
@@ -477,13 +477,9 @@ def run_bench(
         for cell in todo:
             finish(cell, _worker(config, cache_dir, cell))
     else:
-        import multiprocessing
-
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(config.workers, mp_context=context) as pool:
-            futures = {pool.submit(_worker, config, cache_dir, c): c for c in todo}
-            for future in as_completed(futures):
-                finish(futures[future], future.result())
+        calls = [(config, cache_dir, cell) for cell in todo]
+        for index, rows in run_in_processes(_worker, calls, config.workers):
+            finish(todo[index], rows)
     ticks.close()
     rows = read_metrics(folder / "results.jsonl")
     atomic_write_json(

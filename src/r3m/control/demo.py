@@ -10,14 +10,13 @@ side by side on ``workers`` processes; then the table and figures are written as
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing
 import os
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 from r3m.control.config import ControlConfig
+from r3m.workers import run_in_processes
 
 __all__ = ["DEMO", "demo_configs", "run_demo"]
 
@@ -82,9 +81,8 @@ def run_demo(
         for item in items:
             _run_one(item)
     else:
-        context = multiprocessing.get_context("spawn")  # no fork after torch is loaded
-        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-            list(pool.map(_run_one, items))
+        for _ in run_in_processes(_run_one, [(item,) for item in items], workers):
+            pass
     runs = load_runs([out / name for name in configs])
     table = format_table(summarize_groups(runs))
     print("\n" + table)

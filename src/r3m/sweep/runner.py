@@ -11,14 +11,10 @@ folder must be on a file system every node sees).
 
 from __future__ import annotations
 
-import multiprocessing
 import os
-import signal
-import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +25,7 @@ from r3m.control.config import ControlConfig
 from r3m.errors import InputError
 from r3m.runs import atomic_write_json, config_to_dict, read_timing
 from r3m.sweep.grid import SweepSpec
+from r3m.workers import run_in_processes
 
 __all__ = ["estimate_cost", "execute", "run_sweep", "sweep_status"]
 
@@ -92,38 +89,15 @@ def sweep_status(spec: SweepSpec, out: Path) -> list[dict[str, Any]]:
     return rows
 
 
-def _init_worker() -> None:
-    """Worker initializer. Ctrl-C in a terminal reaches the whole process group; the main
-    process stops the workers itself (see :func:`_local`), so they ignore it. tqdm's bars
-    in a worker share a thread lock, not its default multiprocessing one: a named
-    semaphore that a terminated worker would leave behind for the resource tracker to
-    report."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    tqdm.set_lock(threading.RLock())
-
-
 def _local(
     tasks: list[tuple[str, ControlConfig, str]], workers: int, retries: int
 ) -> Iterator[tuple[str, dict[str, Any]]]:
-    """Runs in ``workers`` spawned processes. On Ctrl-C (or when the caller stops reading)
-    the queued runs are cancelled and the workers terminated: a run in progress keeps its
-    last checkpoint and resumes from it next time."""
-    context = multiprocessing.get_context("spawn")  # no fork after torch is loaded
-    before = set(multiprocessing.active_children())
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker)
-    try:
-        futures = {pool.submit(execute, c, f, retries): key for key, c, f in tasks}
-        for future in as_completed(futures):
-            yield futures[future], future.result()
-    except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
-        workers_started = set(multiprocessing.active_children()) - before
-        for process in workers_started:
-            process.terminate()
-        for process in workers_started:
-            process.join()
-        raise
-    pool.shutdown()
+    """Runs in ``workers`` local processes (:func:`r3m.workers.run_in_processes`): on Ctrl-C
+    the queued runs are cancelled and the workers terminated, and a run in progress resumes
+    from its last checkpoint next time."""
+    calls = [(config, folder, retries) for _, config, folder in tasks]
+    for index, result in run_in_processes(execute, calls, workers):
+        yield tasks[index][0], result
 
 
 def _ray(

@@ -1,0 +1,65 @@
+"""Local worker processes: the one pool that sweeps, the bench and the demo run their jobs in.
+
+:func:`run_in_processes` calls a function in spawned processes (no fork after torch is
+loaded) and yields each result as it arrives. Ctrl-C stops it at once: the queued calls are
+cancelled and the workers, which ignore the terminal's SIGINT themselves, are terminated.
+Every job run this way checkpoints or appends as it goes, so a terminated one loses at most
+its work since the last checkpoint.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import signal
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from typing import Any, TypeVar
+
+from tqdm.auto import tqdm
+
+__all__ = ["run_in_processes"]
+
+R = TypeVar("R")
+
+
+def _init_worker() -> None:
+    """Worker initializer. Ctrl-C in a terminal reaches the whole process group; the main
+    process stops the workers itself, so they ignore it. tqdm's bars in a worker share a
+    thread lock, not its default multiprocessing one: a named semaphore that a terminated
+    worker would leave behind for the resource tracker to report."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    tqdm.set_lock(threading.RLock())
+
+
+def run_in_processes(
+    fn: Callable[..., R], calls: Sequence[tuple[Any, ...]], workers: int
+) -> Iterator[tuple[int, R]]:
+    """``fn(*calls[i])`` for every ``i`` in ``workers`` spawned processes.
+
+    Args:
+        fn: a module-level function (spawned workers import it by name).
+        calls: the argument tuples, picklable.
+        workers: how many processes.
+
+    Yields:
+        ``(i, result)`` in the order the calls finish. An exception from ``fn`` is raised
+        here. On any exception (Ctrl-C included), or when the caller stops reading, the
+        queued calls are cancelled and the workers terminated before it propagates.
+    """
+    context = multiprocessing.get_context("spawn")
+    before = set(multiprocessing.active_children())
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker)
+    try:
+        futures = {pool.submit(fn, *args): i for i, args in enumerate(calls)}
+        for future in as_completed(futures):
+            yield futures[future], future.result()
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        started = set(multiprocessing.active_children()) - before
+        for process in started:
+            process.terminate()
+        for process in started:
+            process.join()
+        raise
+    pool.shutdown()

@@ -351,6 +351,16 @@ def test_compute_section_sums_the_timing_records() -> None:
     assert "| F | 1 | 0.1 | 6.0 [6.0, 6.0] | 0.1 |" in text
     assert "1 finished runs without a timing.json" in text
     assert "the time before the resume of 1 runs" in text
+    # full records: E ce 30 and 10 min (median 20), F ce 6 -> 46 min; seeds 2-3 at 20 each
+    assert (
+        "Estimated CPU time of all 5 finished runs: about 1.4 CPU-hours, of which 0.8 recorded "
+        "in full by 3 runs and about 0.7 for the 2 runs without a full record" in text
+    )
+    assert "not estimated" not in text
+    orphan = dataclasses.replace(timed(5, None), config={**timed(5, None).config, "loss": "r3m"})
+    assert "not estimated, no full record of their task and method: E r3m (1 run)." in _compute(
+        [*runs, orphan]
+    )
     assert _compute([timed(0, None)]) == ""
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
 
@@ -242,7 +242,35 @@ def _compute(runs: list[ControlRunData]) -> str:
         )
     if missing:
         lines += ["", "Missing from the sums: " + "; ".join(missing) + "."]
+        lines += ["", _estimated_total(finished)]
     return "\n".join(lines) + "\n"
+
+
+def _estimated_total(finished: list[ControlRunData]) -> str:
+    """All finished runs' CPU time where some have no full record: the full records, plus
+    each other run at the median of the full records of its task and method."""
+    full: dict[tuple[str, str], list[float]] = {}
+    for run in finished:
+        if run.timing is not None and run.timing.counted_from_start:
+            full.setdefault((run.env_id, run.method), []).append(run.timing.cpu_seconds)
+    recorded = sum(sum(times) for times in full.values()) / 3600
+    others = [r for r in finished if r.timing is None or not r.timing.counted_from_start]
+    medians = {group: float(np.median(times)) for group, times in full.items()}
+    estimated = [medians[(r.env_id, r.method)] for r in others if (r.env_id, r.method) in medians]
+    unknown = Counter(f"{r.env_id} {r.method}" for r in others if (r.env_id, r.method) not in full)
+    text = (
+        f"Estimated CPU time of all {len(finished)} finished runs: about "
+        f"{recorded + sum(estimated) / 3600:.1f} CPU-hours, of which {recorded:.1f} recorded "
+        f"in full by {len(finished) - len(others)} runs and about {sum(estimated) / 3600:.1f} "
+        f"for the {len(estimated)} runs without a full record, each at the median CPU time of "
+        "the full records of its task and method (an estimate)"
+    )
+    if unknown:
+        named = ", ".join(
+            f"{group} ({n} run{'s' if n > 1 else ''})" for group, n in sorted(unknown.items())
+        )
+        text += f"; not estimated, no full record of their task and method: {named}"
+    return text + "."
 
 
 def _csv(selections: list[Selection], groups: dict[tuple[str, str, str], Any]) -> str:

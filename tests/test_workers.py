@@ -15,16 +15,15 @@ def test_every_call_once_by_index() -> None:
     assert sorted(run_in_processes(operator.add, calls, 2)) == [(i, 11 * i) for i in range(5)]
 
 
-def test_an_error_is_raised_and_the_workers_are_gone() -> None:
+def test_an_error_or_an_early_stop_leaves_no_worker() -> None:
+    """Repeated: the pool's own thread reaps the terminated workers too, and a check made
+    before it has finished would see a worker still listed."""
     before = set(multiprocessing.active_children())
-    with pytest.raises(ZeroDivisionError):
-        list(run_in_processes(operator.truediv, [(1, 1), (1, 0), (2, 1)], 2))
-    assert set(multiprocessing.active_children()) == before
-
-
-def test_stopping_early_terminates_the_workers() -> None:
-    before = set(multiprocessing.active_children())
-    results = run_in_processes(operator.add, [(i, i) for i in range(20)], 2)
-    next(results)
-    results.close()
-    assert set(multiprocessing.active_children()) == before
+    for _ in range(10):
+        with pytest.raises(ZeroDivisionError):
+            list(run_in_processes(operator.truediv, [(1, 1), (1, 0), (2, 1)], 2))
+        assert set(multiprocessing.active_children()) == before
+        results = run_in_processes(operator.add, [(i, i) for i in range(20)], 2)
+        next(results)
+        results.close()
+        assert set(multiprocessing.active_children()) == before

@@ -55,10 +55,12 @@ def run_in_processes(
         for future in as_completed(futures):
             yield futures[future], future.result()
     except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
         started = set(multiprocessing.active_children()) - before
         for process in started:
             process.terminate()
+        # the pool's manager thread finds its workers gone, fails the queued calls and
+        # reaps the workers; shutdown waits for it, so none is left among the children
+        pool.shutdown(cancel_futures=True)
         for process in started:
             process.join()
         raise

@@ -149,9 +149,8 @@ def test_a_pool_too_small_to_split_is_refused(tmp_path: Path) -> None:
         load_pool(PoolConfig(env="linear", steps=2000, max_steps=1000), tmp_path)
 
 
-def test_text_pool_holds_fixed_pairs_and_admits_only_label_flips(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def _text_bench(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, seeds: int) -> BenchConfig:
+    """A bench config on a 30-pair text pool; the encoder's cache stays under tmp_path."""
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     data = tmp_path / "prefs.jsonl"
     data.write_text(
@@ -167,9 +166,16 @@ def test_text_pool_holds_fixed_pairs_and_admits_only_label_flips(
             for i in range(30)
         )
     )
-    config = BenchConfig(pools=(f"text:{data}",), noises=("flip:eps=0.2",), methods=("ce", "r3m"),
-                         seeds=1, train_pairs=50, val_pairs=50, test_pairs=50,
-                         weight_decays=(0.0,), epochs=(5,), workers=1)  # fmt: skip
+    return BenchConfig(pools=(f"text:{data}",), noises=("flip:eps=0.2",), methods=("ce", "r3m"),
+                       seeds=seeds, train_pairs=50, val_pairs=50, test_pairs=50,
+                       weight_decays=(0.0,), epochs=(5,), workers=1)  # fmt: skip
+
+
+def test_text_pool_holds_fixed_pairs_and_admits_only_label_flips(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    config = _text_bench(tmp_path, monkeypatch, seeds=1)
+    data = tmp_path / "prefs.jsonl"
     rows = run_bench(config, tmp_path / "bench", cache=tmp_path / "cache")
     assert {r["pool"] for r in rows} == {f"text:{data}"} and len(rows) == 6
     # rows name their cell as cells.jsonl does, so a rerun keeps them
@@ -188,17 +194,10 @@ def test_text_pool_holds_fixed_pairs_and_admits_only_label_flips(
         BenchConfig(pools=("text:/no/such/file.jsonl",))
 
 
-def test_bench_cells_in_worker_processes_equal_one_process(tmp_path: Path) -> None:
-    data = tmp_path / "prefs.jsonl"
-    data.write_text(
-        "".join(
-            json.dumps({"prompt": f"q{i}", "chosen": f"kind {i}", "rejected": f"rude {i}"}) + "\n"
-            for i in range(30)
-        )
-    )
-    config = BenchConfig(pools=(f"text:{data}",), noises=("flip:eps=0.2",), methods=("ce", "r3m"),
-                         seeds=2, train_pairs=50, val_pairs=50, test_pairs=50,
-                         weight_decays=(0.0,), epochs=(5,), workers=1)  # fmt: skip
+def test_bench_cells_in_worker_processes_equal_one_process(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    config = _text_bench(tmp_path, monkeypatch, seeds=2)
     one = run_bench(config, tmp_path / "one", cache=tmp_path / "cache")
     two = run_bench(
         dataclasses.replace(config, workers=2), tmp_path / "two", cache=tmp_path / "cache"

@@ -253,6 +253,33 @@ def test_paired_section_hand_computed() -> None:
     assert _paired(_paired_cells({k: v for k, v in groups.items() if k[2] != "ce"})) == ""
 
 
+def test_per_seed_and_paired_csv_hand_computed() -> None:
+    from r3m.control.report import summarize_groups
+    from r3m.sweep.report import SEED_COLUMNS, _paired_cells, _paired_csv, _seeds_csv
+
+    def run(method: str, seed: int, returns: list[float]) -> ControlRunData:
+        data = _run(method, seed, returns, noise="stochastic:tau=2")
+        return dataclasses.replace(data, path=Path(f"{method}{seed}"))
+
+    runs = [
+        run("oracle", 0, [0, 200]), run("oracle", 1, [0, 200]),  # oracle mean 100
+        run("ce", 0, [0, 100]), run("ce", 1, [0, 60]),
+        run("r3m", 0, [0, 140]), run("r3m", 1, [0, 80]),
+    ]  # fmt: skip
+    groups = {(g.env_id, g.noise, g.method): g for g in summarize_groups(runs)}
+    rows = _seeds_csv(groups, runs).splitlines()
+    assert rows[0] == SEED_COLUMNS and len(rows) == 7
+    # the oracle has no noise; R^3M seed 1: mean 40, final 80, 40/100, 80/200, gain 40/100
+    assert rows[1] == "E,,,oracle,0,oracle0,100,200,1,1,1,,"
+    assert rows[3] == "E,stochastic,2,ce,0,ce0,50,100,0.5,0.5,0.5,,"
+    assert rows[6] == "E,stochastic,2,r3m,1,r3m1,40,80,0.4,0.4,0.4,,"
+    # R^3M - CE: 0.70 - 0.50 and 0.40 - 0.30 -> mean 0.15, 0.15 +- 12.706 * 0.05
+    paired_rows = _paired_csv(_paired_cells(groups)).splitlines()
+    assert paired_rows[0] == "task,noise,rate,measure,mean,low,high,ahead,seeds"
+    assert paired_rows[1] == "E,stochastic,2,normalized,0.15,-0.48531,0.78531,2,2"
+    assert paired_rows[2].startswith("E,stochastic,2,normalized_offset,0.15,")
+
+
 def test_report_writes_the_table(finished: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["report", str(finished)]) == 0
     table = (finished / "report" / "table.md").read_text()
@@ -260,6 +287,11 @@ def test_report_writes_the_table(finished: Path, capsys: pytest.CaptureFixture[s
     csv = (finished / "report" / "table.csv").read_text().splitlines()
     assert csv[0].startswith("task,noise,rate,method,seeds,normalized_mean")
     assert len(csv) == 3
+    seeds = (finished / "report" / "seeds.csv").read_text().splitlines()
+    # the runs of the selected settings: two seeds each of the oracle, CE and R^3M
+    methods = sorted(row.split(",")[3] for row in seeds[1:])
+    assert methods == ["ce", "ce", "oracle", "oracle", "r3m", "r3m"]
+    assert (finished / "report" / "paired.csv").read_text().count("\n") == 3
     assert list((finished / "report" / "figures").glob("*.png"))
     assert (finished / "report" / "figures" / "paired.png").read_bytes()[:4] == b"\x89PNG"
     assert "Compute of the finished runs" in table and "| Pendulum-v1 | 10 | " in table

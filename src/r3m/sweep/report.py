@@ -296,12 +296,62 @@ def _csv(selections: list[Selection], groups: dict[tuple[str, str, str], Any]) -
     return "\n".join(rows) + "\n"
 
 
+SEED_COLUMNS = (
+    "task,noise,rate,method,seed,run,mean_return,final_return,normalized,normalized_final,"
+    "normalized_offset,sparsity,corrupted_among_delta_pos"
+)
+
+
+def _number(value: float) -> str:
+    return "" if not np.isfinite(value) else f"{value:.6g}"
+
+
+def _seeds_csv(groups: dict[tuple[str, str, str], Any], runs: list[ControlRunData]) -> str:
+    """One row per run of the selected settings and the oracles: its seed, folder, returns
+    and normalized returns (the numbers every table and interval of the report comes from)."""
+    folder = {(r.env_id, r.noise, r.method, r.seed): r.path.name for r in runs}
+    rows = [SEED_COLUMNS]
+    for (env_id, noise, method), group in sorted(groups.items()):
+        name, rate = noise_name_and_rate(noise) if noise else ("", float("nan"))
+        for i, seed in enumerate(group.seeds):
+            values = [
+                group.mean_return[i],
+                group.final_return[i],
+                *(
+                    getattr(group, f)[i] if getattr(group, f) else float("nan")
+                    for f in ("normalized", "normalized_final", "normalized_offset")
+                ),
+                group.sparsity[i] if method == "r3m" else float("nan"),
+                group.corrupted_pos[i] if method == "r3m" else float("nan"),
+            ]
+            key = folder[(env_id, noise, method, seed)]
+            head = [env_id, name, _number(rate), method, str(seed), key]
+            rows.append(",".join(head + [_number(v) for v in values]))
+    return "\n".join(rows) + "\n"
+
+
+def _paired_csv(cells: list[tuple[str, str, int, Paired, Paired]]) -> str:
+    """The paired section as data: per (task, noise) and measure, the mean R^3M - CE
+    difference, its 95% interval, the seeds R^3M is ahead and the seeds paired."""
+    rows = ["task,noise,rate,measure,mean,low,high,ahead,seeds"]
+    for env_id, noise, _, plain, offset in cells:
+        name, rate = noise_name_and_rate(noise)
+        for measure, result in (("normalized", plain), ("normalized_offset", offset)):
+            d = result.difference
+            numbers = [_number(d.mean), _number(d.low), _number(d.high)]
+            rows.append(
+                ",".join([env_id, name, _number(rate), measure, *numbers])
+                + f",{result.ahead},{result.n}"
+            )
+    return "\n".join(rows) + "\n"
+
+
 def write_report(
     sweep_dir: Path, out: Path | None = None, overwrite: bool = False
 ) -> tuple[str, list[Path]]:
-    """Select, tabulate (Markdown in the paper's layout, CSV long form) and draw the figures
-    of the selected settings; every file is written atomically. Returns the Markdown and
-    the written paths.
+    """Select, tabulate (Markdown in the paper's layout, CSV long form, one CSV row per seed,
+    the paired comparison as CSV) and draw the figures of the selected settings; every file
+    is written atomically. Returns the Markdown and the written paths.
 
     Raises:
         InputError: for a folder without control runs, a torn sweep.json, or an --out that
@@ -327,6 +377,8 @@ def write_report(
     written = [
         atomic_write_text(out / "table.md", markdown),
         atomic_write_text(out / "table.csv", _csv(selections, groups)),
+        atomic_write_text(out / "seeds.csv", _seeds_csv(groups, chosen + oracles)),
+        *([atomic_write_text(out / "paired.csv", _paired_csv(cells))] if cells else []),
         *plot_control(chosen + oracles, out / "figures"),
     ]
     if cells:

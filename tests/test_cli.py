@@ -20,18 +20,38 @@ from r3m.runs import RunDir, atomic_write_text, read_metrics
 def test_help_is_instant_and_lists_commands() -> None:
     start = time.perf_counter()
     result = subprocess.run(
-        [sys.executable, "-m", "r3m.cli", "--help"], capture_output=True, text=True, check=True
+        [sys.executable, "-m", "r3m", "--help"], capture_output=True, text=True, check=True
     )
     assert time.perf_counter() - start < 5
     assert "bandit" in result.stdout and "data" in result.stdout
-    # --help must not import torch
-    probe = subprocess.run(
-        [sys.executable, "-c", "import sys, r3m.cli; print('torch' in sys.modules)"],
-        capture_output=True,
-        text=True,
-        check=True,
+    assert result.stdout.startswith("usage: r3m ")
+    # neither --help nor --version nor data check imports torch
+    probe = (
+        "import sys\n"
+        "from r3m.cli import main\n"
+        "for argv in (['--help'], ['--version'], ['data', 'check', '--help']):\n"
+        "    try:\n"
+        "        main(argv)\n"
+        "    except SystemExit:\n"
+        "        pass\n"
+        "print('torch' in sys.modules)\n"
     )
-    assert probe.stdout.strip() == "False"
+    found = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+    assert found.returncode == 0, found.stderr
+    assert found.stdout.strip().splitlines()[-1] == "False"
+
+
+def test_the_listed_commands_are_those_the_modules_add() -> None:
+    """``r3m --help`` lists each command from its module's COMMANDS without building its
+    parser: the listing must equal the full parser's, name for name and help for help."""
+    from r3m.cli import build_parser
+
+    full, listed = build_parser(), build_parser(commands=())
+    assert listed.format_help() == full.format_help()
+    one = build_parser(commands=("report",))
+    assert one.format_help() == full.format_help()
+    args = one.parse_args(["report", "somewhere"])
+    assert args.sweep_dir == Path("somewhere") and callable(args.handler)
 
 
 def test_bandit_cli_writes_run_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

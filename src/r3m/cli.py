@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import errno
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -63,7 +63,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 def _add_data_parser(sub: Any) -> None:
     """``r3m data check``."""
-    data = sub.add_parser("data", help="preference data utilities")
+    data = sub.add_parser("data", help=COMMANDS["data"])
     data_sub = data.add_subparsers(dest="data_command", required=True, metavar="ACTION")
     check = data_sub.add_parser("check", help="load and validate a preference file")
     check.add_argument("path", type=Path, help="JSONL or JSONL.gz file")
@@ -80,7 +80,7 @@ def _add_plot_parser(sub: Any) -> None:
     """``r3m plot``."""
     plot = sub.add_parser(
         "plot",
-        help="figures and a table from run folders (never train)",
+        help=COMMANDS["plot"],
         description="Learning curves (EMA 0.2), percentile plots and outlier-ratio bars of "
         "control runs, CE vs R^3M vs oracle, plus table.md with normalized returns.",
     )
@@ -107,15 +107,48 @@ class Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full argument parser: each subcommand's module adds its own parser."""
-    from r3m.audit.cli import add_parser as add_audit
-    from r3m.bandit.cli import add_parser as add_bandit
-    from r3m.bench.cli import add_parser as add_bench
-    from r3m.control.cli import add_parser as add_control
-    from r3m.lm.cli import add_parser as add_lm
-    from r3m.sweep.cli import add_parser as add_sweep
+COMMANDS = {
+    "data": "preference data utilities",
+    "plot": "figures and a table from run folders (never train)",
+}
+"""The top-level commands this module adds and their one-line help."""
 
+
+def _command_groups() -> list[tuple[dict[str, str], Callable[[Any], None]]]:
+    """Each module's top-level commands with the function that adds their parsers, in the
+    order ``r3m --help`` lists them. The modules import their heavy parts (torch, the
+    config classes) only inside those functions."""
+    from r3m.audit import cli as audit
+    from r3m.bandit import cli as bandit
+    from r3m.bench import cli as bench
+    from r3m.control import cli as control
+    from r3m.lm import cli as lm
+    from r3m.sweep import cli as sweep
+
+    data = {"data": COMMANDS["data"]}
+    plot = {"plot": COMMANDS["plot"]}
+    return [
+        (bandit.COMMANDS, bandit.add_parser),
+        (data, _add_data_parser),
+        (control.COMMANDS, control.add_parser),
+        (lm.COMMANDS, lm.add_parser),
+        (audit.COMMANDS, audit.add_parser),
+        (sweep.COMMANDS, sweep.add_parser),
+        (bench.COMMANDS, bench.add_parser),
+        (plot, _add_plot_parser),
+    ]
+
+
+def _command_in(argv: Sequence[str]) -> str | None:
+    """The command a command line names: its first word that is not an option (the
+    top-level options take no value)."""
+    return next((word for word in argv if not word.startswith("-")), None)
+
+
+def build_parser(commands: Collection[str] | None = None) -> argparse.ArgumentParser:
+    """The argument parser: each subcommand's module adds its own parser. Only the
+    ``commands`` named (all when None) get their full parsers; the others are listed with
+    their one-line help, so that ``r3m --help`` or ``r3m data check`` need not import torch."""
     parser = Parser(
         prog="r3m",
         description="Robust reinforcement learning from corrupted human feedback (R^3M).",
@@ -134,14 +167,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="show each known third-party warning once (hidden by default: r3m.console)",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    add_bandit(sub)
-    _add_data_parser(sub)
-    add_control(sub)
-    add_lm(sub)
-    add_audit(sub)
-    add_sweep(sub)
-    add_bench(sub)
-    _add_plot_parser(sub)
+    for names, add in _command_groups():
+        if commands is None or any(name in commands for name in names):
+            add(sub)
+        else:
+            for name, text in names.items():
+                sub.add_parser(name, help=text)
     return parser
 
 
@@ -153,7 +184,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code: 2 for bad input (:class:`r3m.errors.InputError`,
     one line on stderr), 1 for a full disk or a permission refused (one line), 130 for
     Ctrl-C (one line). Any other exception is a bug and propagates with its traceback."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = _command_in(argv)
+    parser = build_parser(commands=() if command is None else (command,))
     args = parser.parse_args(argv)
     if args.quiet:
         set_quiet()

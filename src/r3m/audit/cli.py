@@ -16,7 +16,13 @@ from r3m.config import (
 )
 from r3m.data import FORMATS
 
-__all__ = ["add_parser", "check_cleanlab_installed"]
+__all__ = ["COMMANDS", "add_parser", "check_cleanlab_installed"]
+
+
+COMMANDS = {
+    "audit": "rank the pairs of a preference file by how corrupted their labels look",
+}
+"""The top-level commands ``add_parser`` adds and their one-line help."""
 
 
 def check_cleanlab_installed() -> None:
@@ -96,7 +102,7 @@ def add_parser(sub: Any) -> None:
     """Add ``audit`` to the top-level subparsers ``sub``."""
     audit = sub.add_parser(
         "audit",
-        help="rank the pairs of a preference file by how corrupted their labels look",
+        help=COMMANDS["audit"],
         description="Cross-fitted R^3M deltas on sentence-embedding features: ranked "
         "suspects (JSONL, CSV), a delta histogram and a Markdown report.",
     )

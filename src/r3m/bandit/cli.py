@@ -9,7 +9,13 @@ from typing import Any
 from r3m.config import add_config_arguments, add_overwrite, config_from_args
 from r3m.errors import InputError
 
-__all__ = ["add_parser"]
+__all__ = ["COMMANDS", "add_parser"]
+
+
+COMMANDS = {
+    "bandit": "tabular theory: error of CE vs R^3M vs clean MLE over n and outlier counts",
+}
+"""The top-level commands ``add_parser`` adds and their one-line help."""
 
 
 def _bandit_config_class() -> type:
@@ -75,7 +81,7 @@ def add_parser(sub: Any) -> None:
     """Add ``bandit`` to the top-level subparsers ``sub``."""
     bandit = sub.add_parser(
         "bandit",
-        help="tabular theory: error of CE vs R^3M vs clean MLE over n and outlier counts",
+        help=COMMANDS["bandit"],
         description="Rate experiment of the paper's tabular theory (docs/theory.md).",
     )
     add_config_arguments(bandit, _bandit_config_class())

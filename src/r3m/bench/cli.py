@@ -9,7 +9,13 @@ from typing import Any
 
 from r3m.config import UsageError, add_config_arguments, add_overwrite, config_from_args
 
-__all__ = ["add_parser"]
+__all__ = ["COMMANDS", "add_parser"]
+
+
+COMMANDS = {
+    "bench": "paired benchmark of every robust loss on fixed trajectory pools",
+}
+"""The top-level commands ``add_parser`` adds and their one-line help."""
 
 
 def _command(config: Any, args: argparse.Namespace) -> str:
@@ -86,7 +92,7 @@ def add_parser(sub: Any) -> None:
 
     bench = sub.add_parser(
         "bench",
-        help="paired benchmark of every robust loss on fixed trajectory pools",
+        help=COMMANDS["bench"],
         description="Every loss of r3m.losses on the same pairs and labels, many seeds, "
         "tuned on true or on noisy validation labels; differences to CE with 95%% intervals "
         "(docs/results/bench.md).",

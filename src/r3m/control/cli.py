@@ -8,7 +8,13 @@ from typing import Any
 
 from r3m.config import add_config_arguments, add_overwrite, check_count_flag, config_from_args
 
-__all__ = ["add_parser"]
+__all__ = ["COMMANDS", "add_parser"]
+
+
+COMMANDS = {
+    "control": "preference-based RL for control: PPO on a learned CE/R^3M reward, or the oracle",
+}
+"""The top-level commands ``add_parser`` adds and their one-line help."""
 
 
 def _control_config_classes() -> tuple[type, type]:
@@ -50,7 +56,7 @@ def add_parser(sub: Any) -> None:
     """Add ``control`` and its actions to the top-level subparsers ``sub``."""
     control = sub.add_parser(
         "control",
-        help="preference-based RL for control: PPO on a learned CE/R^3M reward, or the oracle",
+        help=COMMANDS["control"],
     )
     control_sub = control.add_subparsers(dest="control_command", required=True, metavar="ACTION")
     control_config, ppo_config = _control_config_classes()

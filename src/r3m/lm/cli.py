@@ -19,7 +19,13 @@ from r3m.config import (
 )
 from r3m.data import FORMATS
 
-__all__ = ["add_parser"]
+__all__ = ["COMMANDS", "add_parser"]
+
+
+COMMANDS = {
+    "lm": "language models on TRL (needs the text extra)",
+}
+"""The top-level commands ``add_parser`` adds and their one-line help."""
 
 
 def _cmd_lm_reward(args: argparse.Namespace) -> int:
@@ -211,7 +217,7 @@ def _cmd_lm_sft(args: argparse.Namespace) -> int:
 
 def add_parser(sub: Any) -> None:
     """Add ``lm`` and its actions to the top-level subparsers ``sub``."""
-    lm = sub.add_parser("lm", help="language models on TRL (needs the text extra)")
+    lm = sub.add_parser("lm", help=COMMANDS["lm"])
     lm_sub = lm.add_subparsers(dest="lm_command", required=True, metavar="ACTION")
     _add_reward(lm_sub)
     _add_sft(lm_sub)

@@ -9,7 +9,14 @@ from typing import Any
 
 from r3m.config import EXIT_INTERRUPTED, add_overwrite, check_count_flag
 
-__all__ = ["add_parser"]
+__all__ = ["COMMANDS", "add_parser"]
+
+
+COMMANDS = {
+    "sweep": "run a grid of control runs (local processes or Ray), resumable",
+    "report": "the paper's selection rule and table for a sweep folder",
+}
+"""The top-level commands ``add_parser`` adds and their one-line help."""
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
@@ -90,7 +97,7 @@ def add_parser(sub: Any) -> None:
     """Add ``sweep`` and ``report`` to the top-level subparsers ``sub``."""
     sweep = sub.add_parser(
         "sweep",
-        help="run a grid of control runs (local processes or Ray), resumable",
+        help=COMMANDS["sweep"],
         description="Expand a sweep YAML (a file, or a shipped preset: paper-robotics, "
         "paper-chosen, reduced) and run every unfinished run; a rerun skips finished runs, "
         "resumes interrupted ones from their checkpoints and retries failures.",
@@ -107,7 +114,7 @@ def add_parser(sub: Any) -> None:
 
     report = sub.add_parser(
         "report",
-        help="the paper's selection rule and table for a sweep folder",
+        help=COMMANDS["report"],
         description="For each task, noise and method pick the setting with the highest "
         "average return over evaluations; table.md / table.csv and figures.",
     )

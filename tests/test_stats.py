@@ -3,13 +3,22 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from r3m.stats import bootstrap, bootstrap_ci, corruption_split, finite, paired, summarize
+from r3m.stats import (
+    bootstrap,
+    bootstrap_ci,
+    corruption_split,
+    finite,
+    paired,
+    pearson,
+    summarize,
+)
 
 
 def test_summary_hand_computed() -> None:
@@ -91,3 +100,20 @@ def test_paired_markdown_cell() -> None:
     assert paired([1.0, 2.0, 3.0], [0.0, 0.0, 0.0]).markdown() == "+2.000 [-0.484, +4.484]"
     assert paired([1.5], [0.25]).markdown() == "+1.250 (1 pair, no interval)"
     assert paired([1.0, float("nan")], [float("nan"), 0.0]).markdown() == "-"
+
+
+def test_pearson_matches_numpy_and_is_nan_for_constants() -> None:
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(3, 40)), rng.normal(size=40)
+    expected = [np.corrcoef(row, b)[0, 1] for row in a]
+    np.testing.assert_allclose(pearson(a, b), expected, rtol=1e-12)
+    np.testing.assert_allclose(pearson(2 * b + 1, b), [1.0], rtol=1e-12)
+    # a constant float32 row has a nonzero float32 std (np.std gives 2.2e-8 here), which let
+    # it into np.corrcoef's 0/0 before; now it is NaN and nothing warns
+    constant = np.full(3000, 0.1, np.float32)
+    assert np.std(constant) > 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert np.isnan(pearson(constant, rng.normal(size=3000))[0])
+        assert np.isnan(pearson(b, np.zeros(40))[0])
+        assert np.isnan(pearson([1.0], [2.0])[0])

@@ -31,6 +31,7 @@ __all__ = [
     "corruption_split",
     "finite",
     "paired",
+    "pearson",
     "summarize",
 ]
 
@@ -220,3 +221,17 @@ def auroc(score: ArrayLike, positive: ArrayLike) -> float:
         return float("nan")
     ranks = rankdata(score)
     return float((ranks[positive].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
+
+
+def pearson(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
+    """Pearson correlation of each row of ``a`` (a 1-D ``a`` is one row) with ``b``; NaN for
+    a constant row or a constant ``b``. Computed in float64 from centered sums: a constant
+    float32 row has a nonzero float32 standard deviation, which would let it through a
+    ``std == 0`` check into ``np.corrcoef``'s 0/0."""
+    rows = np.atleast_2d(np.asarray(a, dtype=np.float64))
+    other = np.asarray(b, dtype=np.float64)
+    rows = rows - rows.mean(axis=1, keepdims=True)
+    other = other - other.mean()
+    denominator = np.sqrt((rows * rows).sum(axis=1) * (other * other).sum())
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(denominator > 0, (rows @ other) / denominator, np.nan)

@@ -47,7 +47,7 @@ from r3m.runs import (
     record_output,
     to_jsonable,
 )
-from r3m.stats import auroc
+from r3m.stats import auroc, pearson
 from r3m.workers import run_in_processes
 
 __all__ = ["NOISES", "BenchConfig", "quick_config", "run_bench"]
@@ -249,15 +249,6 @@ def _rank(values: np.ndarray) -> np.ndarray:
     return np.asarray(rankdata(values, axis=-1), np.float64)
 
 
-def _correlation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Pearson correlation of each row of ``a`` with ``b``."""
-    a = a - a.mean(axis=1, keepdims=True)
-    b = b - b.mean()
-    denominator = np.sqrt((a * a).sum(axis=1) * (b * b).sum())
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(denominator > 0, (a @ b) / denominator, np.nan)
-
-
 @dataclass
 class CellData:
     """The pairs of one cell, drawn from its seed (shared by every fit of the cell)."""
@@ -347,8 +338,8 @@ def run_cell(
         test_m = stacked_margins(stack, test["first"], test["second"])
         train_m = stacked_margins(stack, train["first"], train["second"]) * sign
         predicted = stack(test_features).sum(dim=-1).double().numpy()
-        pearson = _correlation(predicted, returns)
-        spearman = _correlation(_rank(predicted), _rank(returns[None])[0])
+        linear = pearson(predicted, returns)
+        spearman = pearson(_rank(predicted), _rank(returns[None])[0])
         val_true, val_noisy = _accuracy(val_m, val["true"]), _accuracy(val_m, val["noisy"].numpy())
         test_acc = _accuracy(test_m, test["true"])
         for group in groups:
@@ -361,7 +352,7 @@ def run_cell(
                     "pool": name, "noise": noise_spec, "seed": seed,
                     "method": method, "param": value, "weight_decay": wd, "epochs": epochs,
                     "val_true": float(val_true[i]), "val_noisy": float(val_noisy[i]),
-                    "test_acc": float(test_acc[i]), "pearson": float(pearson[i]),
+                    "test_acc": float(test_acc[i]), "pearson": float(linear[i]),
                     "spearman": float(spearman[i]), "corrupted": float(corrupted.mean()),
                 }  # fmt: skip
                 if group.loss.flags:

@@ -64,6 +64,7 @@ from r3m.runs import (
     read_json,
     to_jsonable,
 )
+from r3m.stats import pearson
 from r3m.tracking import open_wandb
 
 __all__ = [
@@ -162,12 +163,6 @@ def _added_field_defaults() -> dict[str, Any]:
     """Every :class:`ControlConfig` field's default in JSON form: a config.json written before
     a field existed reads as that field's default."""
     return dict(json.loads(json.dumps(dataclasses.asdict(ControlConfig()))))
-
-
-def _pearson(x: NDArray[np.floating], y: NDArray[np.floating]) -> float:
-    if len(x) < 2 or np.std(x) == 0 or np.std(y) == 0:
-        return float("nan")
-    return float(np.corrcoef(x, y)[0, 1])
 
 
 class ControlRun:
@@ -428,7 +423,7 @@ class ControlRun:
         accuracy = float(np.mean(predicted[decided] == (rational[decided] == 1)))
         return {
             "test_accuracy": accuracy if decided.any() else float("nan"),
-            "test_correlation": _pearson(learned_returns, true_returns),
+            "test_correlation": float(pearson(learned_returns, true_returns)[0]),
         }
 
     # -- checkpoints ---------------------------------------------------------------------

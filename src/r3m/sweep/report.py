@@ -191,8 +191,9 @@ def _paired_cells(
 
 def _paired(cells: list[tuple[str, str, int, Paired, Paired]]) -> str:
     """R^3M minus CE seed by seed (common random numbers: a seed gives both the same initial
-    networks, environment seeds and first pairs and labels) on the selected settings: normalized return and its offset
-    variant, mean with 95% interval and the share of seeds where R^3M is ahead."""
+    networks, environment seeds and first pairs and labels) on the selected settings:
+    normalized return and its offset variant, mean with 95% interval and the share of seeds
+    where R^3M is ahead."""
     if not cells:
         return ""
     lines = [

@@ -69,6 +69,23 @@ def test_run_leaves_nothing_in_the_temp_dir(
     assert sorted(p.name for p in temp.iterdir() if p.name.startswith("SB3-")) == []
 
 
+def test_a_constant_learned_reward_is_said_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Every held-out segment given the same learned return (the correlation undefined) at
+    every stage: one line on stderr naming the stage and the weight decay, null in the rows."""
+    import r3m.control.loop as loop
+
+    monkeypatch.setattr(loop, "pearson", lambda a, b: np.array([np.nan]))
+    train_control(tiny(), tmp_path / "run")
+    lines = [line for line in capsys.readouterr().err.splitlines() if "constant" in line]
+    assert len(lines) == 1
+    assert "learned reward is constant at stage 0" in lines[0]
+    assert "--reward-weight-decay, now 0.03" in lines[0]
+    stages = [r for r in read_metrics(tmp_path / "run" / "metrics.jsonl") if r["kind"] == "stage"]
+    assert [r["test_correlation"] for r in stages] == [None] * 5
+
+
 def test_run_folder_contents_and_protocol(tmp_path: Path) -> None:
     summary = train_control(tiny(), tmp_path)
     rows = read_metrics(tmp_path / "metrics.jsonl")

@@ -280,6 +280,29 @@ def test_per_seed_and_paired_csv_hand_computed() -> None:
     assert paired_rows[2].startswith("E,stochastic,2,normalized_offset,0.15,")
 
 
+def test_constant_reward_stages_hand_computed() -> None:
+    from r3m.sweep.report import _constant_rewards, _constant_share
+
+    def stages(*correlations: float | None) -> list[dict[str, object]]:
+        return [{"stage": i, "test_correlation": c} for i, c in enumerate(correlations)]
+
+    nan = float("nan")
+    assert _constant_share(stages(0.5, None, nan, 0.2)) == 0.5
+    assert _constant_share(stages(0.5, 0.1)) == 0.0 and _constant_share([]) == 0.0
+    runs = [
+        dataclasses.replace(_run("ce", 0, [0, 1]), stages=stages(0.5, None, None, None)),
+        dataclasses.replace(_run("ce", 1, [0, 1]), stages=stages(0.5, None, 0.3, 0.3)),
+        dataclasses.replace(_run("ce", 2, [0, 1]), stages=stages(0.5, 0.4, 0.3, 0.3)),
+        dataclasses.replace(_run("r3m", 0, [0, 1]), stages=stages(0.5, 0.4, 0.3, 0.3)),
+        dataclasses.replace(_run("oracle", 0, [0, 1]), stages=stages(None, None)),
+    ]
+    text = _constant_rewards(runs)
+    # CE: seeds 0 and 1 have 3 and 1 of 4 stages constant -> median 50%, [25%, 75%]
+    assert "E n CE: 2 of 3 runs, 50% [25%, 75%] of their stages." in text
+    assert "R^3M" not in text and "oracle" not in text
+    assert _constant_rewards(runs[2:]) == ""
+
+
 def test_report_writes_the_table(finished: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["report", str(finished)]) == 0
     table = (finished / "report" / "table.md").read_text()

@@ -228,6 +228,8 @@ class ControlRun:
             self.model = self._new_ppo()
             self.run_dir.save_config(config)
         self.bar: Any = None
+        self.noted_constant = False
+        """Whether this process has said that the learned reward became constant."""
         self.last_return: float | None = None
         """Mean true return of the latest evaluation (the bar and status lines show it)."""
         self.status = status
@@ -388,6 +390,17 @@ class ControlRun:
         }
         row.update(auto)
         row.update(self._test_metrics(test, n_pairs))
+        if not np.isfinite(row["test_correlation"]) and not self.noted_constant:
+            self.noted_constant = True
+            print(
+                f"r3m: {self.label}: the learned reward is constant at stage {self.stage} "
+                "(every held-out segment gets the same learned return), so PPO trains on no "
+                "signal until a later fit changes it. Where the labels carry little signal, "
+                "the reward's weight decay settles it at a constant "
+                f"(--reward-weight-decay, now {self.config.reward_weight_decay:g}; "
+                "docs/control.md)",
+                file=sys.stderr,
+            )
         return row
 
     def _auto_lam(self, new_ids: NDArray[np.int64]) -> dict[str, float]:

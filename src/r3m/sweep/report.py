@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
@@ -211,6 +212,40 @@ def _paired(cells: list[tuple[str, str, int, Paired, Paired]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _constant_share(stages: list[dict[str, Any]]) -> float:
+    """The share of a run's reward stages whose learned reward was constant: its held-out
+    correlation undefined, every held-out segment given the same learned return."""
+    values = [row["test_correlation"] for row in stages if "test_correlation" in row]
+    constant = [v is None or not math.isfinite(v) for v in values]
+    return sum(constant) / len(constant) if constant else 0.0
+
+
+def _constant_rewards(runs: list[ControlRunData]) -> str:
+    """The cells where the learned reward was constant at some stages (PPO trained on no
+    signal through them): runs affected, and the share of their stages."""
+    found: dict[tuple[str, str, str], list[float]] = defaultdict(list)
+    for run in runs:
+        if run.method != "oracle":
+            found[(run.env_id, run.noise, run.method)].append(_constant_share(run.stages))
+    cells = []
+    for (env_id, noise, method), shares in sorted(found.items()):
+        hit = np.array([s for s in shares if s > 0]) * 100
+        if hit.size:
+            cells.append(
+                f"{env_id} {noise} {LABEL[method]}: {hit.size} of {len(shares)} runs, "
+                f"{np.median(hit):.0f}% [{hit.min():.0f}%, {hit.max():.0f}%] of their stages"
+            )
+    if not cells:
+        return ""
+    return (
+        "\nStages with a constant learned reward (every held-out segment gets the same learned "
+        "return, so PPO trains on no signal until the next fit), where there were any; the "
+        "share of a run's stages, median [min, max] over the runs with any: "
+        + "; ".join(cells)
+        + ".\n"
+    )
+
+
 def _compute(runs: list[ControlRunData]) -> str:
     """CPU and wall time of the sweep's finished runs, per task, from their timing.json."""
     finished = [r for r in runs if r.finished]
@@ -374,7 +409,8 @@ def write_report(
     chosen = [r for s in selections for r in s.runs]
     groups = {(g.env_id, g.noise, g.method): g for g in summarize_groups(chosen + oracles)}
     cells = _paired_cells(groups)
-    markdown = _markdown(selections, groups) + _paired(cells) + _compute(runs)
+    markdown = _markdown(selections, groups) + _paired(cells) + _constant_rewards(chosen)
+    markdown += _compute(runs)
     written = [
         atomic_write_text(out / "table.md", markdown),
         atomic_write_text(out / "table.csv", _csv(selections, groups)),

@@ -54,6 +54,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/loss_overhead.py
 	$(BIN)/python benchmarks/control_overhead.py
 	$(BIN)/python benchmarks/batched_trainer.py
+	$(BIN)/python benchmarks/cli_startup.py
 
 # The offline gold-judged LM experiment (docs/results/lm.md): SmolLM2-135M-Instruct from its
 # GGUF package (whose declared `llm` dependency r3m does not use), then the shipped sweep

@@ -340,6 +340,38 @@ def test_dry_run_sums_the_recorded_time(
     assert "10 of the finished runs recorded" in out and "(their timing.json)" in out
 
 
+def test_dry_run_counts_unfinished_runs_at_their_twins_median(
+    spec_file: Path, finished: Path, tmp_path: Path
+) -> None:
+    """A run whose twins (task, method, budget) finished with a full timing.json costs their
+    median CPU time; the speed model (a PPO measurement) is not needed then."""
+    import shutil
+    import statistics
+
+    from r3m.runs import read_timing
+    from r3m.sweep.runner import estimate_cost
+
+    copy = tmp_path / "sweep"
+    shutil.copytree(finished, copy)
+    spec = load_spec(str(spec_file))
+    ce = [r for r in spec.runs if r.config.loss == "ce" and not r.config.oracle]
+    oracle = [r for r in spec.runs if r.config.oracle]
+    for run in (ce[0], oracle[0]):
+        (copy / "runs" / run.key / "summary.json").unlink()
+
+    def cpu(runs: list[SweepRun]) -> list[float]:
+        timings = [read_timing(copy / "runs" / r.key) for r in runs]
+        return [t.cpu_seconds for t in timings if t is not None]
+
+    cost = estimate_cost(spec, copy)
+    assert cost["finished"] == 8 and cost["runs_from_twins"] == 2
+    assert cost["runs_from_speeds"] == 0 and cost["speeds"] == {}
+    expected = statistics.median(cpu(ce[1:])) + statistics.median(cpu(oracle[1:]))
+    assert cost["twin_cpu_hours"] == pytest.approx(expected / 3600, rel=1e-12)
+    assert cost["cpu_hours"] == cost["twin_cpu_hours"]
+    assert cost["timed_runs"] == 8
+
+
 def test_an_lm_run_key_is_stable() -> None:
     from r3m.lm.baselines import DPOSettings
     from r3m.lm.run import LMRunConfig

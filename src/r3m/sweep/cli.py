@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -29,10 +30,23 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else Path("runs") / "sweeps" / spec.name
     if args.dry_run:
         cost = estimate_cost(spec, out)
+        workers = args.workers or os.cpu_count() or 1
         print(
             f"{spec.name}: {cost['runs']} runs ({cost['finished']} finished in {out}), "
-            f"about {cost['cpu_hours']:.1f} CPU-hours for the rest at the speeds measured here:"
+            f"about {cost['cpu_hours']:.1f} CPU-hours for the rest (about "
+            f"{cost['cpu_hours'] / workers:.1f} h with {workers} worker"
+            f"{'s' if workers > 1 else ''}):"
         )
+        if cost["runs_from_twins"]:
+            print(
+                f"  {cost['runs_from_twins']} runs at the median CPU time of their finished "
+                f"twins (same task, method and budget): {cost['twin_cpu_hours']:.1f} CPU-hours"
+            )
+        if cost["runs_from_speeds"]:
+            print(
+                f"  {cost['runs_from_speeds']} runs at the speeds measured here: "
+                f"{cost['cpu_hours'] - cost['twin_cpu_hours']:.1f} CPU-hours"
+            )
         if cost["timed_runs"]:
             print(
                 f"  {cost['timed_runs']} of the finished runs recorded "

@@ -12,6 +12,7 @@ folder must be on a file system every node sees).
 from __future__ import annotations
 
 import os
+import statistics
 import time
 import traceback
 from collections.abc import Callable, Iterator
@@ -202,29 +203,44 @@ def _measure(env_id: str) -> tuple[float, float, int]:
     return train_sps, eval_sps, int(spec.max_episode_steps or 1000)
 
 
-def estimate_cost(spec: SweepSpec, out: Path | None = None) -> dict[str, Any]:
-    """Number of runs and CPU-hours from steps/s measured here for each env of the sweep,
-    and the CPU-hours the finished runs recorded in their timing.json.
+def _twin_key(config: ControlConfig) -> tuple[Any, ...]:
+    """What makes two control runs cost alike: task, method and budget."""
+    method = "oracle" if config.oracle else config.loss
+    return (config.env_id, method, config.timesteps, config.eval_every, config.eval_episodes)
 
-    Training: timesteps / PPO steps/s (x 1.11 for RLHF runs, BENCHMARKS.md); evaluation:
-    every eval point runs eval_episodes x max episode steps at evaluation steps/s.
+
+def estimate_cost(spec: SweepSpec, out: Path | None = None) -> dict[str, Any]:
+    """Number of runs and CPU-hours for the unfinished ones, and the CPU-hours the finished
+    runs recorded in their timing.json.
+
+    An unfinished run whose twins (same task, method and budget) finished with a full
+    timing.json is counted at their median CPU time; any other at the speeds measured here
+    for its env: timesteps / PPO steps/s (x 1.11 for RLHF runs, BENCHMARKS.md), plus every
+    evaluation point's eval_episodes x max episode steps at evaluation steps/s (an upper
+    bound where episodes end early).
     """
     control = [r for r in spec.runs if isinstance(r.config, ControlConfig)]
-    speeds = {env: _measure(env) for env in sorted({r.config.env_id for r in control})}
-    finished = sum(
-        out is not None and (out / RUNS / r.key / "summary.json").exists()
+    done = {
+        r.key
         for r in spec.runs
-        if r not in control
+        if out is not None and (out / RUNS / r.key / "summary.json").exists()
+    }
+    timed, recorded = 0, 0.0
+    twins: dict[tuple[Any, ...], list[float]] = {}
+    for run in control:
+        timing = read_timing(out / RUNS / run.key) if out is not None and run.key in done else None
+        if timing is not None:
+            timed, recorded = timed + 1, recorded + timing.cpu_seconds
+            if timing.counted_from_start:
+                twins.setdefault(_twin_key(run.config), []).append(timing.cpu_seconds)
+    rest = [r for r in control if r.key not in done]
+    modelled = [r for r in rest if _twin_key(r.config) not in twins]
+    speeds = {env: _measure(env) for env in sorted({r.config.env_id for r in modelled})}
+    from_twins = sum(
+        statistics.median(twins[_twin_key(r.config)]) for r in rest if _twin_key(r.config) in twins
     )
     seconds = 0.0
-    timed, recorded = 0, 0.0
-    for run in control:
-        if out is not None and (out / RUNS / run.key / "summary.json").exists():
-            finished += 1
-            timing = read_timing(out / RUNS / run.key)
-            if timing is not None:
-                timed, recorded = timed + 1, recorded + timing.cpu_seconds
-            continue
+    for run in modelled:
         cfg = run.config
         train_sps, eval_sps, episode = speeds[cfg.env_id]
         overhead = 1.0 if cfg.oracle else 1.11
@@ -234,8 +250,11 @@ def estimate_cost(spec: SweepSpec, out: Path | None = None) -> dict[str, Any]:
     return {
         "runs": len(spec.runs),
         "lm_runs_not_estimated": len(spec.runs) - len(control),
-        "finished": finished,
-        "cpu_hours": seconds / 3600,
+        "finished": len(done),
+        "cpu_hours": (seconds + from_twins) / 3600,
+        "runs_from_twins": len(rest) - len(modelled),
+        "twin_cpu_hours": from_twins / 3600,
+        "runs_from_speeds": len(modelled),
         "timed_runs": timed,
         "recorded_cpu_hours": recorded / 3600,
         "speeds": {

@@ -86,6 +86,38 @@ def test_a_constant_learned_reward_is_said_once(
     assert [r["test_correlation"] for r in stages] == [None] * 5
 
 
+def test_load_reward_and_policy_give_what_the_run_learned(tmp_path: Path) -> None:
+    """A finished run folder's reward and policy, rebuilt from its checkpoint, compute what
+    the run's own objects compute; the reward plugs into LearnedRewardWrapper."""
+    import gymnasium as gym
+
+    from r3m.control import LearnedRewardWrapper, load_policy, load_reward
+    from r3m.errors import InputError
+
+    run = ControlRun(tiny(), tmp_path / "run")
+    run.run()
+    features = np.random.default_rng(0).normal(size=(64, 4)).astype(np.float32)  # 3 obs + 1 action
+    reward = load_reward(tmp_path / "run")
+    np.testing.assert_array_equal(reward(features), run.reward(features))
+    assert (reward.shift, reward.scale) == (run.reward.shift, run.reward.scale)
+    observations = features[:, :3]
+    policy = load_policy(tmp_path / "run")
+    np.testing.assert_array_equal(
+        policy.predict(observations, deterministic=True)[0],
+        run.model.predict(observations, deterministic=True)[0],
+    )
+    env = LearnedRewardWrapper(gym.make("Pendulum-v1"), reward)
+    env.reset(seed=0)
+    _, learned, *_, info = env.step(env.action_space.sample())
+    assert np.isfinite(learned) and "true_reward" in info
+    train_control(tiny(oracle=True, timesteps=1024), tmp_path / "oracle")
+    with pytest.raises(InputError, match="oracle run"):
+        load_reward(tmp_path / "oracle")
+    load_policy(tmp_path / "oracle")
+    with pytest.raises(InputError, match=r"config\.json"):
+        load_reward(tmp_path)
+
+
 def test_run_folder_contents_and_protocol(tmp_path: Path) -> None:
     summary = train_control(tiny(), tmp_path)
     rows = read_metrics(tmp_path / "metrics.jsonl")

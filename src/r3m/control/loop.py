@@ -583,6 +583,17 @@ class ControlRun:
         return summary
 
 
+def _run_config(folder: Path) -> ControlConfig:
+    """The config of a control run folder, from its config.json."""
+    saved = read_json(folder / "config.json", "run config")
+    if not isinstance(saved, dict) or saved.get("_type") != "ControlConfig":
+        raise InputError(f"{folder}/config.json: not a control run config")
+    try:
+        return control_config_from_dict({**saved, "progress": False, "tensorboard": False})
+    except TypeError as err:
+        raise InputError(f"{folder}/config.json: not a control run config ({err})") from None
+
+
 def load_policy(run: str | Path) -> PPO:
     """The PPO policy of a control run folder's newest checkpoint, for evaluation or
     analysis (built from the run's config.json; the checkpoint holds only tensors).
@@ -591,18 +602,32 @@ def load_policy(run: str | Path) -> PPO:
         InputError: for a folder without a control config or an intact checkpoint.
     """
     folder = Path(run)
-    saved = read_json(folder / "config.json", "run config")
-    if not isinstance(saved, dict) or saved.get("_type") != "ControlConfig":
-        raise InputError(f"{folder}/config.json: not a control run config")
-    try:
-        config = control_config_from_dict({**saved, "progress": False, "tensorboard": False})
-    except TypeError as err:
-        raise InputError(f"{folder}/config.json: not a control run config ({err})") from None
+    config = _run_config(folder)
     checkpoint = load_checkpoint(folder / CHECKPOINTS)
     venv = make_vec_env(config.env_id, config.ppo.n_envs, config.seed)
     model = build_ppo(config, venv)
     model.policy.load_state_dict(checkpoint.tensors["policy"])
     return model
+
+
+def load_reward(run: str | Path) -> LearnedReward:
+    """The learned reward of a control run folder's newest checkpoint, standardized as PPO
+    saw it at that stage: call it on ``(batch, features)`` step features, or give it to
+    :class:`r3m.control.LearnedRewardWrapper` to train a new policy on it.
+
+    Raises:
+        InputError: for a folder without a control config or an intact checkpoint, or an
+            oracle run (PPO on the true reward learns none).
+    """
+    folder = Path(run)
+    if _run_config(folder).oracle:
+        raise InputError(f"{folder}: an oracle run (PPO on the true reward) learns no reward")
+    checkpoint = load_checkpoint(folder / CHECKPOINTS)
+    weights = checkpoint.tensors["reward"]["model"]
+    reward = LearnedReward(RewardMLP(int(weights["input_mean"].shape[0])))
+    reward.model.load_state_dict(weights)
+    reward.shift, reward.scale = (float(v) for v in checkpoint.state["reward_scale"])
+    return reward
 
 
 def train_control(

@@ -273,3 +273,21 @@ def test_benches_in_one_process_use_the_pool_of_their_own_config(tmp_path: Path)
     assert len(pool.features) == 5000
     expected = run_cell(large, pool, large.noises[0], large.first_seed)
     assert [r["test_acc"] for r in rows] == [r["test_acc"] for r in expected]
+
+
+def test_constant_picked_fits_are_named_per_cell_and_rule() -> None:
+    from r3m.bench.report import _constant_fits
+
+    def row(seed: int, method: str, val: float, pearson: float) -> dict[str, object]:
+        return {"pool": "P", "noise": "n", "seed": seed, "method": method, "param": None,
+                "val_true": val, "val_noisy": val, "test_acc": 0.5, "pearson": pearson}  # fmt: skip
+
+    nan = float("nan")
+    rows = [
+        row(0, "ce", 0.6, nan), row(0, "ce", 0.5, 0.3),  # the picked fit (0.6) is constant
+        row(1, "ce", 0.6, 0.2), row(1, "ce", 0.7, nan),  # picked: 0.7, constant
+        row(2, "ce", 0.9, 0.1), row(2, "ce", 0.5, nan),  # picked: 0.9, not constant
+        row(0, "r3m", 0.8, 0.4), row(1, "r3m", 0.8, 0.4), row(2, "r3m", 0.8, 0.4),
+    ]  # fmt: skip
+    assert _constant_fits(rows, "oracle") == ["- P n ce: 2 of 3 seeds (0, 1)"]
+    assert _constant_fits([r for r in rows if r["method"] == "r3m"], "noisy") == []

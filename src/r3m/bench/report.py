@@ -206,6 +206,24 @@ def _detection(rows: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def _constant_fits(rows: list[dict[str, Any]], rule: str) -> list[str]:
+    """Per cell and method, the seeds whose picked fit is a constant reward (every test
+    segment gets the same return: its Pearson correlation undefined), where there are any:
+    such a fit's accuracy measures no learned order."""
+    picked = select(rows, rule)
+    constant: dict[tuple[str, str, str], list[int]] = defaultdict(list)
+    seeds: dict[tuple[str, str, str], int] = defaultdict(int)
+    for (pool, noise, seed, method), row in picked.items():
+        seeds[(pool, noise, method)] += 1
+        if "pearson" in row and not np.isfinite(row["pearson"]):
+            constant[(pool, noise, method)].append(seed)
+    return [
+        f"- {pool} {noise} {method}: {len(found)} of {seeds[(pool, noise, method)]} seeds "
+        f"({', '.join(map(str, sorted(found)))})"
+        for (pool, noise, method), found in constant.items()
+    ]
+
+
 def console_lines(rows: list[dict[str, Any]], rule: str = "oracle") -> list[str]:
     """One line per ``(pool, noise, method)``: the method's difference to CE."""
     return [
@@ -262,6 +280,17 @@ def write_bench_report(
         for metric in ("spearman",):
             lines += [f"### Spearman of r_hat with the true return, minus CE ({rule})", ""]
             lines += [*_table(compare(rows, rule, metric)), ""]
+        constant = _constant_fits(rows, rule)
+        if constant:
+            lines += [
+                f"### Picked fits that are a constant reward ({rule})",
+                "",
+                "Every test segment gets the same learned return, so the fit's accuracy "
+                "measures no learned order (seeds named):",
+                "",
+                *constant,
+                "",
+            ]
     detection = _detection(rows)
     if detection:
         lines += [

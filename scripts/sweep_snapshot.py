@@ -1,6 +1,6 @@
 """Copy the finished runs of a control sweep into a folder to commit: per run its config,
 metrics, tables, summary, timing and manifest (no checkpoints, no TensorBoard), plus the
-sweep's spec and manifest. A later session continues the sweep from the copy:
+sweep's spec, manifest and invocation log. A later session continues the sweep from the copy:
 
     python scripts/sweep_snapshot.py runs/sweeps/lam-e2e docs/results/lam-e2e/sweep
     cp -r docs/results/lam-e2e/sweep runs/sweeps/lam-e2e   # on a machine without the runs
@@ -23,8 +23,9 @@ LIGHT = (".r3m-manifest.json", "config.json", "metrics.jsonl", "evals.csv", "sta
 def snapshot(sweep: Path, dest: Path) -> int:
     """Copy what is light of every finished run; returns how many runs were copied."""
     dest.mkdir(parents=True, exist_ok=True)
-    for name in (".r3m-manifest.json", "spec.yaml"):
-        shutil.copy2(sweep / name, dest / name)
+    for name in (".r3m-manifest.json", "spec.yaml", "invocations.jsonl"):
+        if (sweep / name).exists():
+            shutil.copy2(sweep / name, dest / name)
     copied = 0
     for run in sorted((sweep / "runs").iterdir()):
         if not (run / "summary.json").exists():

@@ -229,3 +229,14 @@ def test_timing_round_trips_and_bad_records_are_refused(tmp_path: Path) -> None:
         atomic_write_json(tmp_path / TIMING, bad)
         with pytest.raises(InputError, match=r"timing\.json: not a timing record"):
             read_timing(tmp_path)
+
+
+def test_append_jsonl_starts_a_new_line_after_a_torn_one(tmp_path: Path) -> None:
+    from r3m.runs import append_jsonl
+
+    path = tmp_path / "log.jsonl"
+    append_jsonl(path, {"a": 1})
+    assert path.read_text() == '{"a": 1}\n'
+    path.write_text('{"a": 1}\n{"b": ')  # a writer killed mid-row
+    append_jsonl(path, {"c": float("nan")})
+    assert path.read_text().splitlines() == ['{"a": 1}', '{"b": ', '{"c": null}']

@@ -34,6 +34,7 @@ __all__ = [
     "RunClock",
     "RunDir",
     "Timing",
+    "append_jsonl",
     "atomic_write_bytes",
     "atomic_write_json",
     "atomic_write_text",
@@ -288,6 +289,22 @@ def read_metrics(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
     return rows
 
 
+def append_jsonl(path: str | os.PathLike[str], row: Mapping[str, Any]) -> None:
+    """Append one JSON row to a JSONL file and flush it to disk. A line torn by a killed
+    writer is ended first, so the row starts a line of its own."""
+    path = Path(path)
+    record_output(path)
+    torn = False
+    if path.exists() and path.stat().st_size > 0:
+        with open(path, "rb") as existing:
+            existing.seek(-1, os.SEEK_END)
+            torn = existing.read(1) != b"\n"
+    with open(path, "a", encoding="utf-8") as handle:
+        handle.write(("\n" if torn else "") + json.dumps(to_jsonable(row)) + "\n")
+        handle.flush()
+        os.fsync(handle.fileno())
+
+
 class RunDir:
     """A run folder: ``config.json``, ``metrics.jsonl`` and whatever the run writes."""
 
@@ -307,11 +324,7 @@ class RunDir:
 
     def log(self, row: Mapping[str, Any]) -> None:
         """Append one metrics row and flush it to disk."""
-        record_output(self.metrics_path)
-        with open(self.metrics_path, "a", encoding="utf-8") as handle:
-            handle.write(json.dumps(to_jsonable(row)) + "\n")
-            handle.flush()
-            os.fsync(handle.fileno())
+        append_jsonl(self.metrics_path, row)
 
     def metrics(self) -> list[dict[str, Any]]:
         """All rows logged so far."""

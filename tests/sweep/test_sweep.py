@@ -372,6 +372,59 @@ def test_dry_run_counts_unfinished_runs_at_their_twins_median(
     assert cost["timed_runs"] == 8
 
 
+def test_each_invocation_is_logged_and_the_report_sums_its_wall_time(
+    spec_file: Path, finished: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import shutil
+
+    from r3m.sweep.runner import INVOCATIONS, read_invocations
+
+    copy = tmp_path / "sweep"
+    shutil.copytree(finished, copy)
+    # the fixture's own invocation first (other tests may have rerun it since)
+    rows = [json.loads(line) for line in (copy / INVOCATIONS).read_text().splitlines()]
+    assert [r["kind"] for r in rows[:12]] == ["start"] + ["run"] * 10 + ["end"]
+    assert rows[0]["workers"] == 2 and rows[0]["finished"] == 0 and rows[0]["runs"] == 10
+    assert all(r["status"] == "finished" for r in rows[1:11]) and rows[11]["finished"] == 10
+    before = len(rows)
+    assert main(["sweep", str(spec_file), "--out", str(copy), "--no-progress"]) == 0
+    again = [json.loads(line) for line in (copy / INVOCATIONS).read_text().splitlines()]
+    assert [r["kind"] for r in again[before:]] == ["start", "end"]
+    assert again[before]["finished"] == 10
+    first, *_, last = read_invocations(copy)
+    assert (first.finished, first.ended, last.finished, last.ended) == (10, True, 0, True)
+    capsys.readouterr()
+    assert main(["report", str(copy)]) == 0
+    assert "invocations of r3m sweep" in (copy / "report" / "table.md").read_text()
+
+
+def test_invocation_log_hand_computed(tmp_path: Path) -> None:
+    from r3m.sweep.report import _wall_time
+    from r3m.sweep.runner import INVOCATIONS, read_invocations
+
+    (tmp_path / INVOCATIONS).write_text(
+        '{"kind": "start", "time": "2026-12-17T06:00:00+00:00", "workers": 2}\n'
+        '{"kind": "run", "time": "2026-12-17T06:30:00+00:00", "status": "finished"}\n'
+        '{"kind": "run", "time": "2026-12-17T07:00:00+00:00", "status": "failed"}\n'
+        '{"kind": "end", "time": "2026-12-17T07:30:00+00:00", "finished": 9}\n'
+        '{"kind": "start", "time": "2026-12-17T08:00:00+00:00", "workers": 2}\n'
+        '{"kind": "run", "time": "2026-12-17T09:00:00+00:00", "status": "finished"}\n'
+        '{"kind": "run", "time": "2026-12-17T09:'  # killed mid-write, then a new invocation
+        '\n{"kind": "start", "time": "2026-12-18T00:00:00+00:00", "workers": 1}\n'
+    )
+    one, two, three = read_invocations(tmp_path)
+    assert (one.hours, one.finished, one.ended) == (1.5, 1, True)
+    assert (two.hours, two.finished, two.ended) == (1.0, 1, False)
+    assert (three.hours, three.finished) == (0.0, 0)
+    assert _wall_time([one, two, three], finished=5) == (
+        "\nWall time of the sweep (invocations.jsonl): 2.5 h in 3 invocations of r3m sweep "
+        "(1/2 workers), each from its start to its last row; 2 of the 5 finished runs finished "
+        "in them, the other 3 before the log began or outside it; 2 without an end row "
+        "(killed or still running), counted to its last row.\n"
+    )
+    assert read_invocations(tmp_path / "nowhere") == [] and _wall_time([], 3) == ""
+
+
 def test_an_lm_run_key_is_stable() -> None:
     from r3m.lm.baselines import DPOSettings
     from r3m.lm.run import LMRunConfig
@@ -480,6 +533,8 @@ def test_snapshot_copies_what_is_light_of_finished_runs(
     names = {p.name for p in run.iterdir()}
     assert {"config.json", "metrics.jsonl", "summary.json", "timing.json"} <= names
     assert "checkpoints" not in names and "tb" not in names
+    copied = tmp_path / "copy" / "invocations.jsonl"
+    assert copied.read_bytes() == (finished / "invocations.jsonl").read_bytes()
     # the copy is a sweep folder again: the dry run counts every run as finished
     copy = str(tmp_path / "copy")
     assert main(["sweep", str(finished / "spec.yaml"), "--dry-run", "--out", copy]) == 0

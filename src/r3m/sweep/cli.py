@@ -93,7 +93,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
-SWEEP_WRITES = ("spec.yaml", "sweep.json", "runs", "data")
+SWEEP_WRITES = ("spec.yaml", "sweep.json", "invocations.jsonl", "runs", "data")
 """Top-level names ``r3m sweep`` writes into its folder (``data``: what the runs of a
 sentiment sweep share)."""
 

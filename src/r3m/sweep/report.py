@@ -25,6 +25,7 @@ from r3m.errors import InputError
 from r3m.losses import LAM_SHARE_DEFAULT
 from r3m.runs import atomic_write_text, claim_output, read_json
 from r3m.stats import Paired, paired, summarize
+from r3m.sweep.runner import INVOCATIONS, Invocation, read_invocations
 
 __all__ = ["Selection", "select", "write_report"]
 
@@ -282,6 +283,28 @@ def _compute(runs: list[ControlRunData]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _wall_time(invocations: list[Invocation], finished: int) -> str:
+    """The sweep's wall time from its invocation log: each ``r3m sweep`` from its start to
+    its last row, summed, and how many of the finished runs finished in them."""
+    if not invocations:
+        return ""
+    hours = sum(i.hours for i in invocations)
+    logged = sum(i.finished for i in invocations)
+    workers = "/".join(str(w) for w in sorted({i.workers for i in invocations}))
+    plural = "s" if len(invocations) > 1 else ""
+    text = (
+        f"Wall time of the sweep ({INVOCATIONS}): {hours:.1f} h in {len(invocations)} "
+        f"invocation{plural} of r3m sweep ({workers} workers), each from its start to its last "
+        f"row; {logged} of the {finished} finished runs finished in them"
+    )
+    if logged < finished:
+        text += f", the other {finished - logged} before the log began or outside it"
+    killed = sum(not i.ended for i in invocations)
+    if killed:
+        text += f"; {killed} without an end row (killed or still running), counted to its last row"
+    return "\n" + text + ".\n"
+
+
 def _estimated_total(finished: list[ControlRunData]) -> str:
     """All finished runs' CPU time where some have no full record: the full records, plus
     each other run at the median of the full records of its task and method."""
@@ -410,7 +433,8 @@ def write_report(
     groups = {(g.env_id, g.noise, g.method): g for g in summarize_groups(chosen + oracles)}
     cells = _paired_cells(groups)
     markdown = _markdown(selections, groups) + _paired(cells) + _constant_rewards(chosen)
-    markdown += _compute(runs)
+    finished = sum(r.finished for r in runs)
+    markdown += _compute(runs) + _wall_time(read_invocations(sweep_dir), finished)
     written = [
         atomic_write_text(out / "table.md", markdown),
         atomic_write_text(out / "table.csv", _csv(selections, groups)),

@@ -11,6 +11,9 @@ folder must be on a file system every node sees).
 
 from __future__ import annotations
 
+import dataclasses
+import datetime
+import json
 import os
 import statistics
 import time
@@ -24,7 +27,7 @@ from tqdm.auto import tqdm
 from r3m.console import show_progress
 from r3m.control.config import ControlConfig
 from r3m.errors import InputError
-from r3m.runs import atomic_write_json, config_to_dict, read_timing
+from r3m.runs import append_jsonl, atomic_write_json, config_to_dict, read_timing
 from r3m.sweep.grid import SweepSpec
 from r3m.workers import run_in_processes
 
@@ -32,6 +35,58 @@ __all__ = ["estimate_cost", "execute", "run_sweep", "sweep_status"]
 
 RUNS = "runs"
 STATUS = "sweep.json"
+INVOCATIONS = "invocations.jsonl"
+"""The sweep folder's log of each ``r3m sweep`` that ran it: a start row (time, workers,
+backend, runs finished before), a row per run as it ends and an end row, each appended and
+flushed as it happens, so a killed invocation's log still ends at its last finished run."""
+
+
+def _now() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+
+
+@dataclasses.dataclass(frozen=True)
+class Invocation:
+    """One ``r3m sweep`` of a sweep folder, as its invocations.jsonl rows tell it."""
+
+    start: datetime.datetime
+    """When it started."""
+    last: datetime.datetime
+    """Its last row: the end, or the last run it finished where it was killed."""
+    workers: int
+    """Parallel runs it used."""
+    finished: int
+    """Runs it finished."""
+    ended: bool
+    """Whether it wrote its end row (False: killed)."""
+
+    @property
+    def hours(self) -> float:
+        """Wall time from its start to its last row."""
+        return (self.last - self.start).total_seconds() / 3600
+
+
+def read_invocations(out: Path) -> list[Invocation]:
+    """The invocations logged in ``out/invocations.jsonl`` (none where it does not exist);
+    a line torn by a killed writer is skipped."""
+    path = out / INVOCATIONS
+    if not path.exists():
+        return []
+    found: list[dict[str, Any]] = []
+    for line in path.read_text("utf-8").splitlines():
+        try:
+            row = json.loads(line)
+            time = datetime.datetime.fromisoformat(row["time"])
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+            continue
+        if row.get("kind") == "start":
+            found.append({"start": time, "last": time, "workers": int(row.get("workers", 1)),
+                          "finished": 0, "ended": False})  # fmt: skip
+        elif found:
+            found[-1]["last"] = time
+            found[-1]["finished"] += row.get("kind") == "run" and row.get("status") == "finished"
+            found[-1]["ended"] = row.get("kind") == "end"
+    return [Invocation(**item) for item in found]
 
 
 def _train(config: Any, path: Path) -> None:
@@ -139,7 +194,8 @@ def run_sweep(
     on_result: Callable[[str, dict[str, Any]], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Run every unfinished run of ``spec`` under ``out/runs/<key>``; returns the status rows
-    (also ``out/sweep.json``, rewritten atomically after every run)."""
+    (also ``out/sweep.json``, rewritten atomically after every run). The invocation is logged
+    in ``out/invocations.jsonl``."""
     workers = workers or os.cpu_count() or 1
     rows = {row["key"]: row for row in sweep_status(spec, out)}
 
@@ -164,16 +220,31 @@ def run_sweep(
         unit="run",
         disable=not show_progress(progress),
     )
+    log = out / INVOCATIONS
+    backend = "ray" if use_ray else "local"
+    append_jsonl(
+        log,
+        {"kind": "start", "time": _now(), "workers": workers, "backend": backend,
+         "finished": len(spec.runs) - len(tasks), "runs": len(spec.runs)},
+    )  # fmt: skip
     try:
         for key, result in results:
             rows[key].update(result)
             save()
+            append_jsonl(log, {"kind": "run", "time": _now(), "key": key, **_brief(result)})
             bar.update(1)
             if on_result is not None:
                 on_result(key, result)
     finally:
         bar.close()
+        finished = sum(row["status"] == "finished" for row in rows.values())
+        append_jsonl(log, {"kind": "end", "time": _now(), "finished": finished})
     return list(rows.values())
+
+
+def _brief(result: dict[str, Any]) -> dict[str, Any]:
+    """What the invocation log keeps of a run's result: its status and attempts."""
+    return {k: result[k] for k in ("status", "attempts") if k in result}
 
 
 def _measure(env_id: str) -> tuple[float, float, int]:

@@ -240,3 +240,22 @@ def test_append_jsonl_starts_a_new_line_after_a_torn_one(tmp_path: Path) -> None
     path.write_text('{"a": 1}\n{"b": ')  # a writer killed mid-row
     append_jsonl(path, {"c": float("nan")})
     assert path.read_text().splitlines() == ['{"a": 1}', '{"b": ', '{"c": null}']
+
+
+def test_a_locked_folder_refuses_a_second_writer_until_released(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    from r3m.runs import LOCK, lock_folder
+
+    held = lock_folder(tmp_path, "sweep")
+    assert (tmp_path / LOCK).read_text() == f"{os.getpid()}\n"
+    with pytest.raises(InputError, match=rf"pid {os.getpid()}\) is writing this sweep"):
+        lock_folder(tmp_path, "sweep")
+    probe = f"from r3m.runs import lock_folder; lock_folder({str(tmp_path)!r}, 'sweep')"
+    other = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+    assert other.returncode != 0 and "is writing this sweep" in other.stderr
+    held.close()
+    lock_folder(tmp_path, "sweep").close()
+    assert subprocess.run([sys.executable, "-c", probe]).returncode == 0

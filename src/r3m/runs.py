@@ -23,11 +23,12 @@ import tempfile
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from r3m.errors import InputError
 
 __all__ = [
+    "LOCK",
     "MANIFEST",
     "TEMP_PREFIX",
     "TIMING",
@@ -42,6 +43,7 @@ __all__ = [
     "config_to_dict",
     "default_cache_dir",
     "file_sha256",
+    "lock_folder",
     "read_json",
     "read_metrics",
     "read_timing",
@@ -289,9 +291,47 @@ def read_metrics(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
     return rows
 
 
-def append_jsonl(path: str | os.PathLike[str], row: Mapping[str, Any]) -> None:
-    """Append one JSON row to a JSONL file and flush it to disk. A line torn by a killed
-    writer is ended first, so the row starts a line of its own."""
+LOCK = ".r3m-lock"
+"""The file in an output folder that r3m locks while one process writes the folder."""
+
+
+def lock_folder(folder: str | os.PathLike[str], what: str) -> IO[str]:
+    """Lock ``folder`` for this process: an exclusive ``flock`` on ``folder/.r3m-lock``
+    (which holds the holder's pid), held while the returned file stays open, released by
+    the kernel when the process ends, however it ends. Two processes writing one run or
+    sweep folder would interleave its rows and checkpoints. Where ``fcntl`` is missing
+    (Windows) nothing is locked.
+
+    Raises:
+        InputError: when another process holds the lock (its pid named).
+    """
+    path = Path(folder) / LOCK
+    record_output(path)
+    handle = open(path, "a+", encoding="utf-8")  # noqa: SIM115 (the lock lasts while it is open)
+    try:
+        import fcntl
+    except ImportError:
+        return handle
+    try:
+        fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.seek(0)
+        holder = handle.read().strip() or "unknown"
+        handle.close()
+        raise InputError(
+            f"{folder}: another process (pid {holder}) is writing this {what}; wait for it "
+            "to finish or stop it, then run the same command again"
+        ) from None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"{os.getpid()}\n")
+    handle.flush()
+    return handle
+
+
+def append_jsonl(path: str | os.PathLike[str], *rows: Mapping[str, Any]) -> None:
+    """Append JSON rows to a JSONL file and flush them to disk. A line torn by a killed
+    writer is ended first, so the rows start a line of their own."""
     path = Path(path)
     record_output(path)
     torn = False
@@ -299,8 +339,9 @@ def append_jsonl(path: str | os.PathLike[str], row: Mapping[str, Any]) -> None:
         with open(path, "rb") as existing:
             existing.seek(-1, os.SEEK_END)
             torn = existing.read(1) != b"\n"
+    text = "".join(json.dumps(to_jsonable(row)) + "\n" for row in rows)
     with open(path, "a", encoding="utf-8") as handle:
-        handle.write(("\n" if torn else "") + json.dumps(to_jsonable(row)) + "\n")
+        handle.write(("\n" if torn else "") + text)
         handle.flush()
         os.fsync(handle.fileno())
 

@@ -10,7 +10,9 @@ its work since the last checkpoint.
 from __future__ import annotations
 
 import multiprocessing
+import os
 import signal
+import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -23,13 +25,35 @@ __all__ = ["run_in_processes"]
 R = TypeVar("R")
 
 
+def _die_with_parent() -> None:
+    """On Linux, have the kernel send this worker SIGTERM when the process that started it
+    dies, however it dies (SIGKILL included): an orphaned worker would go on with a run
+    that the next ``r3m sweep`` of the folder wants to resume. Elsewhere nothing is set (the
+    folder lock still keeps a second writer out)."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    parent = multiprocessing.parent_process()
+    if parent is not None and os.getppid() != parent.pid:  # it died before prctl
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 def _init_worker() -> None:
     """Worker initializer. Ctrl-C in a terminal reaches the whole process group; the main
     process stops the workers itself, so they ignore it. tqdm's bars in a worker share a
     thread lock, not its default multiprocessing one: a named semaphore that a terminated
-    worker would leave behind for the resource tracker to report."""
+    worker would leave behind for the resource tracker to report. A worker ends with the
+    process that started it."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     tqdm.set_lock(threading.RLock())
+    _die_with_parent()
 
 
 def run_in_processes(

@@ -118,6 +118,22 @@ def test_load_reward_and_policy_give_what_the_run_learned(tmp_path: Path) -> Non
         load_reward(tmp_path)
 
 
+def test_a_run_folder_has_one_writer_at_a_time(tmp_path: Path) -> None:
+    """A second run of the same folder, while one holds it, is refused with the holder
+    named and nothing written; once the first ends, --resume goes on."""
+    from r3m.errors import InputError
+
+    first = ControlRun(tiny(), tmp_path / "run")
+    files = sorted(p.name for p in (tmp_path / "run").iterdir())
+    with pytest.raises(InputError, match=r"another process \(pid \d+\) is writing this control"):
+        ControlRun(tiny(), tmp_path / "run", resume=True)
+    assert sorted(p.name for p in (tmp_path / "run").iterdir()) == files
+    first.run()
+    with pytest.raises(InputError, match="already holds a run"):
+        ControlRun(tiny(), tmp_path / "run")  # refused, and the lock released with it
+    ControlRun(tiny(), tmp_path / "run", resume=True).run()
+
+
 def test_run_folder_contents_and_protocol(tmp_path: Path) -> None:
     summary = train_control(tiny(), tmp_path)
     rows = read_metrics(tmp_path / "metrics.jsonl")

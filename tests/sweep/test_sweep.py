@@ -425,6 +425,26 @@ def test_invocation_log_hand_computed(tmp_path: Path) -> None:
     assert read_invocations(tmp_path / "nowhere") == [] and _wall_time([], 3) == ""
 
 
+def test_a_sweep_folder_being_run_is_refused(
+    spec_file: Path, finished: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import shutil
+
+    from r3m.runs import lock_folder
+
+    copy = tmp_path / "sweep"
+    shutil.copytree(finished, copy)
+    before = {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()}
+    held = lock_folder(copy, "sweep")
+    capsys.readouterr()
+    assert main(["sweep", str(spec_file), "--out", str(copy), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is writing this sweep" in err[0]
+    after = {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()}
+    assert after == {**before, copy / ".r3m-lock": after[copy / ".r3m-lock"]}
+    held.close()
+
+
 def test_an_lm_run_key_is_stable() -> None:
     from r3m.lm.baselines import DPOSettings
     from r3m.lm.run import LMRunConfig

@@ -39,12 +39,13 @@ from r3m.losses import loss_info, make_loss
 from r3m.noise import parse_noise, rational_labels
 from r3m.reward import RewardMLP
 from r3m.runs import (
+    append_jsonl,
     atomic_write_json,
     atomic_write_text,
     claim_output,
+    lock_folder,
     read_json,
     read_metrics,
-    record_output,
     to_jsonable,
 )
 from r3m.stats import auroc, pearson
@@ -402,14 +403,6 @@ def _finished(out: Path) -> set[str]:
     return done
 
 
-def _append(path: Path, rows: list[dict[str, Any]]) -> None:
-    record_output(path)
-    with open(path, "a", encoding="utf-8") as handle:
-        handle.write("".join(json.dumps(to_jsonable(r)) + "\n" for r in rows))
-        handle.flush()
-        os.fsync(handle.fileno())
-
-
 def _progress(total: int, done: int) -> Generator[None, None, None]:
     from tqdm.auto import tqdm
 
@@ -451,6 +444,7 @@ def run_bench(
     for env in config.pools:  # build missing pools first, one at a time, with progress
         _pool(config, env, cache_dir, progress=True)
     claim_output(folder, "bench", overwrite=overwrite)
+    lock = lock_folder(folder, "bench")
     if not saved.exists():
         atomic_write_text(saved, json.dumps(wanted, indent=2) + "\n")
     done = _finished(folder)
@@ -460,8 +454,8 @@ def run_bench(
     start = time.perf_counter()
 
     def finish(cell: tuple[str, str, int], rows: list[dict[str, Any]]) -> None:
-        _append(folder / "results.jsonl", rows)
-        _append(folder / "cells.jsonl", [{"cell": cell_key(*cell)}])
+        append_jsonl(folder / "results.jsonl", *rows)
+        append_jsonl(folder / "cells.jsonl", {"cell": cell_key(*cell)})
         next(ticks)
 
     if config.workers == 1 or len(todo) <= 1:
@@ -478,4 +472,5 @@ def run_bench(
         {"cells": len(config.cells()), "rows": len(rows),
          "seconds_this_call": round(time.perf_counter() - start, 1)},
     )  # fmt: skip
+    lock.close()
     return rows

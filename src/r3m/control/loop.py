@@ -61,6 +61,7 @@ from r3m.runs import (
     atomic_write_json,
     atomic_write_text,
     claim_output,
+    lock_folder,
     read_json,
     to_jsonable,
 )
@@ -182,7 +183,8 @@ class ControlRun:
         Raises:
             InputError: for a bad environment, a segment longer than an episode, a folder
                 that already holds a run (without ``resume``) or someone else's files
-                (without ``overwrite``), or a resume whose config differs from the saved one.
+                (without ``overwrite``), a resume whose config differs from the saved one, or
+                a folder another process is writing.
         """
         self.clock = RunClock()
         config = resolve_preset(config)
@@ -192,6 +194,17 @@ class ControlRun:
         self.run_dir = RunDir(
             claim_output(out, "control", overwrite=overwrite, legacy=("config.json",))
         )
+        self.lock = lock_folder(self.run_dir.path, "control run")
+        """Held until :meth:`run` ends: no second process writes the folder meanwhile."""
+        try:
+            self._set_up(resume, status)
+        except BaseException:
+            self.lock.close()
+            raise
+
+    def _set_up(self, resume: bool, status: Callable[[str], None] | None) -> None:
+        """The rest of ``__init__``, once the folder is claimed and locked."""
+        config = self.config
         checkpointed = latest_stage(self.run_dir.path / CHECKPOINTS) is not None
         if not resume and (checkpointed or self.run_dir.metrics_path.exists()):
             raise InputError(
@@ -299,7 +312,14 @@ class ControlRun:
 
     # -- the loop ------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
-        """Train to ``config.timesteps``; returns the summary (also summary.json)."""
+        """Train to ``config.timesteps``; returns the summary (also summary.json). The
+        folder's lock is released when it ends, however it ends."""
+        try:
+            return self._train()
+        finally:
+            self.lock.close()
+
+    def _train(self) -> dict[str, Any]:
         cfg = self.config
         self.bar = tqdm(
             total=cfg.timesteps,

@@ -21,7 +21,7 @@ COMMANDS = {
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from r3m.runs import atomic_write_text, claim_output
+    from r3m.runs import claim_output
     from r3m.sweep.grid import load_spec
     from r3m.sweep.runner import estimate_cost, run_sweep, sweep_status
 
@@ -62,10 +62,6 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         return 0
     claim_output(
         out, "sweep", overwrite=args.overwrite, writes=SWEEP_WRITES, legacy=("sweep.json",)
-    )
-    spec_text = spec.source
-    atomic_write_text(
-        out / "spec.yaml", spec_text if spec_text.endswith("\n") else spec_text + "\n"
     )
     try:
         rows = run_sweep(

@@ -27,7 +27,14 @@ from tqdm.auto import tqdm
 from r3m.console import show_progress
 from r3m.control.config import ControlConfig
 from r3m.errors import InputError
-from r3m.runs import append_jsonl, atomic_write_json, config_to_dict, read_timing
+from r3m.runs import (
+    append_jsonl,
+    atomic_write_json,
+    atomic_write_text,
+    config_to_dict,
+    lock_folder,
+    read_timing,
+)
 from r3m.sweep.grid import SweepSpec
 from r3m.workers import run_in_processes
 
@@ -194,9 +201,29 @@ def run_sweep(
     on_result: Callable[[str, dict[str, Any]], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Run every unfinished run of ``spec`` under ``out/runs/<key>``; returns the status rows
-    (also ``out/sweep.json``, rewritten atomically after every run). The invocation is logged
-    in ``out/invocations.jsonl``."""
+    (also ``out/sweep.json``, rewritten atomically after every run; the text of a
+    spec read from YAML goes to ``out/spec.yaml``). The invocation is logged
+    in ``out/invocations.jsonl``; the folder is locked meanwhile (a second sweep of it is
+    refused with the holder's pid, an :class:`r3m.errors.InputError`)."""
     workers = workers or os.cpu_count() or 1
+    out.mkdir(parents=True, exist_ok=True)
+    with lock_folder(out, "sweep"):
+        return _run_locked(spec, out, workers, use_ray, ray_address, progress, on_result)
+
+
+def _run_locked(
+    spec: SweepSpec,
+    out: Path,
+    workers: int,
+    use_ray: bool,
+    ray_address: str | None,
+    progress: bool,
+    on_result: Callable[[str, dict[str, Any]], None] | None,
+) -> list[dict[str, Any]]:
+    """:func:`run_sweep` once the sweep folder is locked."""
+    if spec.source:
+        text = spec.source if spec.source.endswith("\n") else spec.source + "\n"
+        atomic_write_text(out / "spec.yaml", text)
     rows = {row["key"]: row for row in sweep_status(spec, out)}
 
     def save() -> None:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import subprocess
 import sys
 import time
@@ -164,7 +166,7 @@ def test_internal_errors_are_not_reported_as_bad_input(
 ) -> None:
     """Only r3m's InputError means bad input (exit 2, one line); a ValueError, KeyError or
     an unexpected OSError from inside is a bug and propagates with its traceback. Ctrl-C is
-    one line and exit 130."""
+    one line and exit 130, SIGTERM one line and exit 143."""
     import errno
 
     import r3m.data
@@ -190,6 +192,17 @@ def test_internal_errors_are_not_reported_as_bad_input(
     assert main(["data", "check", "x.jsonl"]) == 130
     err = capsys.readouterr().err
     assert err.startswith("r3m: interrupted (") and err.count("\n") == 1
+
+    def killed(*args: object, **kwargs: object) -> None:  # kill PID while the command runs
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(10)
+
+    monkeypatch.setattr(r3m.data, "load_pairs", killed)
+    before = signal.getsignal(signal.SIGTERM)
+    assert main(["data", "check", "x.jsonl"]) == 143
+    err = capsys.readouterr().err
+    assert err.startswith("r3m: terminated (") and err.count("\n") == 1
+    assert signal.getsignal(signal.SIGTERM) is before, "the command's handler outlived it"
 
 
 def test_quiet_turns_progress_off_here_and_in_workers(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -10,16 +10,18 @@ from __future__ import annotations
 
 import argparse
 import errno
+import signal
 import sys
+import threading
 from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
 from r3m import __version__
-from r3m.config import EXIT_INTERRUPTED, UsageError, add_overwrite
+from r3m.config import EXIT_INTERRUPTED, EXIT_TERMINATED, UsageError, add_overwrite
 from r3m.console import filter_known_warnings, set_quiet, set_verbose
 from r3m.data import FORMATS
-from r3m.errors import InputError
+from r3m.errors import InputError, Terminated
 
 __all__ = ["main"]
 
@@ -183,7 +185,8 @@ ENVIRONMENT_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EROFS, err
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code: 2 for bad input (:class:`r3m.errors.InputError`,
     one line on stderr), 1 for a full disk or a permission refused (one line), 130 for
-    Ctrl-C (one line). Any other exception is a bug and propagates with its traceback."""
+    Ctrl-C and 143 for SIGTERM (one line). Any other exception is a bug and propagates with
+    its traceback."""
     argv = sys.argv[1:] if argv is None else list(argv)
     command = _command_in(argv)
     parser = build_parser(commands=() if command is None else (command,))
@@ -194,24 +197,44 @@ def main(argv: Sequence[str] | None = None) -> int:
         set_verbose()
     filter_known_warnings()
     handler: Callable[[argparse.Namespace], int] = args.handler
+    previous = _raise_on_sigterm()
     try:
         return handler(args)
     except InputError as err:
         print(f"r3m: error: {_one_line(str(err))}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as stop:
+        terminated = isinstance(stop, Terminated)
         print(
-            "r3m: interrupted (a control run continues from its last checkpoint with "
-            "--resume, a sweep with the same command)",
+            f"r3m: {'terminated' if terminated else 'interrupted'} (a control run continues "
+            "from its last checkpoint with --resume, a sweep with the same command)",
             file=sys.stderr,
         )
-        return EXIT_INTERRUPTED
+        return EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
     except OSError as err:
         if err.errno not in ENVIRONMENT_ERRNOS:
             raise
         where = f"{err.filename}: " if err.filename else ""
         print(f"r3m: error: {where}{err.strerror or err}", file=sys.stderr)
         return 1
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _raise_on_sigterm() -> Any:
+    """Make SIGTERM raise :class:`r3m.errors.Terminated` in the main thread while a command
+    runs, so ``kill PID`` stops it as Ctrl-C does; returns the handler it replaced (None
+    where nothing was replaced: not the main thread, or SIGTERM ignored by the parent)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_IGN:
+        return None
+
+    def terminate(signum: int, frame: Any) -> None:
+        raise Terminated()
+
+    return signal.signal(signal.SIGTERM, terminate)
 
 
 def _one_line(message: str) -> str:

@@ -26,6 +26,7 @@ from r3m.errors import InputError
 
 __all__ = [
     "EXIT_INTERRUPTED",
+    "EXIT_TERMINATED",
     "UsageError",
     "add_config_arguments",
     "add_overwrite",
@@ -44,6 +45,9 @@ C = TypeVar("C")
 
 EXIT_INTERRUPTED = 130
 """Exit code of a command stopped by Ctrl-C (128 + SIGINT, as shells report it)."""
+
+EXIT_TERMINATED = 143
+"""Exit code of a command stopped by SIGTERM (128 + SIGTERM)."""
 
 
 class UsageError(InputError):

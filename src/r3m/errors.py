@@ -9,8 +9,14 @@ library callers that catch ``ValueError`` keep working.
 
 from __future__ import annotations
 
-__all__ = ["InputError"]
+__all__ = ["InputError", "Terminated"]
 
 
 class InputError(ValueError):
     """Bad input; the message names the file:line or field, the value and what is allowed."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``kill PID``, a scheduler's stop) during an ``r3m`` command: raised where
+    the command is, like Ctrl-C's ``KeyboardInterrupt``, so that it stops the same clean
+    way (workers terminated, queued runs cancelled, one line, exit 143)."""

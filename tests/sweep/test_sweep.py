@@ -165,12 +165,18 @@ def _snapshot(folder: Path) -> dict[str, tuple[int, int]]:
     return {str(p): (p.stat().st_size, p.stat().st_mtime_ns) for p in folder.rglob("*")}
 
 
-def test_ctrl_c_stops_the_sweep_at_once_and_it_continues(
-    finished: Path, spec_file: Path, tmp_path: Path
+@pytest.mark.parametrize(
+    ("signum", "group", "code"),
+    [(signal.SIGINT, True, 130), (signal.SIGTERM, False, 143)],
+    ids=["ctrl-c to the group", "kill PID"],
+)
+def test_a_stopped_sweep_stops_at_once_and_continues(
+    finished: Path, spec_file: Path, tmp_path: Path, signum: int, group: bool, code: int
 ) -> None:
-    """Ctrl-C reaches the whole process group: the sweep cancels the queued runs, terminates
-    its workers, says in one line how far it got, and exits 130; nothing is left running,
-    and the same command finishes the grid with the uninterrupted sweep's results."""
+    """Ctrl-C reaches the whole process group; ``kill PID`` (SIGTERM) only the main process.
+    Either way the sweep cancels the queued runs, terminates its workers, says in one line
+    how far it got, and exits 128 + the signal; nothing is left running, and the same
+    command finishes the grid with the uninterrupted sweep's results."""
     out = tmp_path / "interrupted"
     command = [sys.executable, "-m", "r3m.cli", "sweep", str(spec_file), "--out", str(out),
                "--workers", "2", "--no-progress"]  # fmt: skip
@@ -180,9 +186,12 @@ def test_ctrl_c_stops_the_sweep_at_once_and_it_continues(
         if list(out.glob("runs/*/checkpoints/latest.json")):
             break
         time.sleep(0.05)
-    os.killpg(process.pid, signal.SIGINT)
+    if group:
+        os.killpg(process.pid, signum)
+    else:
+        os.kill(process.pid, signum)
     _, stderr = process.communicate(timeout=30)
-    assert process.returncode == 130, stderr
+    assert process.returncode == code, stderr
     lines = stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("tiny: stopped, "), stderr
     assert f"/10 runs finished -> {out}; the same command continues" in lines[0]

@@ -8,7 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from r3m.config import EXIT_INTERRUPTED, add_overwrite, check_count_flag
+from r3m.config import EXIT_INTERRUPTED, EXIT_TERMINATED, add_overwrite, check_count_flag
+from r3m.errors import Terminated
 
 __all__ = ["COMMANDS", "add_parser"]
 
@@ -72,7 +73,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             ray_address=args.ray_address,
             progress=not args.no_progress,
         )
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as stop:
         rows = sweep_status(spec, out)
         done = sum(r["status"] == "finished" for r in rows)
         print(
@@ -80,7 +81,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             "command continues (a run that was in progress resumes from its last checkpoint)",
             file=sys.stderr,
         )
-        return EXIT_INTERRUPTED
+        return EXIT_TERMINATED if isinstance(stop, Terminated) else EXIT_INTERRUPTED
     failed = [r for r in rows if r["status"] == "failed"]
     done = sum(r["status"] == "finished" for r in rows)
     print(f"{spec.name}: {done}/{len(rows)} runs finished, {len(failed)} failed -> {out}")

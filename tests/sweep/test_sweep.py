@@ -180,7 +180,15 @@ def test_a_stopped_sweep_stops_at_once_and_continues(
     out = tmp_path / "interrupted"
     command = [sys.executable, "-m", "r3m.cli", "sweep", str(spec_file), "--out", str(out),
                "--workers", "2", "--no-progress"]  # fmt: skip
-    process = subprocess.Popen(command, start_new_session=True, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        command,
+        start_new_session=True,
+        stderr=subprocess.PIPE,
+        text=True,
+        # a test runner started in the background by a non-interactive shell passes SIGINT
+        # on ignored; a terminal's sweep has it at its default, as here
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.time() + 180
     while time.time() < deadline and process.poll() is None:
         if list(out.glob("runs/*/checkpoints/latest.json")):

@@ -291,3 +291,27 @@ def test_constant_picked_fits_are_named_per_cell_and_rule() -> None:
     ]  # fmt: skip
     assert _constant_fits(rows, "oracle") == ["- P n ce: 2 of 3 seeds (0, 1)"]
     assert _constant_fits([r for r in rows if r["method"] == "r3m"], "noisy") == []
+
+
+def test_a_bench_folder_has_one_writer_and_a_failed_bench_lets_go(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import r3m.bench.run as bench_run
+    from r3m.runs import claim_output, lock_folder
+
+    config = dataclasses.replace(quick_config(), seeds=1)
+    cache, out = tmp_path / "cache", tmp_path / "bench"
+    held = lock_folder(claim_output(out, "bench"), "bench")
+    with pytest.raises(InputError, match="is writing this bench"):
+        run_bench(config, out, cache=cache)
+    held.close()
+
+    def fail(*args: object) -> None:
+        raise RuntimeError("a cell failed")
+
+    monkeypatch.setattr(bench_run, "_worker", fail)
+    with pytest.raises(RuntimeError, match="a cell failed") as failed:
+        run_bench(config, out, cache=cache)
+    monkeypatch.undo()
+    assert failed.value is not None  # the traceback, which holds the failed call, is alive
+    assert len(run_bench(config, out, cache=cache)) == 6  # ce + five lambdas, one seed

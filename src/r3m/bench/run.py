@@ -444,7 +444,16 @@ def run_bench(
     for env in config.pools:  # build missing pools first, one at a time, with progress
         _pool(config, env, cache_dir, progress=True)
     claim_output(folder, "bench", overwrite=overwrite)
-    lock = lock_folder(folder, "bench")
+    with lock_folder(folder, "bench"):
+        return _run_cells(config, folder, wanted, cache_dir)
+
+
+def _run_cells(
+    config: BenchConfig, folder: Path, wanted: dict[str, Any], cache_dir: str | None
+) -> list[dict[str, Any]]:
+    """:func:`run_bench` once the folder is claimed and locked: the config, every
+    unfinished cell's rows as it ends, then the summary."""
+    saved = folder / "config.json"
     if not saved.exists():
         atomic_write_text(saved, json.dumps(wanted, indent=2) + "\n")
     done = _finished(folder)
@@ -472,5 +481,4 @@ def run_bench(
         {"cells": len(config.cells()), "rows": len(rows),
          "seconds_this_call": round(time.perf_counter() - start, 1)},
     )  # fmt: skip
-    lock.close()
     return rows

@@ -535,9 +535,14 @@ def test_compute_section_sums_the_timing_records() -> None:
     )
     assert "not estimated" not in text
     orphan = dataclasses.replace(timed(5, None), config={**timed(5, None).config, "loss": "r3m"})
-    assert "not estimated, no full record of their task and method: E r3m (1 run)." in _compute(
-        [*runs, orphan]
+    assert "not estimated, no full record of their task, method and budget: E r3m (1 run)." in (
+        _compute([*runs, orphan])
     )
+    # a run at another budget is not its task and method's twin: named, not estimated
+    longer = dataclasses.replace(
+        timed(6, None), config={**timed(6, None).config, "timesteps": 10**6}
+    )
+    assert "E ce at 1,000,000 timesteps (1 run)." in _compute([*runs, longer])
     assert _compute([timed(0, None)]) == ""
 
 

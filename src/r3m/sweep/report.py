@@ -25,7 +25,7 @@ from r3m.errors import InputError
 from r3m.losses import LAM_SHARE_DEFAULT
 from r3m.runs import atomic_write_text, claim_output, read_json
 from r3m.stats import Paired, paired, summarize
-from r3m.sweep.runner import INVOCATIONS, Invocation, read_invocations
+from r3m.sweep.runner import INVOCATIONS, Invocation, cost_key, read_invocations
 
 __all__ = ["Selection", "select", "write_report"]
 
@@ -307,29 +307,38 @@ def _wall_time(invocations: list[Invocation], finished: int) -> str:
 
 def _estimated_total(finished: list[ControlRunData]) -> str:
     """All finished runs' CPU time where some have no full record: the full records, plus
-    each other run at the median of the full records of its task and method."""
-    full: dict[tuple[str, str], list[float]] = {}
+    each other run at the median of the full records of its twins (same task, method and
+    budget: :func:`r3m.sweep.runner.cost_key`, the key ``r3m sweep --dry-run`` uses)."""
+    full: dict[tuple[Any, ...], list[float]] = {}
     for run in finished:
         if run.timing is not None and run.timing.counted_from_start:
-            full.setdefault((run.env_id, run.method), []).append(run.timing.cpu_seconds)
+            full.setdefault(cost_key(run.config), []).append(run.timing.cpu_seconds)
     recorded = sum(sum(times) for times in full.values()) / 3600
     others = [r for r in finished if r.timing is None or not r.timing.counted_from_start]
     medians = {group: float(np.median(times)) for group, times in full.items()}
-    estimated = [medians[(r.env_id, r.method)] for r in others if (r.env_id, r.method) in medians]
-    unknown = Counter(f"{r.env_id} {r.method}" for r in others if (r.env_id, r.method) not in full)
+    estimated = [medians[cost_key(r.config)] for r in others if cost_key(r.config) in medians]
+    unknown = Counter(
+        _twin_label(cost_key(r.config)) for r in others if cost_key(r.config) not in full
+    )
     text = (
         f"Estimated CPU time of all {len(finished)} finished runs: about "
         f"{recorded + sum(estimated) / 3600:.1f} CPU-hours, of which {recorded:.1f} recorded "
         f"in full by {len(finished) - len(others)} runs and about {sum(estimated) / 3600:.1f} "
         f"for the {len(estimated)} runs without a full record, each at the median CPU time of "
-        "the full records of its task and method (an estimate)"
+        "the full records of its task, method and budget (an estimate)"
     )
     if unknown:
         named = ", ".join(
             f"{group} ({n} run{'s' if n > 1 else ''})" for group, n in sorted(unknown.items())
         )
-        text += f"; not estimated, no full record of their task and method: {named}"
+        text += f"; not estimated, no full record of their task, method and budget: {named}"
     return text + "."
+
+
+def _twin_label(key: tuple[Any, ...]) -> str:
+    """A cost key as text: task and method, then the timesteps where the config names them."""
+    env_id, method, timesteps = key[:3]
+    return f"{env_id} {method}" + (f" at {timesteps:,} timesteps" if timesteps is not None else "")
 
 
 def _csv(selections: list[Selection], groups: dict[tuple[str, str, str], Any]) -> str:

@@ -18,7 +18,7 @@ import os
 import statistics
 import time
 import traceback
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -301,10 +301,18 @@ def _measure(env_id: str) -> tuple[float, float, int]:
     return train_sps, eval_sps, int(spec.max_episode_steps or 1000)
 
 
+def cost_key(config: Mapping[str, Any]) -> tuple[Any, ...]:
+    """What makes two control runs cost alike, from a config's JSON form (a run's
+    config.json): task, method and budget (timesteps, evaluation interval and episodes; a key
+    the config lacks counts as None). ``r3m sweep --dry-run`` and ``r3m report`` both count a
+    run without a CPU-time record at the median of its twins under this key."""
+    method = "oracle" if config.get("oracle") else str(config.get("loss"))
+    budget = (config.get("timesteps"), config.get("eval_every"), config.get("eval_episodes"))
+    return (str(config.get("env_id")), method, *budget)
+
+
 def _twin_key(config: ControlConfig) -> tuple[Any, ...]:
-    """What makes two control runs cost alike: task, method and budget."""
-    method = "oracle" if config.oracle else config.loss
-    return (config.env_id, method, config.timesteps, config.eval_every, config.eval_episodes)
+    return cost_key(dataclasses.asdict(config))
 
 
 def estimate_cost(spec: SweepSpec, out: Path | None = None) -> dict[str, Any]:

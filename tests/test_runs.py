@@ -259,3 +259,26 @@ def test_a_locked_folder_refuses_a_second_writer_until_released(tmp_path: Path) 
     held.close()
     lock_folder(tmp_path, "sweep").close()
     assert subprocess.run([sys.executable, "-c", probe]).returncode == 0
+
+
+def test_claim_locked_claims_a_new_folder_with_its_lock_as_r3ms(tmp_path: Path) -> None:
+    import json
+
+    from r3m.runs import LOCK, MANIFEST, claim_locked, claim_output
+
+    folder, lock = claim_locked(tmp_path / "new", "sweep", "sweep")
+    with lock:
+        manifest = json.loads((folder / MANIFEST).read_text())
+        assert manifest["files"] == [LOCK] and manifest["foreign"] == []
+        with pytest.raises(InputError, match="is writing this sweep"):
+            claim_locked(folder, "sweep", "sweep")
+    claim_locked(folder, "sweep", "sweep")[1].close()  # released: the same command goes on
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("a user's file")
+    with pytest.raises(InputError, match="r3m did not write"):
+        claim_locked(tmp_path / "mine", "sweep", "sweep")
+    assert sorted(p.name for p in (tmp_path / "mine").iterdir()) == ["notes.txt"]
+    # a folder left holding only a lock (a claim killed between the two) is still claimable
+    (tmp_path / "torn").mkdir()
+    (tmp_path / "torn" / LOCK).write_text("")
+    assert claim_output(tmp_path / "torn", "sweep") == tmp_path / "torn"

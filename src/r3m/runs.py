@@ -39,6 +39,7 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_json",
     "atomic_write_text",
+    "claim_locked",
     "claim_output",
     "config_to_dict",
     "default_cache_dir",
@@ -58,6 +59,9 @@ claim of the same output folder removes (r3m made it)."""
 
 MANIFEST = ".r3m-manifest.json"
 """The file that marks a folder as r3m's output and lists what r3m created in it."""
+
+LOCK = ".r3m-lock"
+"""The file in an output folder that r3m locks while one process writes the folder."""
 
 _CLAIMS: dict[Path, dict[str, Any]] = {}
 """Folders claimed by this process: resolved path -> manifest."""
@@ -142,7 +146,7 @@ def claim_output(
         raise InputError(f"{folder}: exists and is not a folder; choose another output path")
     entries = sorted(p.name for p in folder.iterdir()) if folder.is_dir() else []
     manifest = _read_manifest(folder) if folder.is_dir() else None
-    others = [name for name in entries if name != MANIFEST]
+    others = [name for name in entries if name not in (MANIFEST, LOCK)]
     if manifest is None and others and legacy and all(name in others for name in legacy):
         manifest = {"command": command, "files": others, "foreign": []}
     if manifest is not None and manifest["command"] != command:
@@ -291,10 +295,6 @@ def read_metrics(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
     return rows
 
 
-LOCK = ".r3m-lock"
-"""The file in an output folder that r3m locks while one process writes the folder."""
-
-
 def lock_folder(folder: str | os.PathLike[str], what: str) -> IO[str]:
     """Lock ``folder`` for this process: an exclusive ``flock`` on ``folder/.r3m-lock``
     (which holds the holder's pid), held while the returned file stays open, released by
@@ -327,6 +327,31 @@ def lock_folder(folder: str | os.PathLike[str], what: str) -> IO[str]:
     handle.write(f"{os.getpid()}\n")
     handle.flush()
     return handle
+
+
+def claim_locked(
+    path: str | os.PathLike[str], command: str, what: str, **claim: Any
+) -> tuple[Path, IO[str]]:
+    """:func:`claim_output` and :func:`lock_folder` in the order that keeps a refused second
+    writer from touching the folder: the claim is checked, the folder locked, and only then
+    claimed (claiming clears the temporaries a killed writer left, and a live writer's
+    temporaries must stay). Returns the folder and the lock, held while it stays open.
+
+    Raises:
+        InputError: as :func:`claim_output`, or when another process holds the lock;
+            before anything is written.
+    """
+    claim_output(path, command, create=False, **claim)
+    folder = Path(path)
+    folder.mkdir(parents=True, exist_ok=True)
+    lock = lock_folder(folder, what)
+    try:
+        claim_output(folder, command, **claim)
+        record_output(folder / LOCK)
+    except BaseException:
+        lock.close()
+        raise
+    return folder, lock
 
 
 def append_jsonl(path: str | os.PathLike[str], *rows: Mapping[str, Any]) -> None:

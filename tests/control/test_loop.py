@@ -120,10 +120,13 @@ def test_load_reward_and_policy_give_what_the_run_learned(tmp_path: Path) -> Non
 
 def test_a_run_folder_has_one_writer_at_a_time(tmp_path: Path) -> None:
     """A second run of the same folder, while one holds it, is refused with the holder
-    named and nothing written; once the first ends, --resume goes on."""
+    named and nothing written or removed (not even the first's temporary files, which a
+    claim clears once it holds the lock); once the first ends, --resume goes on."""
     from r3m.errors import InputError
+    from r3m.runs import TEMP_PREFIX
 
     first = ControlRun(tiny(), tmp_path / "run")
+    (tmp_path / "run" / f"{TEMP_PREFIX}stages.csv").write_text("an atomic write in flight")
     files = sorted(p.name for p in (tmp_path / "run").iterdir())
     with pytest.raises(InputError, match=r"another process \(pid \d+\) is writing this control"):
         ControlRun(tiny(), tmp_path / "run", resume=True)

@@ -190,6 +190,13 @@ def test_lm_dpo_bad_input_exit_2(tiny_policy: Path, tmp_path: Path) -> None:
                  "--inject-flips", "0.1"]) == 2  # fmt: skip
     assert not (tmp_path / "o").exists()
     assert main([*base, "--data", str(data), "--lam", "1.5"]) == 2
+    from r3m.runs import claim_locked
+
+    _, held = claim_locked(tmp_path / "o", "lm-dpo", "DPO run")  # another run writes it
+    with held:
+        before = sorted(p.name for p in (tmp_path / "o").iterdir())
+        assert main([*base, "--data", str(data)]) == 2
+        assert sorted(p.name for p in (tmp_path / "o").iterdir()) == before
 
 
 def test_lora_adapters(tiny_policy: Path, tmp_path: Path) -> None:

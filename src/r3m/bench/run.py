@@ -42,8 +42,8 @@ from r3m.runs import (
     append_jsonl,
     atomic_write_json,
     atomic_write_text,
+    claim_locked,
     claim_output,
-    lock_folder,
     read_json,
     read_metrics,
     to_jsonable,
@@ -443,8 +443,8 @@ def run_bench(
     cache_dir = None if cache is None else str(cache)
     for env in config.pools:  # build missing pools first, one at a time, with progress
         _pool(config, env, cache_dir, progress=True)
-    claim_output(folder, "bench", overwrite=overwrite)
-    with lock_folder(folder, "bench"):
+    folder, lock = claim_locked(folder, "bench", "bench", overwrite=overwrite, writes=writes)
+    with lock:
         return _run_cells(config, folder, wanted, cache_dir)
 
 

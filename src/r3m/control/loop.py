@@ -60,8 +60,7 @@ from r3m.runs import (
     Timing,
     atomic_write_json,
     atomic_write_text,
-    claim_output,
-    lock_folder,
+    claim_locked,
     read_json,
     to_jsonable,
 )
@@ -191,11 +190,11 @@ class ControlRun:
         check_env_id(config.env_id)
         check_segment_length(config.env_id, config.segment_steps)
         self.config = config
-        self.run_dir = RunDir(
-            claim_output(out, "control", overwrite=overwrite, legacy=("config.json",))
+        # the lock is held until run() ends: no second process writes the folder meanwhile
+        folder, self.lock = claim_locked(
+            out, "control", "control run", overwrite=overwrite, legacy=("config.json",)
         )
-        self.lock = lock_folder(self.run_dir.path, "control run")
-        """Held until :meth:`run` ends: no second process writes the folder meanwhile."""
+        self.run_dir = RunDir(folder)
         try:
             self._set_up(resume, status)
         except BaseException:

@@ -120,16 +120,18 @@ def train_lm_run(config: LMRunConfig, out: Path, overwrite: bool = False) -> dic
     from r3m.data import load_pairs
     from r3m.lm.baselines import train_dpo
     from r3m.lm.local import HF_WRITES, check_model_folder
-    from r3m.runs import RunDir, claim_output
+    from r3m.runs import RunDir, claim_locked
 
     check_model_folder(config.model)
     pairs = load_pairs(config.data, fmt=config.format)  # type: ignore[arg-type]
-    claim_output(out, "lm-dpo", overwrite=overwrite, writes=HF_WRITES, legacy=("config.json",))
-    rows, flipped = with_teacher(pairs, config.teacher, config.inject_seed)
-    RunDir(out).save_config(config)
-    if flipped:
-        write_flipped(out, flipped)
-    return train_dpo(config.method, config.model, rows, out, config.settings)
+    claim = {"overwrite": overwrite, "writes": HF_WRITES, "legacy": ("config.json",)}
+    folder, lock = claim_locked(out, "lm-dpo", "DPO run", **claim)
+    with lock:
+        rows, flipped = with_teacher(pairs, config.teacher, config.inject_seed)
+        RunDir(folder).save_config(config)
+        if flipped:
+            write_flipped(folder, flipped)
+        return train_dpo(config.method, config.model, rows, folder, config.settings)
 
 
 def with_teacher(

@@ -22,7 +22,6 @@ COMMANDS = {
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from r3m.runs import claim_output
     from r3m.sweep.grid import load_spec
     from r3m.sweep.runner import estimate_cost, run_sweep, sweep_status
 
@@ -61,9 +60,6 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                 f"{speed['eval_steps_per_s']} evaluation steps/s (1 thread)"
             )
         return 0
-    claim_output(
-        out, "sweep", overwrite=args.overwrite, writes=SWEEP_WRITES, legacy=("sweep.json",)
-    )
     try:
         rows = run_sweep(
             spec,
@@ -72,6 +68,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             use_ray=args.ray,
             ray_address=args.ray_address,
             progress=not args.no_progress,
+            overwrite=args.overwrite,
         )
     except KeyboardInterrupt as stop:
         rows = sweep_status(spec, out)
@@ -88,11 +85,6 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     for row in failed:
         print(f"  failed {row['key']} after {row['attempts']} attempts: {row['error']}")
     return 1 if failed else 0
-
-
-SWEEP_WRITES = ("spec.yaml", "sweep.json", "invocations.jsonl", "runs", "data")
-"""Top-level names ``r3m sweep`` writes into its folder (``data``: what the runs of a
-sentiment sweep share)."""
 
 
 def _cmd_report(args: argparse.Namespace) -> int:

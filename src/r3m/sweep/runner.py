@@ -31,14 +31,14 @@ from r3m.runs import (
     append_jsonl,
     atomic_write_json,
     atomic_write_text,
+    claim_locked,
     config_to_dict,
-    lock_folder,
     read_timing,
 )
 from r3m.sweep.grid import SweepSpec
 from r3m.workers import run_in_processes
 
-__all__ = ["estimate_cost", "execute", "run_sweep", "sweep_status"]
+__all__ = ["cost_key", "estimate_cost", "execute", "run_sweep", "sweep_status"]
 
 RUNS = "runs"
 STATUS = "sweep.json"
@@ -199,16 +199,28 @@ def run_sweep(
     ray_address: str | None = None,
     progress: bool = True,
     on_result: Callable[[str, dict[str, Any]], None] | None = None,
+    overwrite: bool = False,
 ) -> list[dict[str, Any]]:
     """Run every unfinished run of ``spec`` under ``out/runs/<key>``; returns the status rows
     (also ``out/sweep.json``, rewritten atomically after every run; the text of a
     spec read from YAML goes to ``out/spec.yaml``). The invocation is logged
-    in ``out/invocations.jsonl``; the folder is locked meanwhile (a second sweep of it is
-    refused with the holder's pid, an :class:`r3m.errors.InputError`)."""
+    in ``out/invocations.jsonl``; the folder is locked meanwhile.
+
+    Raises:
+        InputError: ``out`` is not a sweep's folder (without ``overwrite``: then r3m writes
+            beside the files there and never replaces them), or another process is writing
+            it (the holder's pid named); before anything is written.
+    """
     workers = workers or os.cpu_count() or 1
-    out.mkdir(parents=True, exist_ok=True)
-    with lock_folder(out, "sweep"):
-        return _run_locked(spec, out, workers, use_ray, ray_address, progress, on_result)
+    claim = {"overwrite": overwrite, "writes": SWEEP_WRITES, "legacy": ("sweep.json",)}
+    folder, lock = claim_locked(out, "sweep", "sweep", **claim)
+    with lock:
+        return _run_locked(spec, folder, workers, use_ray, ray_address, progress, on_result)
+
+
+SWEEP_WRITES = ("spec.yaml", "sweep.json", "invocations.jsonl", "runs", "data")
+"""Top-level names ``r3m sweep`` writes into its folder (``data``: what the runs of a
+sentiment sweep share)."""
 
 
 def _run_locked(

@@ -462,6 +462,22 @@ def test_a_sweep_folder_being_run_is_refused(
     held.close()
 
 
+def test_run_sweep_refuses_a_foreign_folder(spec_file: Path, tmp_path: Path) -> None:
+    """The Python API claims its folder as the CLI does: someone else's folder is refused,
+    and with ``overwrite`` a name it would replace still is; nothing is written."""
+    from r3m.errors import InputError
+
+    spec = load_spec(spec_file)
+    mine = tmp_path / "mine"
+    (mine / "runs").mkdir(parents=True)
+    (mine / "notes.txt").write_text("a user's file")
+    with pytest.raises(InputError, match="r3m did not write"):
+        run_sweep(spec, mine, workers=1, progress=False)
+    with pytest.raises(InputError, match="would replace runs"):
+        run_sweep(spec, mine, workers=1, progress=False, overwrite=True)
+    assert sorted(p.name for p in mine.iterdir()) == ["notes.txt", "runs"]
+
+
 def test_an_lm_run_key_is_stable() -> None:
     from r3m.lm.baselines import DPOSettings
     from r3m.lm.run import LMRunConfig

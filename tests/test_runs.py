@@ -251,11 +251,12 @@ def test_a_locked_folder_refuses_a_second_writer_until_released(tmp_path: Path) 
 
     held = lock_folder(tmp_path, "sweep")
     assert (tmp_path / LOCK).read_text() == f"{os.getpid()}\n"
-    with pytest.raises(InputError, match=rf"pid {os.getpid()}\) is writing this sweep"):
+    with pytest.raises(InputError, match=rf"this process \(pid {os.getpid()}\) is already"):
         lock_folder(tmp_path, "sweep")
     probe = f"from r3m.runs import lock_folder; lock_folder({str(tmp_path)!r}, 'sweep')"
     other = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
-    assert other.returncode != 0 and "is writing this sweep" in other.stderr
+    assert other.returncode != 0
+    assert f"another process (pid {os.getpid()}) is writing this sweep" in other.stderr
     held.close()
     lock_folder(tmp_path, "sweep").close()
     assert subprocess.run([sys.executable, "-c", probe]).returncode == 0
@@ -270,7 +271,7 @@ def test_claim_locked_claims_a_new_folder_with_its_lock_as_r3ms(tmp_path: Path) 
     with lock:
         manifest = json.loads((folder / MANIFEST).read_text())
         assert manifest["files"] == [LOCK] and manifest["foreign"] == []
-        with pytest.raises(InputError, match="is writing this sweep"):
+        with pytest.raises(InputError, match="is already writing this sweep"):
             claim_locked(folder, "sweep", "sweep")
     claim_locked(folder, "sweep", "sweep")[1].close()  # released: the same command goes on
     (tmp_path / "mine").mkdir()

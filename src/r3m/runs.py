@@ -318,6 +318,11 @@ def lock_folder(folder: str | os.PathLike[str], what: str) -> IO[str]:
         handle.seek(0)
         holder = handle.read().strip() or "unknown"
         handle.close()
+        if holder == str(os.getpid()):
+            raise InputError(
+                f"{folder}: this process (pid {holder}) is already writing this {what}; "
+                "finish or close the first writer before opening another"
+            ) from None
         raise InputError(
             f"{folder}: another process (pid {holder}) is writing this {what}; wait for it "
             "to finish or stop it, then run the same command again"

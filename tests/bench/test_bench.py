@@ -302,7 +302,7 @@ def test_a_bench_folder_has_one_writer_and_a_failed_bench_lets_go(
     config = dataclasses.replace(quick_config(), seeds=1)
     cache, out = tmp_path / "cache", tmp_path / "bench"
     held = lock_folder(claim_output(out, "bench"), "bench")
-    with pytest.raises(InputError, match="is writing this bench"):
+    with pytest.raises(InputError, match="writing this bench"):
         run_bench(config, out, cache=cache)
     held.close()
 

@@ -128,7 +128,7 @@ def test_a_run_folder_has_one_writer_at_a_time(tmp_path: Path) -> None:
     first = ControlRun(tiny(), tmp_path / "run")
     (tmp_path / "run" / f"{TEMP_PREFIX}stages.csv").write_text("an atomic write in flight")
     files = sorted(p.name for p in (tmp_path / "run").iterdir())
-    with pytest.raises(InputError, match=r"another process \(pid \d+\) is writing this control"):
+    with pytest.raises(InputError, match=r"\(pid \d+\) is already writing this control run"):
         ControlRun(tiny(), tmp_path / "run", resume=True)
     assert sorted(p.name for p in (tmp_path / "run").iterdir()) == files
     first.run()

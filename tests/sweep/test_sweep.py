@@ -456,7 +456,7 @@ def test_a_sweep_folder_being_run_is_refused(
     capsys.readouterr()
     assert main(["sweep", str(spec_file), "--out", str(copy), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "is writing this sweep" in err[0]
+    assert len(err) == 1 and "writing this sweep" in err[0]
     after = {p: p.read_bytes() for p in copy.rglob("*") if p.is_file()}
     assert after == {**before, copy / ".r3m-lock": after[copy / ".r3m-lock"]}
     held.close()

@@ -121,6 +121,15 @@ def test_cli_audit_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert list((tmp_path / "cache").glob("minilm-*.npz"))
     assert main(args) == 0  # warm: from the cache, replaces the folder atomically
     assert not list(tmp_path.glob(".audit.*"))
+    from r3m.runs import claim_locked
+
+    _, held = claim_locked(out, "audit", "audit")  # another audit is writing the folder
+    with held:
+        before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+        capsys.readouterr()
+        assert main(args) == 2
+        assert "writing this audit" in capsys.readouterr().err
+        assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
 
 
 @pytest.mark.parametrize(

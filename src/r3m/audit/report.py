@@ -22,7 +22,13 @@ import numpy as np
 from r3m.audit.core import AuditConfig, AuditResult, audit_features, audit_margins, detection
 from r3m.audit.html import HTML_ROWS, render_html
 from r3m.data import DataError, TextPair, load_pairs
-from r3m.runs import atomic_write_json, atomic_write_text, claim_output, default_cache_dir
+from r3m.runs import (
+    atomic_write_json,
+    atomic_write_text,
+    claim_locked,
+    claim_output,
+    default_cache_dir,
+)
 
 __all__ = ["default_cache_dir", "excerpt", "markdown_cell", "prompt_tail", "run_audit"]
 
@@ -313,6 +319,7 @@ def run_audit(
     }
     if result.injected.size:
         summary["detection"] = detection(result)
-    claim_output(out, "audit", **claim)
-    _write_outputs(out, pairs, rows, result, summary, config.top)
+    folder, lock = claim_locked(out, "audit", "audit", **claim)  # one audit writes it at a time
+    with lock:
+        _write_outputs(folder, pairs, rows, result, summary, config.top)
     return summary

@@ -1,11 +1,12 @@
-"""Start-up time of the command line: ``r3m --help`` against ``r3m control train --help``.
+"""Start-up time of the command line: ``r3m --help`` and ``r3m control train --help``
+against an interpreter that imports torch.
 
-``r3m --help`` lists the commands without building their parsers, so it imports no torch;
-``r3m control train --help`` builds its parser from the config dataclasses, which import
-the losses and so torch. Both run as fresh interpreters (``python -m r3m``), alternating
-inside each repeat; the ratio help/control is taken per repeat (goal: median <= 0.25, the
-listing costs at most a quarter of a command that imports torch), with the bare
-interpreter's start-up (``python -c pass``) timed alongside for context.
+``r3m --help`` lists the commands without building their parsers, and ``r3m control train
+--help`` builds its parser from the config dataclasses, whose validation imports the losses
+(and so torch) only when a config is made; neither imports torch. The reference is
+``python -c "import torch"``, the cost they avoid. All run as fresh interpreters, alternating
+inside each repeat; each command's ratio to the reference is taken per repeat (goal: median
+<= 0.25 for both), with the bare interpreter's start-up (``python -c pass``) for context.
 
 Run: ``python benchmarks/cli_startup.py [--repeats 15] [--json OUT]``
 """
@@ -21,12 +22,16 @@ import sys
 import time
 
 GOAL = 0.25
-"""The largest median ratio ``r3m --help`` / ``r3m control train --help`` that meets it."""
+"""The largest median ratio of a command to ``python -c "import torch"`` that meets it."""
+
+REFERENCE = 'python -c "import torch"'
+MEASURED = ("r3m --help", "r3m control train --help")
 
 COMMANDS = {
     "python -c pass": [sys.executable, "-c", "pass"],
     "r3m --help": [sys.executable, "-m", "r3m", "--help"],
     "r3m control train --help": [sys.executable, "-m", "r3m", "control", "train", "--help"],
+    REFERENCE: [sys.executable, "-c", "import torch"],
 }
 
 
@@ -47,9 +52,10 @@ def main() -> None:
     for _ in range(args.repeats):
         for name, command in COMMANDS.items():
             times[name].append(_seconds(command))
-    ratios = [
-        h / c for h, c in zip(times["r3m --help"], times["r3m control train --help"], strict=True)
-    ]
+    ratios = {
+        name: [c / t for c, t in zip(times[name], times[REFERENCE], strict=True)]
+        for name in MEASURED
+    }
     print(f"{platform.processor() or platform.machine()}, {args.repeats} repeats")
     print("| command | median s | min s | max s |")
     print("|---|---|---|---|")
@@ -58,12 +64,14 @@ def main() -> None:
             f"| `{name}` | {statistics.median(values):.3f} | {min(values):.3f} "
             f"| {max(values):.3f} |"
         )
-    median = statistics.median(ratios)
-    print(
-        f"\nratio r3m --help / r3m control train --help: min {min(ratios):.3f}, "
-        f"median {median:.3f}, max {max(ratios):.3f} (goal: median <= {GOAL}: "
-        f"{'met' if median <= GOAL else 'missed'})"
-    )
+    print()
+    for name, values in ratios.items():
+        median = statistics.median(values)
+        print(
+            f"ratio {name} / {REFERENCE}: min {min(values):.3f}, median {median:.3f}, "
+            f"max {max(values):.3f} (goal: median <= {GOAL}: "
+            f"{'met' if median <= GOAL else 'missed'})"
+        )
     if args.json:
         with open(args.json, "w", encoding="utf-8") as out:
             json.dump({"times": times, "ratios": ratios, "goal": GOAL}, out, indent=1)

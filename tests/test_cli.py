@@ -27,11 +27,12 @@ def test_help_is_instant_and_lists_commands() -> None:
     assert time.perf_counter() - start < 5
     assert "bandit" in result.stdout and "data" in result.stdout
     assert result.stdout.startswith("usage: r3m ")
-    # neither --help nor --version nor data check imports torch
+    # neither --help nor --version nor data check nor control train --help imports torch
     probe = (
         "import sys\n"
         "from r3m.cli import main\n"
-        "for argv in (['--help'], ['--version'], ['data', 'check', '--help']):\n"
+        "for argv in (['--help'], ['--version'], ['data', 'check', '--help'],\n"
+        "             ['control', 'train', '--help']):\n"
         "    try:\n"
         "        main(argv)\n"
         "    except SystemExit:\n"

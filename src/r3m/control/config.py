@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from r3m.config import (
     check_booleans,
@@ -19,10 +19,11 @@ from r3m.config import (
     check_seed,
 )
 from r3m.errors import InputError
-from r3m.losses import check_lam_choice, configured_loss, loss_info
 from r3m.noise import parse_noise
-from r3m.reward import RewardTrainerConfig
 from r3m.tracking import check_wandb_installed
+
+if TYPE_CHECKING:
+    from r3m.reward import RewardTrainerConfig
 
 __all__ = [
     "ControlConfig",
@@ -207,6 +208,8 @@ class ControlConfig:
                     f"segment_length {self.segment_length} is longer than a rollout per "
                     f"environment (ppo n_steps {self.ppo.n_steps}); no pair could be cut"
                 )
+        from r3m.losses import check_lam_choice, configured_loss, loss_info  # imports torch
+
         check_lam_choice(self.lam, self.lam_share)
         if self.lam == "auto":
             if loss_info(self.loss).param != "lam":
@@ -236,6 +239,8 @@ class ControlConfig:
 
     def reward_config(self) -> RewardTrainerConfig:
         """The reward trainer's config (segment returns undiscounted, as the teachers see)."""
+        from r3m.reward import RewardTrainerConfig
+
         return RewardTrainerConfig(
             loss=self.loss,
             lam=0.5 if self.lam == "auto" else self.lam,

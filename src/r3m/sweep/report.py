@@ -310,16 +310,16 @@ def _estimated_total(finished: list[ControlRunData]) -> str:
     each other run at the median of the full records of its twins (same task, method and
     budget: :func:`r3m.sweep.runner.cost_key`, the key ``r3m sweep --dry-run`` uses)."""
     full: dict[tuple[Any, ...], list[float]] = {}
+    others: list[tuple[Any, ...]] = []  # the cost keys of the runs without a full record
     for run in finished:
         if run.timing is not None and run.timing.counted_from_start:
             full.setdefault(cost_key(run.config), []).append(run.timing.cpu_seconds)
+        else:
+            others.append(cost_key(run.config))
     recorded = sum(sum(times) for times in full.values()) / 3600
-    others = [r for r in finished if r.timing is None or not r.timing.counted_from_start]
     medians = {group: float(np.median(times)) for group, times in full.items()}
-    estimated = [medians[cost_key(r.config)] for r in others if cost_key(r.config) in medians]
-    unknown = Counter(
-        _twin_label(cost_key(r.config)) for r in others if cost_key(r.config) not in full
-    )
+    estimated = [medians[key] for key in others if key in medians]
+    unknown = Counter(_twin_label(key) for key in others if key not in full)
     text = (
         f"Estimated CPU time of all {len(finished)} finished runs: about "
         f"{recorded + sum(estimated) / 3600:.1f} CPU-hours, of which {recorded:.1f} recorded "

@@ -323,10 +323,6 @@ def cost_key(config: Mapping[str, Any]) -> tuple[Any, ...]:
     return (str(config.get("env_id")), method, *budget)
 
 
-def _twin_key(config: ControlConfig) -> tuple[Any, ...]:
-    return cost_key(dataclasses.asdict(config))
-
-
 def estimate_cost(spec: SweepSpec, out: Path | None = None) -> dict[str, Any]:
     """Number of runs and CPU-hours for the unfinished ones, and the CPU-hours the finished
     runs recorded in their timing.json.
@@ -343,6 +339,7 @@ def estimate_cost(spec: SweepSpec, out: Path | None = None) -> dict[str, Any]:
         for r in spec.runs
         if out is not None and (out / RUNS / r.key / "summary.json").exists()
     }
+    keys = {r.key: cost_key(dataclasses.asdict(r.config)) for r in control}
     timed, recorded = 0, 0.0
     twins: dict[tuple[Any, ...], list[float]] = {}
     for run in control:
@@ -350,13 +347,11 @@ def estimate_cost(spec: SweepSpec, out: Path | None = None) -> dict[str, Any]:
         if timing is not None:
             timed, recorded = timed + 1, recorded + timing.cpu_seconds
             if timing.counted_from_start:
-                twins.setdefault(_twin_key(run.config), []).append(timing.cpu_seconds)
+                twins.setdefault(keys[run.key], []).append(timing.cpu_seconds)
     rest = [r for r in control if r.key not in done]
-    modelled = [r for r in rest if _twin_key(r.config) not in twins]
+    modelled = [r for r in rest if keys[r.key] not in twins]
     speeds = {env: _measure(env) for env in sorted({r.config.env_id for r in modelled})}
-    from_twins = sum(
-        statistics.median(twins[_twin_key(r.config)]) for r in rest if _twin_key(r.config) in twins
-    )
+    from_twins = sum(statistics.median(twins[keys[r.key]]) for r in rest if keys[r.key] in twins)
     seconds = 0.0
     for run in modelled:
         cfg = run.config

@@ -56,17 +56,20 @@ def test_workers_end_when_the_process_that_started_them_is_killed(tmp_path: Path
         f"({str(tmp_path)!r}, 1)], 2):\n"
         "    pass\n"
     )
-    main = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT)
-    deadline = time.monotonic() + 60
-    while len(list(tmp_path.glob("*.pid"))) < 2 and time.monotonic() < deadline:
-        time.sleep(0.2)
-    pids = [int(p.read_text()) for p in tmp_path.glob("*.pid")]
-    assert len(pids) == 2
-    main.kill()
-    main.wait()
-    deadline = time.monotonic() + 20
-    while any(_alive(pid) for pid in pids) and time.monotonic() < deadline:
-        time.sleep(0.2)
+    # The killed process's resource tracker outlives it and reports the pool's queue
+    # semaphores, which it then removes; its stderr goes to a file, not into pytest's output.
+    with (tmp_path / "stderr.txt").open("w") as log:
+        main = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT, stderr=log)
+        deadline = time.monotonic() + 60
+        while len(list(tmp_path.glob("*.pid"))) < 2 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        pids = [int(p.read_text()) for p in tmp_path.glob("*.pid")]
+        assert len(pids) == 2
+        main.kill()
+        main.wait()
+        deadline = time.monotonic() + 20
+        while any(_alive(pid) for pid in pids) and time.monotonic() < deadline:
+            time.sleep(0.2)
     assert not any(_alive(pid) for pid in pids)
 
 

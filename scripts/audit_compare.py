@@ -22,7 +22,7 @@ from typing import Any
 import torch
 
 from r3m.audit.compare import SHARES, compare_rankings
-from r3m.audit.core import AuditConfig
+from r3m.audit.config import AuditConfig
 from r3m.audit.features import PRESETS, encoder_for, pair_features
 from r3m.data import load_pairs
 from r3m.runs import atomic_write_text, default_cache_dir

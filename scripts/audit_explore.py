@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from r3m.audit.core import AuditConfig, auroc, cross_fit, with_injected_flips
+from r3m.audit.config import AuditConfig
+from r3m.audit.core import auroc, cross_fit, with_injected_flips
 from r3m.audit.features import encoder_for, pair_features
 from r3m.data import load_pairs
 

@@ -72,7 +72,8 @@ def bandit(seeds: int) -> None:
 
 def audit(seeds: int) -> None:
     """Print a Markdown table of flagged-set quality under lam auto and the grid."""
-    from r3m.audit.core import AuditConfig, audit_features, detection
+    from r3m.audit.config import AuditConfig
+    from r3m.audit.core import audit_features, detection
 
     torch.set_num_threads(1)
     print("| injected | lam | flagged share | precision | recall | F1 |")

@@ -19,9 +19,9 @@ from pathlib import Path
 
 import torch
 
+from r3m.bench.config import BenchConfig
 from r3m.bench.margins import LAMS, MarginSetting, margin_trajectories
 from r3m.bench.pools import load_pool
-from r3m.bench.run import BenchConfig
 from r3m.plots import plot_margin_trajectories
 from r3m.runs import atomic_write_json, atomic_write_text, claim_output
 

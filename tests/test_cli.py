@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from r3m.bandit.experiment import BanditConfig
+from r3m.bandit.config import BanditConfig
 from r3m.cli import main
 from r3m.config import add_config_arguments, config_from_args, field_docs
 from r3m.runs import RunDir, atomic_write_text, read_metrics
@@ -27,12 +27,13 @@ def test_help_is_instant_and_lists_commands() -> None:
     assert time.perf_counter() - start < 5
     assert "bandit" in result.stdout and "data" in result.stdout
     assert result.stdout.startswith("usage: r3m ")
-    # neither --help nor --version nor data check nor control train --help imports torch
+    # neither --help nor --version nor data check nor a torch-free command's --help imports torch
     probe = (
         "import sys\n"
         "from r3m.cli import main\n"
         "for argv in (['--help'], ['--version'], ['data', 'check', '--help'],\n"
-        "             ['control', 'train', '--help']):\n"
+        "             ['control', 'train', '--help'], ['bandit', '--help'],\n"
+        "             ['bench', '--help'], ['audit', '--help'], ['sweep', '--help']):\n"
         "    try:\n"
         "        main(argv)\n"
         "    except SystemExit:\n"

@@ -255,7 +255,7 @@ def test_configs_default_to_the_scale_free_form() -> None:
 
 
 def test_audit_lam_share_puts_the_threshold_at_that_quantile() -> None:
-    from r3m.audit.core import AuditConfig
+    from r3m.audit.config import AuditConfig
 
     margin = np.linspace(-2.0, 8.0, 101)
     lam = AuditConfig(lam_share=0.1).pick_lam(margin, 0.6)

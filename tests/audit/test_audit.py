@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from r3m.audit.core import AuditConfig, audit_features, auroc, detection
+from r3m.audit.config import AuditConfig
+from r3m.audit.core import audit_features, auroc, detection
 from r3m.cli import main
 from r3m.lam import auto_lam
 

@@ -11,7 +11,8 @@ import torch
 from tests.audit.test_audit import _linear_pairs
 
 from r3m.audit.compare import compare_rankings, ranking_metrics
-from r3m.audit.core import AuditConfig, audit_features, detection, oriented_probabilities
+from r3m.audit.config import AuditConfig
+from r3m.audit.core import audit_features, detection, oriented_probabilities
 from r3m.errors import InputError
 
 pytest.importorskip("cleanlab")

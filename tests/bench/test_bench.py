@@ -9,9 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from r3m.bench.config import BenchConfig, quick_config
 from r3m.bench.pools import PoolConfig, load_pool
 from r3m.bench.report import compare
-from r3m.bench.run import BenchConfig, quick_config, run_bench
+from r3m.bench.run import run_bench
 from r3m.cli import main
 from r3m.errors import InputError
 from r3m.runs import read_metrics
@@ -250,7 +251,8 @@ def test_pools_only_builds_and_describes_the_pools(
 
 
 def test_the_audit_cross_fit_takes_any_registry_loss() -> None:
-    from r3m.audit.core import AuditConfig, cross_fit
+    from r3m.audit.config import AuditConfig
+    from r3m.audit.core import cross_fit
 
     rng = np.random.default_rng(0)
     first = rng.standard_normal((40, 6)).astype(np.float32)

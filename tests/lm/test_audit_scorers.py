@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from r3m.audit.core import AuditConfig, audit_margins, detection
+from r3m.audit.config import AuditConfig
+from r3m.audit.core import audit_margins, detection
 from r3m.cli import main
 
 

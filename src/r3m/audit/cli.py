@@ -38,7 +38,7 @@ def check_cleanlab_installed() -> None:
 
 
 def _audit_config_class() -> type:
-    from r3m.audit.core import AuditConfig
+    from r3m.audit.config import AuditConfig
 
     return AuditConfig
 
@@ -46,7 +46,7 @@ def _audit_config_class() -> type:
 def _cmd_audit(args: argparse.Namespace) -> int:
     from transformers.utils import logging as hf_logging
 
-    from r3m.audit.core import AuditConfig
+    from r3m.audit.config import AuditConfig
     from r3m.audit.export import check_export, export_clean
     from r3m.audit.features import PRESETS
     from r3m.audit.report import run_audit

@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from r3m.audit.config import AuditConfig
 from r3m.audit.core import (
-    AuditConfig,
     audit_features,
     cleanlab_result,
     cross_fit,

@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from r3m.audit.core import AuditConfig, AuditResult, audit_features, audit_margins, detection
+from r3m.audit.config import AuditConfig
+from r3m.audit.core import AuditResult, audit_features, audit_margins, detection
 from r3m.audit.html import HTML_ROWS, render_html
 from r3m.data import DataError, TextPair, load_pairs
 from r3m.runs import (

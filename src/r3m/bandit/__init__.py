@@ -9,8 +9,9 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
+    from r3m.bandit.config import BanditConfig
     from r3m.bandit.estimators import Fit, fit_joint, fit_profiled, project, sigma0_error
-    from r3m.bandit.experiment import BanditConfig, run_experiment, summarize
+    from r3m.bandit.experiment import run_experiment, summarize
     from r3m.bandit.instance import BanditData, BanditInstance, make_instance, sample_pairs
 
 __all__ = [
@@ -30,7 +31,8 @@ __all__ = [
 
 _HOMES = {
     **dict.fromkeys(("Fit", "fit_joint", "fit_profiled", "project", "sigma0_error"), "estimators"),
-    **dict.fromkeys(("BanditConfig", "run_experiment", "summarize"), "experiment"),
+    "BanditConfig": "config",
+    **dict.fromkeys(("run_experiment", "summarize"), "experiment"),
     **dict.fromkeys(("BanditData", "BanditInstance", "make_instance", "sample_pairs"), "instance"),
 }
 

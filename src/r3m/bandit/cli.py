@@ -19,7 +19,7 @@ COMMANDS = {
 
 
 def _bandit_config_class() -> type:
-    from r3m.bandit.experiment import BanditConfig
+    from r3m.bandit.config import BanditConfig
 
     return BanditConfig
 
@@ -32,7 +32,8 @@ QUICK_BANDIT = {"sizes": (250, 1000, 4000), "seeds": 2, "theorem_max_n": 1000}
 
 
 def _cmd_bandit(args: argparse.Namespace) -> int:
-    from r3m.bandit.experiment import BanditConfig, run_experiment, summarize
+    from r3m.bandit.config import BanditConfig
+    from r3m.bandit.experiment import run_experiment, summarize
     from r3m.bandit.report import format_table, read_results, write_results
     from r3m.runs import RunDir, claim_output
 

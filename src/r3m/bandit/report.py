@@ -9,7 +9,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from r3m.bandit.experiment import BanditConfig
+from r3m.bandit.config import BanditConfig
 from r3m.errors import InputError
 from r3m.runs import atomic_write_json, atomic_write_text, config_to_dict
 

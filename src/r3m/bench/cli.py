@@ -22,7 +22,7 @@ def _command(config: Any, args: argparse.Namespace) -> str:
     """The command line that remakes ``config``: ``--quick`` and the fields that differ."""
     import dataclasses
 
-    from r3m.bench.run import BenchConfig, quick_config
+    from r3m.bench.config import BenchConfig, quick_config
 
     base = quick_config() if args.quick else BenchConfig()
     parts = ["r3m", "bench", *(["--quick"] if args.quick else [])]
@@ -38,8 +38,9 @@ def _command(config: Any, args: argparse.Namespace) -> str:
 def _cmd_bench(args: argparse.Namespace) -> int:
     import dataclasses
 
+    from r3m.bench.config import BenchConfig, quick_config
     from r3m.bench.report import console_lines, write_bench_report
-    from r3m.bench.run import BenchConfig, fits_of, quick_config, run_bench
+    from r3m.bench.run import fits_of, run_bench
 
     if args.out is None and not (args.dry_run or args.pools_only):
         raise UsageError("--out is required unless --dry-run or --pools-only")
@@ -88,7 +89,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def add_parser(sub: Any) -> None:
     """Add ``bench`` to the top-level subparsers ``sub``."""
-    from r3m.bench.run import BenchConfig
+    from r3m.bench.config import BenchConfig
 
     bench = sub.add_parser(
         "bench",

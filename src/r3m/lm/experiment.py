@@ -350,7 +350,7 @@ def audit_and_clean(
     flips' ids, and the audit's numbers on those flips."""
     import torch
 
-    from r3m.audit.core import AuditConfig
+    from r3m.audit.config import AuditConfig
     from r3m.audit.export import export_clean
     from r3m.audit.features import PRESETS
     from r3m.audit.report import run_audit

@@ -176,7 +176,7 @@ def _build_bench(values: dict[str, Any], where: str) -> Any:
     """A :class:`~r3m.bench.run.BenchConfig` from a grid point; a scalar given to a tuple
     field (``pools: HalfCheetah-v5``) is a one-value tuple, a list is the tuple itself
     (``pools: [[HalfCheetah-v5, Hopper-v5]]`` is one run over both)."""
-    from r3m.bench.run import BenchConfig
+    from r3m.bench.config import BenchConfig
 
     fields = {f.name: f for f in dataclasses.fields(BenchConfig)}
     unknown = sorted(set(values) - set(fields))

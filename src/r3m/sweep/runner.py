@@ -97,7 +97,7 @@ def read_invocations(out: Path) -> list[Invocation]:
 
 
 def _train(config: Any, path: Path) -> None:
-    from r3m.bench.run import BenchConfig
+    from r3m.bench.config import BenchConfig
 
     if isinstance(config, ControlConfig):
         from r3m.control.loop import train_control

@@ -9,7 +9,8 @@ pipeline: sentiment
 retries: 1
 base: {samples: 4, train_prompts: 50, eval_prompts: 200, epochs: 2.0, threads: 1}
 grids:
-  # design cells: 30% random flips, beta 0.1, seeds 0-2 (candidates not yet in lm/k4)
+  # design cells: 30% random flips, beta 0.1, seeds 0-2; every design row runs here, on one
+  # machine at one thread count (lm/k4 holds earlier rows of some of these specs)
   - spec:
       - "r3m:0.3:0:beta=0.1:share=0.5"
       - "r3m:0.3:0:beta=0.1:share=0.8"
@@ -20,6 +21,18 @@ grids:
       - "r3m:0.3:2:beta=0.1:share=0.5"
       - "r3m:0.3:2:beta=0.1:share=0.8"
       - "r3m:0.3:2:0.2:beta=0.1"
+      - "dpo:0.3:0:lr=0.005:beta=0.1"
+      - "dpo:0.3:1:lr=0.005:beta=0.1"
+      - "dpo:0.3:2:lr=0.005:beta=0.1"
+      - "dpo:0.0:0:lr=0.01:beta=0.1"
+      - "dpo:0.0:1:lr=0.01:beta=0.1"
+      - "dpo:0.0:2:lr=0.01:beta=0.1"
+      - "r3m:0.3:0:beta=0.1:share=0.2"
+      - "r3m:0.3:1:beta=0.1:share=0.2"
+      - "r3m:0.3:2:beta=0.1:share=0.2"
+      - "r3m:0.3:0:0.1:beta=0.1"
+      - "r3m:0.3:1:0.1:beta=0.1"
+      - "r3m:0.3:2:0.1:beta=0.1"
   # held-out cells, seeds 5-9: the comparators (they do not depend on the choice).
   # Clean-label DPO at its tuned lr 1e-2, once per seed and beta.
   - spec:

@@ -217,3 +217,39 @@ def test_quiet_turns_progress_off_here_and_in_workers(monkeypatch: pytest.Monkey
     assert not console.show_progress(True)
     assert console.os.environ[console.QUIET_ENV] == "1"  # inherited by worker processes
     assert console.os.environ["HF_DATASETS_DISABLE_PROGRESS_BARS"] == "1"
+
+
+def _leaf_commands() -> list[tuple[str, ...]]:
+    import argparse
+
+    from r3m.cli import build_parser
+
+    def walk(parser: argparse.ArgumentParser, path: tuple[str, ...]) -> list[tuple[str, ...]]:
+        subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        if not subs:
+            return [path]
+        return [
+            leaf for a in subs for n, child in a.choices.items() for leaf in walk(child, (*path, n))
+        ]
+
+    return walk(build_parser(), ())
+
+
+@pytest.mark.parametrize("command", _leaf_commands(), ids=" ".join)
+def test_every_help_renders_and_ends_with_an_example_that_parses(
+    command: tuple[str, ...], capsys: pytest.CaptureFixture[str]
+) -> None:
+    import shlex
+
+    from r3m.cli import EXAMPLES, build_parser
+
+    with pytest.raises(SystemExit) as exit_:
+        main([*command, "--help"])
+    assert exit_.value.code == 0
+    text = capsys.readouterr().out
+    assert "%%" not in text and "%(" not in text, text
+    example = EXAMPLES[" ".join(command)]
+    assert f"example: {example}" in " ".join(text.split()), text
+    words = shlex.split(example)
+    assert words[0] == "r3m" and tuple(words[1 : 1 + len(command)]) == command
+    build_parser(commands=(command[0],)).parse_args(words[1:])  # exits 2 if it does not parse

@@ -141,6 +141,39 @@ def _command_groups() -> list[tuple[dict[str, str], Callable[[Any], None]]]:
     ]
 
 
+EXAMPLES = {
+    "bandit": "r3m bandit --quick --out runs/bandit",
+    "data check": "r3m data check pairs.jsonl",
+    "control train": "r3m control train --env-id HalfCheetah-v5 --noise stochastic:tau=1 "
+    "--loss r3m --out runs/r3m",
+    "control oracle": "r3m control oracle --env-id HalfCheetah-v5 --out runs/oracle",
+    "control demo": "r3m control demo --out runs/demo",
+    "lm reward": "r3m lm reward --model MODEL_DIR --data pairs.jsonl --out runs/rm",
+    "lm sft": "r3m lm sft --model MODEL_DIR --data pairs.jsonl --out runs/sft",
+    "lm dpo": "r3m lm dpo --model MODEL_DIR --data pairs.jsonl --method r3m --out runs/dpo",
+    "lm eval": "r3m lm eval --policy runs/dpo --reference MODEL_DIR --data pairs.jsonl "
+    "--judge vader --out runs/eval",
+    "lm agreement": "r3m lm agreement --run runs/dpo --judge vader --out runs/agreement",
+    "audit": "r3m audit pairs.jsonl --out runs/audit --export-clean clean.jsonl",
+    "sweep": "r3m sweep paper-chosen --dry-run",
+    "report": "r3m report runs/sweeps/paper-chosen --out runs/report",
+    "bench": "r3m bench --quick --out runs/bench",
+    "plot": "r3m plot runs/demo/ce runs/demo/r3m --out runs/figures",
+}
+"""One example command line per leaf command, shown at the end of its ``--help``."""
+
+
+def _add_examples(parser: argparse.ArgumentParser, path: tuple[str, ...] = ()) -> None:
+    """Put each leaf command's example of :data:`EXAMPLES` under its ``--help``."""
+    subparsers = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    for action in subparsers:
+        for name, child in action.choices.items():
+            _add_examples(child, (*path, name))
+    example = EXAMPLES.get(" ".join(path))
+    if not subparsers and example is not None:
+        parser.epilog = f"example: {example}"
+
+
 def _command_in(argv: Sequence[str]) -> str | None:
     """The command a command line names: its first word that is not an option (the
     top-level options take no value)."""
@@ -175,6 +208,7 @@ def build_parser(commands: Collection[str] | None = None) -> argparse.ArgumentPa
         else:
             for name, text in names.items():
                 sub.add_parser(name, help=text)
+    _add_examples(parser)
     return parser
 
 

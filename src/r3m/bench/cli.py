@@ -95,7 +95,7 @@ def add_parser(sub: Any) -> None:
         "bench",
         help=COMMANDS["bench"],
         description="Every loss of r3m.losses on the same pairs and labels, many seeds, "
-        "tuned on true or on noisy validation labels; differences to CE with 95%% intervals "
+        "tuned on true or on noisy validation labels; differences to CE with 95% intervals "
         "(docs/results/bench.md).",
     )
     add_config_arguments(bench, BenchConfig)

@@ -3,6 +3,10 @@ site_description: Robust reinforcement learning from corrupted human feedback (R
 docs_dir: docs
 site_dir: site
 strict: true
+# The run folders of the committed sweeps stay in the repository (the reports regenerate from
+# them) but are not part of the site; the pages name them by path.
+exclude_docs: |
+  results/*/sweep/
 theme:
   name: material
   features: [navigation.sections, search.highlight]
@@ -22,6 +26,7 @@ nav:
   - Results:
       - Robustness benchmark: results/bench.md
       - A lambda without a grid: results/lam-default.md
+      - R^3M-DPO's default: results/lm-default.md
       - Lambda end to end: results/lam-e2e.md
       - Control: results/control.md
       - Audit: results/audit.md

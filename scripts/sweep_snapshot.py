@@ -1,6 +1,6 @@
 """Copy the finished runs of a control sweep into a folder to commit: per run its config,
 metrics, tables, summary, timing and manifest (no checkpoints, no TensorBoard), plus the
-sweep's spec, manifest and invocation log. A later session continues the sweep from the copy:
+sweep's spec, manifest and invocation log. A later run continues the sweep from the copy:
 
     python scripts/sweep_snapshot.py runs/sweeps/lam-e2e docs/results/lam-e2e/sweep
     cp -r docs/results/lam-e2e/sweep runs/sweeps/lam-e2e   # on a machine without the runs

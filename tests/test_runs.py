@@ -206,25 +206,25 @@ def test_run_clock_adds_this_process_to_the_saved_record(
     monkeypatch.setattr("time.monotonic", lambda: clock_values["wall"])
     clock = RunClock()
     clock_values.update(cpu=12.5, wall=104.0)
-    assert clock.now() == Timing(2.5, 4.0, sessions=1, counted_from_start=True)
-    clock.resume(Timing(60.0, 90.0, sessions=2))  # two earlier processes
-    assert clock.now() == Timing(62.5, 94.0, sessions=3, counted_from_start=True)
+    assert clock.now() == Timing(2.5, 4.0, processes=1, counted_from_start=True)
+    clock.resume(Timing(60.0, 90.0, processes=2))  # two earlier processes
+    assert clock.now() == Timing(62.5, 94.0, processes=3, counted_from_start=True)
     clock.resume(None)  # a checkpoint written without timing: what came before is unknown
-    assert clock.now() == Timing(2.5, 4.0, sessions=1, counted_from_start=False)
+    assert clock.now() == Timing(2.5, 4.0, processes=1, counted_from_start=False)
 
 
 def test_timing_round_trips_and_bad_records_are_refused(tmp_path: Path) -> None:
     assert read_timing(tmp_path) is None
-    record = Timing(1.5, 2.0, sessions=2, counted_from_start=False)
+    record = Timing(1.5, 2.0, processes=2, counted_from_start=False)
     atomic_write_json(tmp_path / TIMING, dataclasses.asdict(record))
     assert read_timing(tmp_path) == record
     for bad in (
         [],
         {"cpu_seconds": 1.0},
-        {"cpu_seconds": -1.0, "wall_seconds": 1.0, "sessions": 1, "counted_from_start": True},
-        {"cpu_seconds": "nan", "wall_seconds": 1.0, "sessions": 1, "counted_from_start": True},
-        {"cpu_seconds": 1.0, "wall_seconds": 1.0, "sessions": 1.5, "counted_from_start": True},
-        {"cpu_seconds": 1.0, "wall_seconds": 1.0, "sessions": 1, "counted_from_start": "yes"},
+        {"cpu_seconds": -1.0, "wall_seconds": 1.0, "processes": 1, "counted_from_start": True},
+        {"cpu_seconds": "nan", "wall_seconds": 1.0, "processes": 1, "counted_from_start": True},
+        {"cpu_seconds": 1.0, "wall_seconds": 1.0, "processes": 1.5, "counted_from_start": True},
+        {"cpu_seconds": 1.0, "wall_seconds": 1.0, "processes": 1, "counted_from_start": "yes"},
     ):
         atomic_write_json(tmp_path / TIMING, bad)
         with pytest.raises(InputError, match=r"timing\.json: not a timing record"):

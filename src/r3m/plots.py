@@ -21,6 +21,7 @@ __all__ = [
     "plot_bandit_rates",
     "plot_bench_heatmap",
     "plot_control",
+    "plot_demo",
     "plot_lam_sensitivity",
     "plot_loss_shape",
     "plot_margin_trajectories",
@@ -187,6 +188,55 @@ def plot_control(runs: list[Any], out_dir: str | os.PathLike[str]) -> list[Path]
         safe = f"{env_id}__{noise or 'oracle'}".replace(":", "_").replace("/", "-").replace("=", "")
         written.append(save_figure(fig, Path(out_dir) / f"{safe}.png"))
     return written
+
+
+def plot_demo(
+    rows: list[dict[str, Any]],
+    runs: list[Any],
+    path: str | os.PathLike[str],
+    labels: dict[str, str],
+) -> Path:
+    """``make demo``'s figure: held-out accuracy seed by seed (a line joins one seed's
+    methods; the mean and its 95% interval beside), the flagged set's precision and recall
+    with 95% intervals, and the one-seed PPO learning curves (EMA 0.2) on R^3M's reward and
+    on the true reward."""
+    import numpy as np
+
+    plt = pyplot()
+    fig, (acc, flags, curves) = plt.subplots(1, 3, figsize=(15, 4.2))
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    seeds = sorted({r["seed"] for r in rows})
+    value = {(r["method"], r["seed"]): r for r in rows}
+    x = np.arange(len(methods))
+    for seed in seeds:
+        acc.plot(x, [value[m, seed]["test_acc"] for m in methods], "-", color="grey", alpha=0.4)
+    for i, method in enumerate(methods):
+        s = summarize([value[method, seed]["test_acc"] for seed in seeds])
+        color = "tab:red" if method.startswith("r3m") else "tab:blue" if i == 0 else "tab:green"
+        acc.errorbar(i + 0.15, s.mean, yerr=[[s.mean - s.low], [s.high - s.mean]], fmt="o",
+                     color=color, capsize=4)  # fmt: skip
+    acc.set_xticks(x, [labels.get(m, m) for m in methods])
+    acc.set(ylabel="held-out accuracy (true order)",
+            title=f"paired, {len(seeds)} seeds: mean, 95% interval")  # fmt: skip
+    flagger = next((m for m in methods if "precision" in value[m, seeds[0]]), None)
+    if flagger is not None:
+        parts = [summarize([value[flagger, seed][k] for seed in seeds])
+                 for k in ("precision", "recall")]  # fmt: skip
+        flags.bar([0, 1], [p.mean for p in parts], color=["tab:red", "salmon"],
+                  yerr=[[p.mean - p.low for p in parts], [p.high - p.mean for p in parts]],
+                  capsize=6)  # fmt: skip
+        corrupted = summarize([value[flagger, seed]["corrupted"] for seed in seeds]).mean
+        flags.axhline(corrupted, color="grey", linestyle="--", label="corrupted share")
+        flags.set_xticks([0, 1], ["precision", "recall"])
+        flags.set(ylim=(0, 1), title=f"{labels.get(flagger, flagger)}: delta > 0 vs corrupted")
+        flags.legend(fontsize=8)
+    for run in runs:
+        color, label = _COLORS.get(run.method, "grey"), _LABELS.get(run.method, run.method)
+        curves.plot(run.timesteps, ema(list(map(float, run.returns))), color=color, label=label)
+    curves.set(xlabel="timesteps", ylabel="true return (EMA 0.2)",
+               title="PPO end to end: one seed, a demonstration")  # fmt: skip
+    curves.legend(fontsize=8)
+    return save_figure(fig, path)
 
 
 def plot_paired_cells(

@@ -417,7 +417,7 @@ class Timing:
     """CPU time of the processes, all their threads (``time.process_time``)."""
     wall_seconds: float = 0.0
     """Wall-clock time (``time.monotonic``), waits for a shared CPU included."""
-    sessions: int = 0
+    processes: int = 0
     """How many processes it sums: 1 plus the number of resumes (those since the record
     began, when not ``counted_from_start``)."""
     counted_from_start: bool = True
@@ -434,12 +434,12 @@ class Timing:
         if not isinstance(value, dict):
             raise ValueError(f"not a timing record: {value!r}")
         cpu, wall = float(value["cpu_seconds"]), float(value["wall_seconds"])
-        sessions, counted = value["sessions"], value["counted_from_start"]
+        processes, counted = value["processes"], value["counted_from_start"]
         if not (math.isfinite(cpu) and math.isfinite(wall) and cpu >= 0 and wall >= 0):
             raise ValueError(f"timing seconds must be finite and >= 0: {value!r}")
-        if not isinstance(sessions, int) or sessions < 0 or not isinstance(counted, bool):
+        if not isinstance(processes, int) or processes < 0 or not isinstance(counted, bool):
             raise ValueError(f"not a timing record: {value!r}")
-        return cls(cpu, wall, sessions, counted)
+        return cls(cpu, wall, processes, counted)
 
 
 class RunClock:
@@ -464,7 +464,7 @@ class RunClock:
         return Timing(
             cpu_seconds=self.before.cpu_seconds + time.process_time() - self._cpu,
             wall_seconds=self.before.wall_seconds + time.monotonic() - self._wall,
-            sessions=self.before.sessions + 1,
+            processes=self.before.processes + 1,
             counted_from_start=self.before.counted_from_start,
         )
 

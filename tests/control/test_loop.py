@@ -335,18 +335,30 @@ def test_plot_reads_run_folders(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert main(["plot", str(tmp_path / "nothing")]) == 2
 
 
-def test_demo_runs_three_methods_and_prints_table(
+def test_demo_prints_the_paired_table_and_the_flags_and_draws_one_figure(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from r3m.control.demo import DEMO, demo_configs, run_demo
+    """The demo's pipeline on a tiny budget (a synthetic pool, 3 seeds, tiny PPO): not its
+    numbers, which the full budget gives (BENCHMARKS.md, README)."""
+    from r3m.bench.config import BenchConfig
+    from r3m.control.demo import DEMO, PAIRED, demo_configs, run_demo
 
     assert DEMO.env_id == "HalfCheetah-v5" and DEMO.timesteps == 200_000
-    assert set(demo_configs()) == {"oracle", "ce", "r3m"}
-    written = run_demo(tmp_path, base=tiny(timesteps=1024), workers=2)  # worker processes
+    assert DEMO.lam is None and DEMO.lam_share is None  # R^3M at its default
+    assert PAIRED.seeds >= 10 and PAIRED.pools == ("Hopper-v5",)
+    assert set(demo_configs()) == {"oracle", "r3m"}
+    paired = BenchConfig(pools=("linear",), noises=("flip:eps=0.3",), seeds=3,
+                         train_pairs=200, val_pairs=50, test_pairs=200,
+                         weight_decays=(3e-3,), epochs=(10,))  # fmt: skip
+    written = run_demo(tmp_path, base=tiny(timesteps=1024), workers=2, paired_config=paired)
     out = capsys.readouterr().out
-    for method in ("oracle", "ce", "r3m"):
+    assert "| R^3M (default) |" in out and "| Dr. DPO |" in out and "of 3 |" in out
+    assert "precision (flagged pairs that were corrupted)" in out and "recall" in out
+    for method in ("oracle", "r3m"):
         assert f"| {method} | 1 | 1024 |" in out
-    assert any(p.suffix == ".png" for p in written)
+    assert [p.name for p in written] == ["demo.png", "table.md"]
+    rows = (tmp_path / "paired" / "results.jsonl").read_text().splitlines()
+    assert len(rows) == 9  # 3 seeds x CE, R^3M, Dr. DPO
 
 
 def test_tensorboard_scalars_written(tmp_path: Path) -> None:
@@ -374,9 +386,13 @@ def test_lam_auto_sets_lam_each_stage_and_resumes_exactly(tmp_path: Path) -> Non
 
 
 def test_demo_twice_with_resume_reuses_the_runs(tmp_path: Path) -> None:
+    from r3m.bench.config import BenchConfig
     from r3m.control.demo import run_demo
 
-    run_demo(tmp_path, base=tiny(timesteps=512), workers=1, resume=True)
+    paired = BenchConfig(pools=("linear",), noises=("flip:eps=0.3",), seeds=2,
+                         train_pairs=100, val_pairs=50, test_pairs=100,
+                         weight_decays=(3e-3,), epochs=(10,))  # fmt: skip
+    run_demo(tmp_path, base=tiny(timesteps=512), workers=1, resume=True, paired_config=paired)
     before = (tmp_path / "r3m" / "metrics.jsonl").read_text()
-    run_demo(tmp_path, base=tiny(timesteps=512), workers=1, resume=True)
+    run_demo(tmp_path, base=tiny(timesteps=512), workers=1, resume=True, paired_config=paired)
     assert (tmp_path / "r3m" / "metrics.jsonl").read_text() == before

@@ -118,9 +118,12 @@ def train_stacked(
         model: the stack.
         groups: which loss each model trains with (covering ``0:M``).
         weight_decay: ``(M,)`` Adam L2 weight decay of each model.
-        first, second: ``(n, m, d)`` segments.
+        first: ``(n, m, d)`` segments of the first side of each pair.
+        second: ``(n, m, d)`` segments of the second side.
         labels: ``(n,)`` labels in {0, 1}.
-        epochs, batch_size, lr: as :class:`r3m.reward.RewardTrainerConfig`.
+        epochs: passes over the pairs, as :class:`r3m.reward.RewardTrainerConfig`.
+        batch_size: pairs per Adam step, likewise.
+        lr: Adam's learning rate, likewise.
         rng: draws the minibatch order.
         gamma: discount inside a segment.
         after_epoch: called with the number of epochs done after each epoch.

@@ -185,16 +185,23 @@ def build_stack(
 
 
 def run_cell(
-    config: BenchConfig, pool: Pool, noise_spec: str, seed: int, label: str | None = None
+    config: BenchConfig,
+    pool: Pool,
+    noise_spec: str,
+    seed: int,
+    label: str | None = None,
+    fits: list[tuple[str, float | None, float]] | None = None,
 ) -> list[dict[str, Any]]:
     """Train and evaluate every fit of the cell ``(pool, noise_spec, seed)``; the rows name
-    the pool by ``label``, the spec ``config.pools`` gives it (default its env)."""
+    the pool by ``label``, the spec ``config.pools`` gives it (default its env). ``fits``
+    (``(method, parameter, weight decay)``, each method's fits contiguous) replaces the
+    config's grids (:func:`fits_of`)."""
     name = pool.config.env if label is None else label
     data = cell_data(config, pool, noise_spec, seed)
     train, val, test, rng = data.train, data.val, data.test, data.rng
     returns = data.test_segments.true_rewards.sum(axis=1)
     test_features = torch.from_numpy(data.test_segments.features)
-    fits = fits_of(config)
+    fits = fits_of(config) if fits is None else fits
     stack, groups, decay = build_stack(fits, train, seed)
     rows: list[dict[str, Any]] = []
     corrupted = train["corrupted"]

@@ -45,10 +45,7 @@ def _cmd_control_demo(args: argparse.Namespace) -> int:
 
     base = dataclasses.replace(DEMO, timesteps=args.timesteps, seed=args.seed)
     check_count_flag("--workers", args.workers)
-    written = run_demo(
-        args.out, base, workers=args.workers, resume=args.resume, overwrite=args.overwrite
-    )
-    print("\nwrote " + ", ".join(str(p) for p in written))
+    run_demo(args.out, base, workers=args.workers, resume=args.resume, overwrite=args.overwrite)
     return 0
 
 
@@ -77,7 +74,8 @@ def add_parser(sub: Any) -> None:
         action.set_defaults(handler=_cmd_control, oracle_run=oracle)
     demo = control_sub.add_parser(
         "demo",
-        help="oracle vs CE vs R^3M on HalfCheetah-v5, stochastic teacher (what make demo runs)",
+        help="what make demo runs: CE vs R^3M vs Dr. DPO on fixed data (10 paired seeds), "
+        "then PPO on R^3M's reward beside the oracle (one seed)",
     )
     demo.add_argument("--out", type=Path, default=Path("runs/demo"), help="demo folder")
     add_overwrite(demo)

@@ -13,7 +13,7 @@ theme:
 nav:
   - Home: index.md
   - Install and quick start: install.md
-  - Architecture: architecture.md
+  - Which loss for my noise: which-loss.md
   - Guides:
       - Losses: losses.md
       - Robustness benchmark: bench.md
@@ -33,6 +33,7 @@ nav:
       - Language models: results/lm.md
       - Tabular theory: results/bandit.md
       - Sweeps: results/sweep.md
+  - Architecture: architecture.md
   - API reference:
       - Core: api/core.md
       - Control: api/control.md

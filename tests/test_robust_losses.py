@@ -23,8 +23,13 @@ from r3m.losses import (
     loss_info,
     make_loss,
     rdpo_loss,
+    repo_objective,
+    repo_posterior,
+    repo_reliability,
     ropo_loss,
     small_loss_objective,
+    sympo_loss,
+    sympo_ramp_loss,
 )
 
 ALL = available_losses()
@@ -41,7 +46,7 @@ def _bt(x: float) -> float:
 
 def test_registry_holds_every_loss_of_the_benchmark() -> None:
     assert set(ALL) == {"ce", "r3m", "cdpo", "rdpo", "ipo", "hinge", "ropo", "drdpo", "holder",
-                        "smallloss", "r3mm", "r3mz", "r3mq"}  # fmt: skip
+                        "smallloss", "r3mm", "r3mz", "r3mq", "sympo", "sympo_ramp", "repo"}  # fmt: skip
     for name in ALL:
         info = loss_info(name)
         assert info.summary
@@ -155,6 +160,12 @@ def test_gradcheck_float64(name: str) -> None:
         # against its closed form in the weights test below
         fixed = make_loss("r3mm", lam=0.4)
         assert torch.autograd.gradcheck(lambda m: fixed(m)[0], (margin,))
+        return
+    if name == "repo":
+        # likewise RE-PO's posterior weights (the E-step) are held fixed in the M-step:
+        # gradcheck at fixed weights; the closed form is checked in the RE-PO test below
+        weight = repo_posterior(margin.detach(), repo_reliability(margin, 0.9))
+        assert torch.autograd.gradcheck(lambda m: (weight * bt_loss(m)).mean(), (margin,))
         return
     assert torch.autograd.gradcheck(lambda m: loss.objective(m), (margin,))
 
@@ -271,3 +282,80 @@ def test_lm_methods_cover_the_registry() -> None:
     from r3m.lm.baselines import METHODS
 
     assert set(ALL) <= set(METHODS)
+
+
+# SymPO's reference code (github.com/nissymori/SymPO, alignment/train/loss.py) with label 1,
+# the SymPOTrainer's label for every pair: sigmoid_loss and symmetric_ramp_loss, per pair.
+def _sympo_reference_sigmoid(logits: torch.Tensor) -> torch.Tensor:
+    y = torch.ones_like(logits)
+    return torch.where(y == 1, 1 / (1 + torch.exp(logits)), 1 / (1 + torch.exp(-logits)))
+
+
+def _sympo_reference_ramp(logits: torch.Tensor) -> torch.Tensor:
+    y = torch.ones_like(logits)
+    return torch.where(
+        y == 1,
+        torch.clamp(0.5 - 0.5 * logits, min=0, max=1),
+        torch.clamp(0.5 + 0.5 * logits, min=0, max=1),
+    )
+
+
+def test_sympo_losses_match_the_reference_code_and_are_symmetric() -> None:
+    m = torch.linspace(-30, 30, 241, dtype=torch.float64)
+    torch.testing.assert_close(sympo_loss(m), _sympo_reference_sigmoid(m), rtol=1e-12, atol=0)
+    torch.testing.assert_close(sympo_ramp_loss(m), _sympo_reference_ramp(m), rtol=0, atol=0)
+    for fn in (sympo_loss, sympo_ramp_loss):
+        torch.testing.assert_close(fn(m) + fn(-m), torch.ones_like(m), rtol=0, atol=1e-15)
+    # the reference's exp overflows to inf in float32 beyond ~88; ours stays exact
+    big = torch.tensor([-1e4, 1e4])
+    assert torch.equal(sympo_loss(big), torch.tensor([1.0, 0.0]))
+    assert make_loss("sympo")(m)[0].equal(sympo_loss(m))
+
+
+def test_sympo_ramp_has_no_gradient_beyond_unit_margin() -> None:
+    m = torch.tensor([-3.0, -1.5, 0.5, 1.5, 3.0], dtype=torch.float64, requires_grad=True)
+    sympo_ramp_loss(m).sum().backward()
+    assert m.grad is not None
+    assert m.grad.tolist() == [0.0, 0.0, -0.5, 0.0, 0.0]
+
+
+@pytest.mark.parametrize("eta", [0.55, 0.8, 0.99])
+def test_repo_posterior_is_bayes_rule(eta: float) -> None:
+    for m in MARGINS:
+        correct, wrong = eta * _sigmoid(m), (1 - eta) * _sigmoid(-m)
+        t = torch.tensor([m], dtype=torch.float64)
+        assert float(repo_posterior(t, eta)) == pytest.approx(
+            correct / (correct + wrong), rel=1e-12
+        )
+    assert torch.isfinite(repo_posterior(torch.tensor([-1e4, 1e4]), eta)).all()
+
+
+def test_repo_reliability_is_an_em_fixed_point_and_recovers_the_rate() -> None:
+    rng = np.random.default_rng(0)
+    true = torch.tensor(rng.normal(0.0, 4.0, size=20_000))
+    # labels drawn from Bradley-Terry on the true margin, then 20% swapped at random
+    given = torch.where(torch.rand(true.shape, generator=torch.Generator().manual_seed(1),
+                                   dtype=torch.float64) < torch.sigmoid(true), 1.0, -1.0)  # fmt: skip
+    swapped = torch.tensor(rng.random(true.shape) < 0.2)
+    margin = true * torch.where(swapped, -given, given)  # the calibrated model's margins
+    eta = repo_reliability(margin, 0.9)
+    assert float(eta) == pytest.approx(float(repo_posterior(margin, eta).mean()), abs=1e-4)
+    assert float(1 - eta) == pytest.approx(0.2, abs=0.02)
+    loss = make_loss("repo")
+    assert float(loss.corruption_estimate(margin)) == pytest.approx(float(1 - eta), rel=1e-12)
+    # rows of a batch are estimated separately; a clean batch of agreeing pairs: eta -> 1
+    both = torch.stack([margin[:1000], torch.full((1000,), 6.0, dtype=torch.float64)])
+    assert repo_reliability(both, 0.9).shape == (2,)
+    assert float(repo_reliability(both, 0.9)[1]) > 0.99
+
+
+def test_repo_gradient_is_bradley_terry_weighed_by_the_detached_posterior() -> None:
+    m = torch.tensor(MARGINS, dtype=torch.float64, requires_grad=True)
+    repo_objective(m, 0.8).backward()
+    with torch.no_grad():
+        w = repo_posterior(m, repo_reliability(m, 0.8))
+        expected = -w * torch.sigmoid(-m) / len(MARGINS)
+    assert m.grad is not None
+    torch.testing.assert_close(m.grad, expected, rtol=1e-12, atol=1e-15)
+    flagged = make_loss("repo", eta=0.8).flagged(m.detach())
+    assert flagged.tolist() == [bool(x < 0.5) for x in w]

@@ -60,10 +60,15 @@ __all__ = [
     "r3m_threshold",
     "rdpo_loss",
     "register_loss",
+    "repo_objective",
+    "repo_posterior",
+    "repo_reliability",
     "ropo_loss",
     "segment_return",
     "small_loss_objective",
     "spread_threshold",
+    "sympo_loss",
+    "sympo_ramp_loss",
 ]
 
 
@@ -325,6 +330,68 @@ def ropo_loss(margin: Tensor, alpha: float) -> Tensor:
     return scale * bt_loss(margin) + scale * alpha * torch.sigmoid(-margin)
 
 
+def sympo_loss(margin: Tensor) -> Tensor:
+    """SymPO's symmetric sigmoid loss (Nishimori et al. 2025, the reference code's
+    ``sigmoid_loss`` on the DPO margin): ``sigmoid(-m)``. Symmetric (``l(m) + l(-m) = 1``),
+    so under symmetric label noise the risk has the clean risk's minimizer; its gradient
+    ``-sigmoid(m) sigmoid(-m)`` vanishes for confidently contradicted pairs. ``torch.sigmoid``
+    is exact at any margin (no overflow)."""
+    return torch.sigmoid(-margin)
+
+
+def sympo_ramp_loss(margin: Tensor) -> Tensor:
+    """SymPO's symmetric ramp loss (the reference code's ``symmetric_ramp_loss``):
+    ``clamp(1/2 - m/2, 0, 1)``, also symmetric (``l(m) + l(-m) = 1``); zero gradient once
+    ``|m| > 1``."""
+    return (0.5 - 0.5 * margin).clamp(0.0, 1.0)
+
+
+REPO_EM_STEPS = 20
+"""EM iterations per batch of :func:`repo_reliability` (from the prior ``eta``)."""
+
+
+def repo_posterior(margin: Tensor, eta: Tensor | float) -> Tensor:
+    """RE-PO's E-step: the posterior probability that each pair's label is correct when the
+    annotator gives the true order with probability ``eta`` (reliability) and the true order
+    follows Bradley-Terry in the margin::
+
+        w_i = eta sigmoid(m_i) / (eta sigmoid(m_i) + (1 - eta) sigmoid(-m_i))
+            = sigmoid(m_i + logit(eta))
+
+    written in the last form, which is exact at any margin (``eta`` broadcast over the last
+    dimension)."""
+    eta = torch.as_tensor(eta, dtype=margin.dtype, device=margin.device).clamp(1e-6, 1 - 1e-6)
+    logit = torch.log(eta) - torch.log1p(-eta)
+    return torch.sigmoid(margin + (logit.unsqueeze(-1) if logit.ndim else logit))
+
+
+def repo_reliability(margin: Tensor, eta: float) -> Tensor:
+    """RE-PO's estimate of the annotator's reliability on a batch (shape
+    ``margin.shape[:-1]``, detached): EM from the prior ``eta``, alternating the posterior
+    (:func:`repo_posterior`) and the reliability's M-step ``eta = mean_i w_i`` for
+    :data:`REPO_EM_STEPS` steps, kept in [0.5, 1) (a reliability below 0.5 would relabel
+    the whole batch). ``1 - eta`` is the estimated share of wrong labels."""
+    m = margin.detach()
+    current = torch.full(m.shape[:-1], float(eta), dtype=m.dtype, device=m.device)
+    for _ in range(REPO_EM_STEPS):
+        current = repo_posterior(m, current).mean(dim=-1).clamp(0.5, 1 - 1e-6)
+    return current
+
+
+def repo_objective(margin: Tensor, eta: float) -> Tensor:
+    """RE-PO for one annotator (Cao et al., ICLR 2026), over the last dimension: each pair's
+    Bradley-Terry loss weighed by the detached posterior that its label is correct, at the
+    batch's EM estimate of the reliability::
+
+        L = mean_i w_i bt(m_i),   w_i = repo_posterior(m_i, repo_reliability(m, eta))
+
+    Written from the paper's abstract and project page (E-step: each label's posterior of
+    being correct; M-step: the policy and the reliability with those weights); no reference
+    code was available to check it against (docs/losses.md)."""
+    weight = repo_posterior(margin.detach(), repo_reliability(margin, eta)).detach()
+    return (weight * bt_loss(margin)).mean(dim=-1)
+
+
 def drdpo_objective(margin: Tensor, beta: float) -> Tensor:
     """Dr. DPO's batch objective (Wu et al., ICLR 2025, eq. 11)::
 
@@ -470,6 +537,9 @@ class PairLoss:
     """``margin -> mask`` of flagged pairs when it is not ``score > 0``."""
     flags: bool = False
     """Whether the method marks pairs as corrupted (its score is a detector)."""
+    corruption_estimate: Objective | None = None
+    """``margin -> (...)``: the method's own estimate of the batch's share of wrong labels
+    (RE-PO's ``1 - eta``); None for methods that make none."""
 
     def __call__(self, margin: Tensor) -> tuple[Tensor, Tensor]:
         """Per-pair ``(loss, score)`` of the margin's shape."""
@@ -564,6 +634,20 @@ def _build_holder(value: float | None) -> PairLoss:
     )
 
 
+def _build_repo(value: float | None) -> PairLoss:
+    assert value is not None
+
+    def per_pair(margin: Tensor) -> tuple[Tensor, Tensor]:
+        weight = repo_posterior(margin.detach(), repo_reliability(margin, value))
+        return bt_loss(margin), (1 - weight).detach()
+
+    return PairLoss(
+        "repo", value, per_pair, lambda m: repo_objective(m, value),
+        lambda m: per_pair(m)[1] > 0.5, flags=True,
+        corruption_estimate=lambda m: 1 - repo_reliability(m, value),
+    )  # fmt: skip
+
+
 def _build_small_loss(value: float | None) -> PairLoss:
     assert value is not None
 
@@ -611,6 +695,13 @@ _REGISTRY: dict[str, LossInfo] = {
                       "SLiC: hinge at target"),
     "ropo": LossInfo(_mean_loss("ropo", ropo_loss), "alpha", 1.0, (0.0, math.inf, False, False),
                      (1.0, 4.0, 16.0), "ROPO: BT plus the symmetric sigmoid loss, weight alpha"),
+    "sympo": LossInfo(lambda _: PairLoss("sympo", None, lambda m: (sympo_loss(m), _zeros(m))),
+                      summary="SymPO: symmetric sigmoid loss sigmoid(-m)"),
+    "sympo_ramp": LossInfo(
+        lambda _: PairLoss("sympo_ramp", None, lambda m: (sympo_ramp_loss(m), _zeros(m))),
+        summary="SymPO: symmetric ramp loss clamp((1 - m) / 2, 0, 1)"),
+    "repo": LossInfo(_build_repo, "eta", 0.9, (0.5, 1.0, True, False), (0.7, 0.8, 0.9),
+                     "RE-PO: BT weighed by each label's posterior, reliability by EM"),
     "drdpo": LossInfo(_build_drdpo, "beta", 1.0, (0.0, math.inf, False, False),
                       (0.5, 1.0, 2.0), "Dr. DPO: -beta' log-mean-exp of -loss/beta' per batch"),
     "holder": LossInfo(_build_holder, "gamma", 1.0, (0.0, math.inf, False, False),

@@ -224,6 +224,8 @@ def run_cell(
             margin = train_m[group.start : group.stop]
             score = group.loss(margin)[1].numpy()
             flagged = group.loss.flagged(margin).numpy()
+            estimate = group.loss.corruption_estimate
+            estimates = None if estimate is None else estimate(margin).numpy()
             for i in range(group.start, group.stop):
                 method, value, wd = fits[i]
                 row: dict[str, Any] = {
@@ -240,6 +242,8 @@ def run_cell(
                     row["flagged"] = float(hit.mean())
                     row["precision"] = float(corrupted[hit].mean()) if hit.any() else None
                     row["recall"] = float(hit[corrupted].mean()) if corrupted.any() else None
+                if estimates is not None:
+                    row["corruption_estimate"] = float(estimates[i - group.start])
                 rows.append(row)
         stack.train()
 

@@ -123,6 +123,8 @@ class R3MDPOTrainer(BatchMetrics, DPOTrainer):
         self.record("rewards/accuracies", margin > 0)
         self.record("rewards/margins", margin)
         self.record_r3m(delta)
+        if self.pair_loss.corruption_estimate is not None:  # RE-PO's 1 - reliability
+            self.record("r3m/corruption_estimate", self.pair_loss.corruption_estimate(margin))
         if return_outputs:
             raise ValueError("R3MDPOTrainer does not return logits (TRL's fused LM head)")
         return loss

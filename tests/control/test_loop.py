@@ -225,7 +225,7 @@ def test_resume_after_kill_9_equals_uninterrupted(tmp_path: Path) -> None:
     # the time of both processes is summed; the results above do not depend on it
     whole_time, killed_time = read_timing(tmp_path / "whole"), read_timing(killed)
     assert whole_time is not None and killed_time is not None
-    assert (whole_time.sessions, killed_time.sessions) == (1, 2)
+    assert (whole_time.processes, killed_time.processes) == (1, 2)
     assert killed_time.counted_from_start and killed_time.cpu_seconds > 0
 
 

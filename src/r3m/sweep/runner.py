@@ -163,32 +163,194 @@ def _local(
         yield tasks[index][0], result
 
 
+INFRASTRUCTURE_RETRIES = 20
+"""How many times Ray reschedules a run whose worker process or node died (a system failure:
+a preempted node, an OOM kill). Ray never retries a run's own exception, and :func:`execute`
+catches those anyway and counts them against the sweep's ``retries``."""
+
+
+def _on_node(config: Any, folder: str, retries: int, board: Any) -> dict[str, Any]:
+    """A Ray task: tell the board which node runs it, then :func:`execute` (resuming from the
+    run's last checkpoint when Ray reschedules it after a lost node)."""
+    import ray
+
+    node = ray.get_runtime_context().get_node_id()
+    board.started.remote(folder, node)
+    return {**execute(config, folder, retries), "node": node}
+
+
+class _Board:
+    """Which node runs which run (a Ray actor, updated by the tasks as they start)."""
+
+    def __init__(self) -> None:
+        self.running: dict[str, str] = {}
+
+    def started(self, folder: str, node: str) -> None:
+        self.running[folder] = node
+
+    def snapshot(self) -> dict[str, str]:
+        return dict(self.running)
+
+
+def _visible_here(folder: str, token: str) -> str | None:
+    """On a node: None where the sweep folder's probe file holds ``token``, else the node's
+    address (a node that does not see the driver's folder)."""
+    import ray
+
+    probe = Path(folder) / RUNS / f".r3m-probe-{token}"
+    try:
+        if probe.read_text("utf-8") == token:
+            return None
+    except OSError:
+        pass
+    return str(ray.util.get_node_ip_address())
+
+
+def _check_shared_folder(ray: Any, out: Path) -> None:
+    """Refuse a sweep folder that some alive node cannot see (results written there would be
+    lost to the driver): every node reads a probe file the driver writes.
+
+    Raises:
+        InputError: naming the nodes and what to do.
+    """
+    import secrets
+
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    token = secrets.token_hex(8)
+    probe = out / RUNS / f".r3m-probe-{token}"
+    probe.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(probe, token)
+    try:
+        check = ray.remote(num_cpus=0)(_visible_here)
+        refs = [
+            check.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], False))
+            .remote(str(out), token)
+            for n in ray.nodes() if n["Alive"]
+        ]  # fmt: skip
+        blind = [address for address in ray.get(refs) if address is not None]
+    finally:
+        probe.unlink(missing_ok=True)  # r3m's own probe
+    if blind:
+        raise InputError(
+            f"{out}: the sweep folder is not visible on node(s) {', '.join(sorted(blind))}; "
+            "put it on storage every node mounts at the same path (NFS, a mounted bucket)"
+        )
+
+
+def _say(line: str) -> None:
+    """One line on stderr, above the progress bar (tqdm.write keeps the bar whole)."""
+    import sys
+
+    tqdm.write(f"r3m sweep: {line}", file=sys.stderr)
+
+
 def _ray(
     tasks: list[tuple[str, ControlConfig, str]],
     workers: int,
     retries: int,
     address: str | None,
+    out: Path,
+    progress: bool = True,
 ) -> Iterator[tuple[str, dict[str, Any]]]:
+    """Runs as Ray tasks (one CPU each). A run whose node is lost is rescheduled on a
+    surviving node and resumes from its last checkpoint (:data:`INFRASTRUCTURE_RETRIES`);
+    each lost node is one line on stderr; progress per node after every finished run."""
     try:
         import ray
     except ImportError:
         raise InputError("--ray needs Ray: pip install 'r3m-rlhf[sweep]'") from None
+    from ray.exceptions import RayError
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
     started_here = not ray.is_initialized()
     if started_here:
         if address is None:
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+            # "local": a new instance of its own, never another Ray cluster on this machine
+            ray.init(address="local", num_cpus=workers, include_dashboard=False,
+                     log_to_driver=False)  # fmt: skip
         else:
             ray.init(address=address, log_to_driver=False)
     try:
-        remote = ray.remote(num_cpus=1, max_retries=0)(execute)
-        pending = {remote.remote(c, f, retries): key for key, c, f in tasks}
+        _check_shared_folder(ray, out.resolve())
+        here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), True)
+        board = (
+            ray.remote(num_cpus=0, max_restarts=-1)(_Board)
+            .options(scheduling_strategy=here)
+            .remote()
+        )  # on the driver's node, restarted empty if that node's worker dies
+        remote = ray.remote(num_cpus=1, max_retries=INFRASTRUCTURE_RETRIES)(_on_node)
+        pending = {remote.remote(c, f, retries, board): (key, f) for key, c, f in tasks}
+        alive = _alive_nodes(ray)
+        clock = _Progress(len(tasks))
         while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
+            done, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
+            alive = _report_lost_nodes(ray, alive)
             for ref in done:
-                yield pending.pop(ref), ray.get(ref)
+                key, _ = pending.pop(ref)
+                try:
+                    result = ray.get(ref)
+                except RayError as err:  # rescheduled INFRASTRUCTURE_RETRIES times already
+                    message = " ".join(str(err).split())[:300]
+                    result = {"status": "interrupted", "attempts": 0,
+                              "error": f"lost to infrastructure failures: {message}"}  # fmt: skip
+                clock.finished(result.get("node"))
+                if progress:
+                    try:
+                        running = ray.get(board.snapshot.remote(), timeout=10)
+                    except RayError:  # the board restarting: progress without the running
+                        running = {}
+                    queued = {fo for _, fo in pending.values()}
+                    in_flight = [n for f, n in running.items() if f in queued and n in alive]
+                    _say(clock.line(in_flight, alive))
+                yield key, result
     finally:
         if started_here:
             ray.shutdown()
+
+
+def _alive_nodes(ray: Any) -> dict[str, str]:
+    """Alive node id -> its address."""
+    return {n["NodeID"]: n["NodeManagerAddress"] for n in ray.nodes() if n["Alive"]}
+
+
+def _report_lost_nodes(ray: Any, before: dict[str, str]) -> dict[str, str]:
+    """One line per node that was alive and is not now; returns the alive nodes."""
+    now = _alive_nodes(ray)
+    for node, address in before.items():
+        if node not in now:
+            _say(f"lost node {address} ({node[:8]}); its runs in flight are rescheduled and "
+                 "resume from their last checkpoints")  # fmt: skip
+    return now
+
+
+class _Progress:
+    """Runs finished / running / queued, per node, and an ETA from the finished runs' pace."""
+
+    def __init__(self, total: int) -> None:
+        self.total, self.done, self.start = total, 0, time.monotonic()
+        self.by_node: dict[str, int] = {}
+
+    def finished(self, node: str | None) -> None:
+        self.done += 1
+        if node is not None:
+            self.by_node[node] = self.by_node.get(node, 0) + 1
+
+    def line(self, running_on: list[str], alive: dict[str, str]) -> str:
+        running = len(running_on)
+        queued = self.total - self.done - running
+        nodes = sorted(set(self.by_node) | set(running_on))
+        per_node = ", ".join(
+            f"{alive.get(n, 'lost')}/{n[:8]}: {self.by_node.get(n, 0)} done, "
+            f"{running_on.count(n)} running"
+            for n in nodes
+        )
+        elapsed = time.monotonic() - self.start
+        left = self.total - self.done
+        eta = elapsed / self.done * left / max(1, running or 1) if self.done else float("nan")
+        eta_text = f"{eta / 60:.1f} min" if eta == eta else "unknown"
+        return (f"{self.done}/{self.total} finished, {running} running, {max(queued, 0)} "
+                f"queued ({per_node}); ETA {eta_text}")  # fmt: skip
 
 
 def run_sweep(
@@ -242,13 +404,13 @@ def _run_locked(
         atomic_write_json(out / STATUS, {"name": spec.name, "runs": list(rows.values())})
 
     save()
-    tasks = [
-        (run.key, run.config, str(out / RUNS / run.key))
+    tasks = [  # absolute: a Ray worker's working directory is not the driver's
+        (run.key, run.config, str(out.resolve() / RUNS / run.key))
         for run in spec.runs
         if rows[run.key]["status"] != "finished"
     ]
     results = (
-        _ray(tasks, workers, spec.retries, ray_address)
+        _ray(tasks, workers, spec.retries, ray_address, out, progress=show_progress(progress))
         if use_ray
         else _local(tasks, workers, spec.retries)
     )

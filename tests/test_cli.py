@@ -253,3 +253,17 @@ def test_every_help_renders_and_ends_with_an_example_that_parses(
     words = shlex.split(example)
     assert words[0] == "r3m" and tuple(words[1 : 1 + len(command)]) == command
     build_parser(commands=(command[0],)).parse_args(words[1:])  # exits 2 if it does not parse
+
+
+def test_a_closed_stdout_ends_quietly_as_unix_tools_do() -> None:
+    """``r3m ... | head``: the reader closes the pipe; r3m exits 141 with nothing on stderr
+    of its own (no BrokenPipeError traceback)."""
+    process = subprocess.Popen(
+        [sys.executable, "-m", "r3m.cli", "sweep", "reduced", "--dry-run"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    assert process.stdout is not None and process.stderr is not None
+    process.stdout.close()
+    err = process.stderr.read().decode()
+    assert process.wait(timeout=300) == 141, err
+    assert "Traceback" not in err and "BrokenPipe" not in err, err

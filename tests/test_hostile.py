@@ -493,6 +493,18 @@ CASES += [
 ]  # fmt: skip
 
 
+# -- abbreviated long flags are refused, not guessed; seeds beyond what numpy accepts --
+CASES += [
+    Case("bandit --over (abbreviated --overwrite)",
+         _file("bandit", "--quick", "--over", "--out", "{d}/o"), "unrecognized arguments: --over"),
+    Case("control --time (abbreviated --timesteps)", _control("--time", "10"),
+         "unrecognized arguments: --time"),
+    Case("bandit --seed 2**32", _file("bandit", "--quick", "--seed", str(2**32), "--out", "{d}/o"),
+         "seed must be at most 2**32 - 1"),
+    Case("control --seed 2**64", _control("--seed", str(2**64)), "seed must be at most 2**32 - 1"),
+]  # fmt: skip
+
+
 def _snapshot(folder: Path) -> dict[str, str]:
     return {
         str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()

@@ -46,7 +46,8 @@ def _bt(x: float) -> float:
 
 def test_registry_holds_every_loss_of_the_benchmark() -> None:
     assert set(ALL) == {"ce", "r3m", "cdpo", "rdpo", "ipo", "hinge", "ropo", "drdpo", "holder",
-                        "smallloss", "r3mm", "r3mz", "r3mq", "sympo", "sympo_ramp", "repo"}  # fmt: skip
+                        "smallloss", "r3mm", "r3mz", "r3mq", "sympo", "sympo_ramp",
+                        "repo"}  # fmt: skip
     for name in ALL:
         info = loss_info(name)
         assert info.summary
@@ -334,8 +335,8 @@ def test_repo_reliability_is_an_em_fixed_point_and_recovers_the_rate() -> None:
     rng = np.random.default_rng(0)
     true = torch.tensor(rng.normal(0.0, 4.0, size=20_000))
     # labels drawn from Bradley-Terry on the true margin, then 20% swapped at random
-    given = torch.where(torch.rand(true.shape, generator=torch.Generator().manual_seed(1),
-                                   dtype=torch.float64) < torch.sigmoid(true), 1.0, -1.0)  # fmt: skip
+    draw = torch.rand(true.shape, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    given = torch.where(draw < torch.sigmoid(true), 1.0, -1.0)
     swapped = torch.tensor(rng.random(true.shape) < 0.2)
     margin = true * torch.where(swapped, -given, given)  # the calibrated model's margins
     eta = repo_reliability(margin, 0.9)

@@ -102,7 +102,14 @@ def _add_plot_parser(sub: Any) -> None:
 
 
 class Parser(argparse.ArgumentParser):
-    """argparse with r3m's error format: one line, ``r3m ACTION: error: ...``, exit 2."""
+    """argparse with r3m's error format: one line, ``r3m ACTION: error: ...``, exit 2; long
+    flags only in full (an abbreviation such as ``--over`` for ``--overwrite`` is refused, not
+    guessed). Subparsers are made of this class too."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        """As :class:`argparse.ArgumentParser`, with ``allow_abbrev=False``."""
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> NoReturn:
         """Print one line naming the command and what is wrong, then exit 2."""
@@ -245,6 +252,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
+    except BrokenPipeError:  # stdout closed by the reader (`r3m ... | head`): quiet, as Unix tools
+        _silence_stdout()
+        return EXIT_BROKEN_PIPE
     except OSError as err:
         if err.errno not in ENVIRONMENT_ERRNOS:
             raise
@@ -254,6 +264,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+
+EXIT_BROKEN_PIPE = 141
+"""128 + SIGPIPE: what a Unix tool's status is when its reader closed the pipe."""
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null, so the interpreter's final flush of the closed pipe does
+    not print a second error at exit."""
+    import os
+
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
 
 
 def _raise_on_sigterm() -> Any:

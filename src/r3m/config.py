@@ -93,12 +93,19 @@ def check_booleans(obj: object, names: tuple[str, ...]) -> None:
             raise InputError(f"{name} must be true or false, got {value!r}")
 
 
+MAX_SEED = 2**32 - 1
+"""The largest seed: what numpy's legacy seeding (``np.random.seed``, which SB3 and gymnasium
+call) accepts."""
+
+
 def check_seed(obj: object, names: tuple[str, ...] = ("seed",)) -> None:
-    """Each named field of ``obj`` is an integer seed >= 0."""
+    """Each named field of ``obj`` is an integer seed in [0, :data:`MAX_SEED`]."""
     for name in names:
         value = getattr(obj, name)
         if not isinstance(value, int) or isinstance(value, bool) or value < 0:
             raise InputError(f"{name} must be an integer >= 0, got {value!r}")
+        if value > MAX_SEED:
+            raise InputError(f"{name} must be at most 2**32 - 1 = {MAX_SEED}, got {value}")
 
 
 def check_device(obj: object) -> None:

@@ -203,7 +203,7 @@ def _visible_here(folder: str, token: str) -> str | None:
             return None
     except OSError:
         pass
-    return str(ray.util.get_node_ip_address())
+    return str(ray.util.get_node_ip_address())  # type: ignore[no-untyped-call]
 
 
 def _check_shared_folder(ray: Any, out: Path) -> None:
@@ -296,10 +296,7 @@ def _ray(
                               "error": f"lost to infrastructure failures: {message}"}  # fmt: skip
                 clock.finished(result.get("node"))
                 if progress:
-                    try:
-                        running = ray.get(board.snapshot.remote(), timeout=10)
-                    except RayError:  # the board restarting: progress without the running
-                        running = {}
+                    running = _running_on(ray, board)
                     queued = {fo for _, fo in pending.values()}
                     in_flight = [n for f, n in running.items() if f in queued and n in alive]
                     _say(clock.line(in_flight, alive))
@@ -307,6 +304,16 @@ def _ray(
     finally:
         if started_here:
             ray.shutdown()
+
+
+def _running_on(ray: Any, board: Any) -> dict[str, str]:
+    """The board's run folder -> node map; empty while the board restarts."""
+    from ray.exceptions import RayError
+
+    try:
+        return dict(ray.get(board.snapshot.remote(), timeout=10))
+    except RayError:
+        return {}
 
 
 def _alive_nodes(ray: Any) -> dict[str, str]:

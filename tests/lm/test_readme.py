@@ -13,18 +13,14 @@ import sys
 from pathlib import Path
 
 import pytest
+from tests.control.test_loop import TINY_ARGS
 
 from r3m.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
 README = (ROOT / "README.md").read_text("utf-8")
 HUB_ID = "HuggingFaceTB/SmolLM2-135M-Instruct"
-CONTROL_BUDGET = [
-    "--env-id", "Pendulum-v1", "--timesteps", "2048", "--rollouts-per-stage", "2",
-    "--eval-every", "1024", "--eval-episodes", "2", "--eval-envs", "2",
-    "--initial-pairs", "50", "--pairs-per-stage", "50", "--ppo-n-envs", "2",
-    "--ppo-n-steps", "256", "--no-progress", "--no-tensorboard",
-]  # fmt: skip
+CONTROL_BUDGET = TINY_ARGS
 
 
 def _section(title: str) -> str:

@@ -287,3 +287,38 @@ def test_lora_top_layers_and_precomputed_reference(tiny_policy: Path, tmp_path: 
     assert len((tmp_path / "delta.jsonl").read_text().splitlines()) == 8
     with pytest.raises(ValueError, match="lora_top_layers"):
         DPOSettings(lora_top_layers=-1)
+
+
+def test_train_writes_every_pairs_delta_by_the_users_row_through_truncation(
+    tiny_policy: Path, tmp_path: Path
+) -> None:
+    """No extra call: ``train()`` writes ``delta.jsonl``. Without an ``id`` column a pair is
+    named by its row in the data set the user passed, although TRL drops the rows whose
+    prompt fills ``max_length``; string ids are read back by ``read_delta_file``."""
+    from datasets import Dataset
+    from transformers import AutoModelForCausalLM, AutoTokenizer
+
+    from r3m.lm.deltas import read_delta_file
+    from r3m.lm.dpo import R3MDPOConfig, R3MDPOTrainer
+
+    long_prompt = " ".join(["the answer is"] * 10)  # 30 tokens: fills max_length 16
+    rows = [{"prompt": long_prompt if i % 3 == 0 else "the answer is",
+             "chosen": "very good", "rejected": "very bad"} for i in range(12)]  # fmt: skip
+
+    def train(data: Dataset, out: Path) -> list[dict[str, object]]:
+        args = R3MDPOConfig(output_dir=str(out), per_device_train_batch_size=4, max_steps=1,
+                            max_length=16, report_to=[], save_strategy="no",
+                            use_cpu=True)  # fmt: skip
+        model = AutoModelForCausalLM.from_pretrained(tiny_policy)
+        tokenizer = AutoTokenizer.from_pretrained(tiny_policy)
+        trainer = R3MDPOTrainer(model=model, args=args, train_dataset=data,
+                                processing_class=tokenizer)  # fmt: skip
+        trainer.train()
+        return read_delta_file(out / "delta.jsonl")
+
+    kept = [i for i in range(12) if i % 3]  # TRL drops rows 0, 3, 6, 9
+    written = train(Dataset.from_list(rows), tmp_path / "a")
+    assert [r["id"] for r in written] == kept
+    named = [{**r, "id": f"pair-{i}"} for i, r in enumerate(rows)]
+    written = train(Dataset.from_list(named), tmp_path / "b")
+    assert [r["id"] for r in written] == [f"pair-{i}" for i in kept]

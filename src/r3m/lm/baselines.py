@@ -308,7 +308,8 @@ def train_dpo(
         trainer = _fit(method, model_path, rows, out, settings)
     save_trained_model(trainer, out)
     if REGISTRY[method].writes_deltas:
-        deltas = [row["delta"] for row in read_delta_file(trainer.write_deltas())]
+        written = Path(str(trainer.args.output_dir)) / "delta.jsonl"  # by train()
+        deltas = [row["delta"] for row in read_delta_file(written)]
         summary["sparsity"] = sum(d > 0 for d in deltas) / max(len(deltas), 1)
     logs = [row for row in trainer.state.log_history if "loss" in row]
     ends = [row for row in trainer.state.log_history if "train_loss" in row]

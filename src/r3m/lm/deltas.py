@@ -103,9 +103,12 @@ def read_delta_file(path: Path) -> list[dict[str, Any]]:
             raise InputError(f"{path}:{number}: torn or invalid JSON ({err.msg})") from None
         if not (
             isinstance(row, dict)
-            and isinstance(row.get("id"), int)
+            and isinstance(row.get("id"), (int, str))
+            and not isinstance(row.get("id"), bool)
             and isinstance(row.get("delta"), (int, float))
         ):
-            raise InputError(f"{path}:{number}: expected {{'id': int, 'delta': number, ...}}")
+            raise InputError(
+                f"{path}:{number}: expected {{'id': int or str, 'delta': number, ...}}"
+            )
         rows.append(row)
     return rows

@@ -79,7 +79,15 @@ class R3MDPOTrainer(BatchMetrics, DPOTrainer):
     args: R3MDPOConfig
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
-        """Same arguments as TRL's ``DPOTrainer``; ``args`` must be an ``R3MDPOConfig``."""
+        """Same arguments as TRL's ``DPOTrainer``; ``args`` must be an ``R3MDPOConfig``.
+
+        A ``train_dataset`` (a ``datasets.Dataset``) without an ``id`` column gets one, each
+        row's index in the data set as given, before TRL tokenizes and filters it, so
+        ``delta.jsonl`` names every pair by the user's row even where TRL drops rows (a
+        prompt that fills ``max_length``)."""
+        data = kwargs.get("train_dataset")
+        if _indexable(data) and "id" not in data.column_names:
+            kwargs["train_dataset"] = data.add_column("id", list(range(len(data))))
         super().__init__(*args, **kwargs)
         if not isinstance(self.args, R3MDPOConfig):
             raise ValueError("R3MDPOTrainer needs args=R3MDPOConfig(...)")
@@ -129,6 +137,22 @@ class R3MDPOTrainer(BatchMetrics, DPOTrainer):
             raise ValueError("R3MDPOTrainer does not return logits (TRL's fused LM head)")
         return loss
 
+    def train(self, *args: Any, **kwargs: Any) -> Any:
+        """TRL's training, then every pair's delta under the final policy to
+        ``output_dir/delta.jsonl`` (:meth:`write_deltas`), by the data set's ids."""
+        result = super().train(*args, **kwargs)
+        self.write_deltas()
+        return result
+
+    def save_model(self, output_dir: str | None = None, _internal_call: bool = False) -> None:
+        """TRL's save; a save the user asks for into another folder than ``output_dir``
+        (where :meth:`train` wrote it) also writes ``delta.jsonl`` beside the model."""
+        super().save_model(output_dir, _internal_call)
+        if _internal_call or output_dir is None:
+            return
+        if Path(output_dir).resolve() != Path(str(self.args.output_dir)).resolve():
+            self.write_deltas(Path(output_dir) / "delta.jsonl")
+
     def write_deltas(self, path: str | Path | None = None, batch_size: int = 8) -> Path:
         """Write ``{"id", "margin", "delta"}`` of every training row under the final policy
         to ``path`` (default ``output_dir/delta.jsonl``), atomically."""
@@ -151,3 +175,11 @@ class R3MDPOTrainer(BatchMetrics, DPOTrainer):
             batch_size,
             self.accelerator,
         )
+
+
+def _indexable(data: Any) -> bool:
+    """A map-style ``datasets.Dataset`` (one r3m can add a column to), not a dict of splits
+    or an ``IterableDataset``."""
+    return (
+        hasattr(data, "column_names") and hasattr(data, "add_column") and hasattr(data, "__len__")
+    )

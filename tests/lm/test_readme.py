@@ -64,7 +64,7 @@ def test_quick_start_1_trl_script(tiny_policy: Path, tmp_path: Path) -> None:
     _prefs(tmp_path)
     out = _python(code.replace(HUB_ID, str(tiny_policy)), tmp_path)
     rows = (tmp_path / "r3m-dpo" / "delta.jsonl").read_text().splitlines()
-    assert len(rows) == 64 and out.strip().endswith("delta.jsonl")
+    assert len(rows) == 64 and '"delta"' in out
 
 
 def test_quick_start_2_audit_cli_and_python(

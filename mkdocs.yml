@@ -7,6 +7,8 @@ strict: true
 # them) but are not part of the site; the pages name them by path.
 exclude_docs: |
   results/*/sweep/
+  results/control/*/*/
+  !results/control/*/figures/
 theme:
   name: material
   features: [navigation.sections, search.highlight]

@@ -493,6 +493,19 @@ CASES += [
 ]  # fmt: skip
 
 
+# -- a file target r3m did not create is never replaced, nor a link followed --
+def _link_to_outside(folder: Path) -> None:
+    (folder / "outside.png").write_text("the user's own file")
+    (folder / "link.png").symlink_to(folder / "outside.png")
+
+
+CASES += [
+    Case("plot --loss-shape onto an existing file", _file("plot", "--loss-shape", "{d}/x.png"),
+         "x.png: exists; r3m writes only new files", files=(("x.png", "the user's figure"),)),
+    Case("plot --loss-shape onto a symlink", _file("plot", "--loss-shape", "{d}/link.png"),
+         "link.png: exists; r3m writes only new files", prepare=_link_to_outside),
+]  # fmt: skip
+
 # -- abbreviated long flags are refused, not guessed; seeds beyond what numpy accepts --
 CASES += [
     Case("bandit --over (abbreviated --overwrite)",

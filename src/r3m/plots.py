@@ -12,7 +12,7 @@ import statistics
 from pathlib import Path
 from typing import Any
 
-from r3m.runs import atomic_write_bytes
+from r3m.runs import atomic_write_bytes, create_file_bytes
 from r3m.stats import summarize
 
 __all__ = [
@@ -42,14 +42,18 @@ def pyplot() -> Any:
     return plt
 
 
-def save_figure(fig: Any, path: str | os.PathLike[str], tight: bool = True) -> Path:
+def save_figure(
+    fig: Any, path: str | os.PathLike[str], tight: bool = True, new_file: bool = False
+) -> Path:
     """Render ``fig`` in the format of ``path``'s suffix (cropped to its content unless not
-    ``tight``), write it atomically, close it."""
+    ``tight``), write it atomically, close it; with ``new_file``, only where nothing exists
+    at ``path`` when it is written (:func:`r3m.runs.create_file_bytes`)."""
     buffer = io.BytesIO()
     crop = {"bbox_inches": "tight"} if tight else {}
     fig.savefig(buffer, format=Path(path).suffix.lstrip(".") or "png", dpi=120, **crop)
     pyplot().close(fig)
-    return atomic_write_bytes(path, buffer.getvalue())
+    write = create_file_bytes if new_file else atomic_write_bytes
+    return write(path, buffer.getvalue())
 
 
 def plot_loss_shape(
@@ -89,7 +93,7 @@ def plot_loss_shape(
     for ax in (ax_loss, ax_weight):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    return save_figure(fig, path)
+    return save_figure(fig, path, new_file=True)  # a path the user names: never replaced
 
 
 def plot_bandit_rates(summary: dict[str, Any], path: str | os.PathLike[str], dim: int) -> Path:

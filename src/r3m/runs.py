@@ -220,6 +220,36 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
     return _atomic_replace(path, data)
 
 
+def create_file_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
+    """Write ``data`` to a new file ``path``, never replacing anything there: the bytes go to
+    a temporary file that is then hard-linked to ``path``, which fails if ``path`` exists at
+    that moment (a file, a folder, a link: nothing is followed), so a file created meanwhile
+    by someone else is kept.
+
+    Raises:
+        InputError: ``path`` exists.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f"{TEMP_PREFIX}{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.chmod(tmp, _MODE)
+        try:
+            os.link(tmp, path, follow_symlinks=False)
+        except FileExistsError:
+            raise InputError(
+                f"{path}: exists; r3m writes only new files here and will not replace it "
+                "(choose another path)"
+            ) from None
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+    return path
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)

@@ -299,6 +299,18 @@ def _progress(total: int, done: int) -> Generator[None, None, None]:
         bar.close()
 
 
+NOT_IN_RESULTS = ("workers",)
+"""Config fields that do not change a bench's rows (how many processes compute them): a
+rerun with another value continues the same results."""
+
+
+def _results_fields(config: Any) -> Any:
+    """The saved config without :data:`NOT_IN_RESULTS` (anything else unchanged)."""
+    if not isinstance(config, dict):
+        return config
+    return {k: v for k, v in config.items() if k not in NOT_IN_RESULTS}
+
+
 def run_bench(
     config: BenchConfig,
     out: str | os.PathLike[str],
@@ -316,7 +328,9 @@ def run_bench(
     wanted = json.loads(json.dumps(to_jsonable(dataclasses.asdict(config))))
     writes = ("config.json", "results.jsonl", "cells.jsonl", "summary.json")
     claim_output(folder, "bench", overwrite=overwrite, create=False, writes=writes)
-    if saved.exists() and read_json(saved, "bench config") != wanted:
+    if saved.exists() and _results_fields(read_json(saved, "bench config")) != _results_fields(
+        wanted
+    ):
         raise InputError(
             f"{saved}: results of another bench config; choose another --out (or the same "
             "options as that run)"

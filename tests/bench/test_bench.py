@@ -63,7 +63,7 @@ def test_resume_skips_finished_cells_and_reruns_a_torn_one(tmp_path: Path) -> No
     (out / "cells.jsonl").write_text("\n".join(cells[:1]) + "\n")  # the last two unfinished
     with open(out / "results.jsonl", "a") as handle:
         handle.write('{"pool": "linear", "noi')  # torn mid-append
-    resumed = run_bench(dataclasses.replace(config, workers=1), out, cache=cache)
+    resumed = run_bench(dataclasses.replace(config, workers=2), out, cache=cache)
     assert resumed == clean  # another workers count continues the same results
     assert len((out / "cells.jsonl").read_text().splitlines()) == 3
 

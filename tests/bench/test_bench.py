@@ -293,6 +293,10 @@ def test_constant_picked_fits_are_named_per_cell_and_rule() -> None:
     ]  # fmt: skip
     assert _constant_fits(rows, "oracle") == ["- P n ce: 2 of 3 seeds (0, 1)"]
     assert _constant_fits([r for r in rows if r["method"] == "r3m"], "noisy") == []
+    # rows read back from results.jsonl carry a NaN correlation as null
+    read_back = [{**r, "pearson": None if r["pearson"] != r["pearson"] else r["pearson"]}
+                 for r in rows]  # fmt: skip
+    assert _constant_fits(read_back, "oracle") == ["- P n ce: 2 of 3 seeds (0, 1)"]
 
 
 def test_a_bench_folder_has_one_writer_and_a_failed_bench_lets_go(

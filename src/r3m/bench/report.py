@@ -215,7 +215,8 @@ def _constant_fits(rows: list[dict[str, Any]], rule: str) -> list[str]:
     seeds: dict[tuple[str, str, str], int] = defaultdict(int)
     for (pool, noise, seed, method), row in picked.items():
         seeds[(pool, noise, method)] += 1
-        if "pearson" in row and not np.isfinite(row["pearson"]):
+        value = row.get("pearson", 0.0)  # None in rows read back: NaN is written as null
+        if value is None or not np.isfinite(value):
             constant[(pool, noise, method)].append(seed)
     return [
         f"- {pool} {noise} {method}: {len(found)} of {seeds[(pool, noise, method)]} seeds "

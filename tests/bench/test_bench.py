@@ -321,3 +321,14 @@ def test_a_bench_folder_has_one_writer_and_a_failed_bench_lets_go(
     monkeypatch.undo()
     assert failed.value is not None  # the traceback, which holds the failed call, is alive
     assert len(run_bench(config, out, cache=cache)) == 6  # ce + five lambdas, one seed
+
+
+@pytest.mark.parametrize("folder", ["bench", "bench-new-losses"])
+def test_the_committed_bench_tables_regenerate_from_their_rows(folder: str, tmp_path: Path) -> None:
+    committed = Path(__file__).resolve().parents[2] / "docs" / "results" / folder
+    out = tmp_path / "again"
+    assert (
+        main(["bench", "--from-rows", str(committed / "results.jsonl.gz"), "--out", str(out)]) == 0
+    )
+    strip = lambda text: text.split("```", 2)[2]  # noqa: E731 (the command line differs)
+    assert strip((out / "table.md").read_text()) == strip((committed / "table.md").read_text())

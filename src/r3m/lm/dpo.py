@@ -85,7 +85,7 @@ class R3MDPOTrainer(BatchMetrics, DPOTrainer):
         row's index in the data set as given, before TRL tokenizes and filters it, so
         ``delta.jsonl`` names every pair by the user's row even where TRL drops rows (a
         prompt that fills ``max_length``)."""
-        data = kwargs.get("train_dataset")
+        data: Any = kwargs.get("train_dataset")
         if _indexable(data) and "id" not in data.column_names:
             kwargs["train_dataset"] = data.add_column("id", list(range(len(data))))
         super().__init__(*args, **kwargs)

@@ -152,3 +152,12 @@ def test_tldr_comparisons_with_the_papers_prompt() -> None:
     assert pair.chosen == " I like turtles" and pair.rejected == " Cat ate homework."
     with pytest.raises(DataError, match="choice' must be 0 or 1"):
         pairs_from_records([{**record, "choice": 2}], source="f.jsonl")
+
+
+def test_a_utf8_byte_order_mark_is_accepted(tmp_path: Path) -> None:
+    from r3m.data import load_pairs
+
+    path = tmp_path / "bom.jsonl"
+    path.write_bytes(b"\xef\xbb\xbf" + b'{"prompt": "p", "chosen": "a", "rejected": "b"}\n')
+    (pair,) = load_pairs(path)
+    assert (pair.prompt, pair.chosen, pair.rejected) == ("p", "a", "b")

@@ -506,6 +506,18 @@ CASES += [
          "link.png: exists; r3m writes only new files", prepare=_link_to_outside),
 ]  # fmt: skip
 
+# -- ambiguous rows are refused: a key given twice --
+CASES += [
+    Case("data check: a duplicate key", _file("data", "check", "{d}/dup.jsonl"),
+         "dup.jsonl:1: duplicate key 'chosen'",
+         files=(("dup.jsonl",
+                 '{"prompt": "p", "chosen": "a", "rejected": "b", "chosen": "c"}\n'),)),
+    Case("audit: a duplicate key in a nested object", _file("audit", "{d}/dup.jsonl"),
+         "dup.jsonl:2: duplicate key 'x'",
+         files=(("dup.jsonl", TRL + '{"prompt": "p", "chosen": "a", "rejected": "b", '
+                 '"meta": {"x": 1, "x": 2}}\n'),)),
+]  # fmt: skip
+
 # -- abbreviated long flags are refused, not guessed; seeds beyond what numpy accepts --
 CASES += [
     Case("bandit --over (abbreviated --overwrite)",

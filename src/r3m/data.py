@@ -86,6 +86,20 @@ def _open_binary(path: Path) -> io.BufferedReader:
     return buffered
 
 
+class _DuplicateKeyError(ValueError):
+    """A JSON object names a key twice (``json`` would keep the last silently)."""
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """``object_pairs_hook`` that refuses a key given twice."""
+    record: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in record:
+            raise _DuplicateKeyError(key)
+        record[key] = value
+    return record
+
+
 def read_jsonl(path: str | os.PathLike[str]) -> Iterator[tuple[int, dict[str, Any]]]:
     """Yield ``(line_number, object)`` for each non-blank line of a JSONL file (gzip or not;
     ``-`` reads standard input).
@@ -93,7 +107,8 @@ def read_jsonl(path: str | os.PathLike[str]) -> Iterator[tuple[int, dict[str, An
     Raises:
         DataError: ``file: cannot read`` for a missing/unreadable file, ``file:line: not
             valid JSON``, ``file:line: not UTF-8``, ``file:line: nested too deeply`` or
-            ``file:line: expected a JSON object``.
+            ``file:line: expected a JSON object``, ``file:line: duplicate key``. A UTF-8
+            byte-order mark at the start of the file is accepted.
     """
     path = Path(path)
     try:
@@ -110,12 +125,18 @@ def read_jsonl(path: str | os.PathLike[str]) -> Iterator[tuple[int, dict[str, An
                     raise DataError(
                         f"{path}:{number}: not UTF-8 ({err.reason} at byte {err.start})"
                     ) from None
+                if number == 1:
+                    line = line.removeprefix("\ufeff")  # a UTF-8 byte-order mark
                 if not line.strip():
                     continue
                 try:
-                    record = json.loads(line)
+                    record = json.loads(line, object_pairs_hook=_unique_keys)
                 except json.JSONDecodeError as err:
                     raise DataError(f"{path}:{number}: not valid JSON ({err.msg})") from None
+                except _DuplicateKeyError as err:
+                    raise DataError(
+                        f"{path}:{number}: duplicate key {err.args[0]!r} (which one is meant?)"
+                    ) from None
                 except RecursionError:
                     raise DataError(f"{path}:{number}: JSON nested too deeply") from None
                 if not isinstance(record, dict):

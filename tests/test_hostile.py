@@ -506,8 +506,12 @@ CASES += [
          "link.png: exists; r3m writes only new files", prepare=_link_to_outside),
 ]  # fmt: skip
 
-# -- ambiguous rows are refused: a key given twice --
+# -- ambiguous rows are refused: a key given twice, a message without a role --
 CASES += [
+    Case("data check: a message without a role", _file("data", "check", "{d}/conv.jsonl"),
+         "conv.jsonl:1: field 'chosen', message 2: no 'role'",
+         files=(("conv.jsonl", json.dumps({"prompt": "p", "chosen": [
+             {"role": "user", "content": "q"}, {"content": "a"}], "rejected": "b"}) + "\n"),)),
     Case("data check: a duplicate key", _file("data", "check", "{d}/dup.jsonl"),
          "dup.jsonl:1: duplicate key 'chosen'",
          files=(("dup.jsonl",

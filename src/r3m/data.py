@@ -194,6 +194,15 @@ def _text_field(record: Mapping[str, Any], key: str, where: str) -> str:
         present = ", ".join(sorted(record)) or "none"
         raise DataError(f"{where}: missing field {key!r} (fields present: {present})")
     value = record[key]
+    if isinstance(value, list):
+        for number, message in enumerate(value, start=1):
+            if isinstance(message, Mapping) and not (
+                isinstance(message.get("role"), str) and message["role"].strip()
+            ):
+                raise DataError(
+                    f"{where}: field {key!r}, message {number}: no 'role' (each message needs "
+                    "a role such as user or assistant, and its content)"
+                )
     text = value if isinstance(value, str) else _render_messages(value)
     if text is None:
         raise DataError(f"{where}: field {key!r} must be a string or a list of messages")

@@ -230,14 +230,8 @@ def create_file_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
         InputError: ``path`` exists.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f"{TEMP_PREFIX}{path.name}.", dir=path.parent)
+    tmp = _write_temporary(path, data)
     try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.chmod(tmp, _MODE)
         try:
             os.link(tmp, path, follow_symlinks=False)
         except FileExistsError:
@@ -260,7 +254,9 @@ _MODE = 0o666 & ~_umask()
 """Mode of files r3m writes: what ``open`` would give (mkstemp alone gives 0600)."""
 
 
-def _atomic_replace(path: Path, data: bytes) -> Path:
+def _write_temporary(path: Path, data: bytes) -> str:
+    """``data`` in a new temporary file beside ``path`` (flushed to disk, r3m's file mode);
+    returns its name. Removed again if the write fails."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f"{TEMP_PREFIX}{path.name}.", dir=path.parent)
     try:
@@ -269,6 +265,15 @@ def _atomic_replace(path: Path, data: bytes) -> Path:
             handle.flush()
             os.fsync(handle.fileno())
         os.chmod(tmp, _MODE)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return tmp
+
+
+def _atomic_replace(path: Path, data: bytes) -> Path:
+    tmp = _write_temporary(path, data)
+    try:
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -297,8 +297,8 @@ def _ray(
                 clock.finished(result.get("node"))
                 if progress:
                     running = _running_on(ray, board)
-                    queued = {fo for _, fo in pending.values()}
-                    in_flight = [n for f, n in running.items() if f in queued and n in alive]
+                    unfinished = {folder for _, folder in pending.values()}
+                    in_flight = [n for f, n in running.items() if f in unfinished and n in alive]
                     _say(clock.line(in_flight, alive))
                 yield key, result
     finally:
@@ -354,8 +354,8 @@ class _Progress:
         )
         elapsed = time.monotonic() - self.start
         left = self.total - self.done
-        eta = elapsed / self.done * left / max(1, running or 1) if self.done else float("nan")
-        eta_text = f"{eta / 60:.1f} min" if eta == eta else "unknown"
+        # elapsed / done is already the wall time per run at the sweep's parallelism
+        eta_text = f"{elapsed / self.done * left / 60:.1f} min" if self.done else "unknown"
         return (f"{self.done}/{self.total} finished, {running} running, {max(queued, 0)} "
                 f"queued ({per_node}); ETA {eta_text}")  # fmt: skip
 

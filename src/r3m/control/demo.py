@@ -88,11 +88,10 @@ def _paired_cell(
 ) -> list[dict[str, Any]]:
     import torch
 
-    from r3m.bench.pools import load_pool
-    from r3m.bench.run import run_cell
+    from r3m.bench.run import _pool, run_cell
 
     torch.set_num_threads(1)
-    pool = load_pool(config.pool_config(config.pools[0]))
+    pool = _pool(config, config.pools[0], None)  # read once per worker process, as the bench
     return run_cell(config, pool, config.noises[0], seed, fits=list(fits))
 
 

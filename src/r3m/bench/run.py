@@ -318,7 +318,8 @@ def run_bench(
     cache: str | os.PathLike[str] | None = None,
     overwrite: bool = False,
 ) -> list[dict[str, Any]]:
-    """Run every unfinished cell of ``config`` into ``out``; returns all rows.
+    """Run every unfinished cell of ``config`` into ``out``; returns all rows, in cell order
+    (:meth:`BenchConfig.cells`) whatever the number of workers.
 
     Raises:
         InputError: ``out`` holds results of another config, or is not r3m's bench folder.
@@ -370,7 +371,11 @@ def _run_cells(
         for index, rows in run_in_processes(_worker, calls, config.workers):
             finish(todo[index], rows)
     ticks.close()
-    rows = read_metrics(folder / "results.jsonl")
+    order = {cell_key(*cell): index for index, cell in enumerate(config.cells())}
+    rows = sorted(  # in cell order, whichever process finished first (sorted() is stable)
+        read_metrics(folder / "results.jsonl"),
+        key=lambda row: order.get(cell_key(row["pool"], row["noise"], row["seed"]), len(order)),
+    )
     atomic_write_json(
         folder / "summary.json",
         {"cells": len(config.cells()), "rows": len(rows),

@@ -91,7 +91,13 @@ def test_real_hh_file() -> None:
         ('{"prompt": "a", "chosen": "  ", "rejected": "c"}\n', r":1: field 'chosen' is empty"),
         ("[1, 2]\n", r":1: expected a JSON object, got list"),
         ('{"prompt": "a", "chosen": 3, "rejected": "c"}\n', r":1: field 'chosen' must be"),
-        ('{"id": "x", "prompt": "a", "chosen": "b", "rejected": "c"}\n', "'id' must be an int"),
+        ('{"id": 1.5, "prompt": "a", "chosen": "b", "rejected": "c"}\n', "'id' must be an int"),
+        ('{"id": " ", "prompt": "a", "chosen": "b", "rejected": "c"}\n', "'id' must be an int"),
+        (
+            '{"id": 1, "prompt": "a", "chosen": "b", "rejected": "c"}\n'
+            '{"id": "1", "prompt": "a", "chosen": "b", "rejected": "d"}\n',
+            r":2: id '1' is a str but the first row's id is a int",
+        ),
         ('{"chosen": "no tags", "rejected": "here"}\n', r":1: no shared 'Assistant:'"),
         ("", r": no preference pairs \(empty input\)"),
         ("\n\n", r": no preference pairs"),

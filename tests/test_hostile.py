@@ -55,6 +55,14 @@ def _control(*flags: str) -> Callable[[Path], list[str]]:
     return lambda d: ["control", "train", *TINY_CONTROL, *flags, "--out", str(d / "out")]
 
 
+def _saved_dict(folder: Path) -> None:
+    """A ``DatasetDict`` with one split, ``train``, saved to ``folder``."""
+    import datasets
+
+    rows = [json.loads(TRL)]
+    datasets.DatasetDict(train=datasets.Dataset.from_list(rows)).save_to_disk(str(folder))
+
+
 def _file(*argv: str) -> Callable[[Path], list[str]]:
     """argv with ``{d}`` replaced by the case folder."""
     return lambda d: [a.replace("{d}", str(d)) for a in argv]
@@ -260,8 +268,11 @@ DATA_CASES: list[tuple[str, bytes | str, str]] = [
      ":2: chosen and rejected are identical in 2 of 3 pairs (lines 2, 3)"),
     ("duplicate id", '{"id": 1, "prompt": "p", "chosen": "a", "rejected": "b"}\n' * 2,
      ":2: duplicate id 1"),
-    ("string id", '{"id": "x", "prompt": "p", "chosen": "a", "rejected": "b"}\n',
-     "field 'id' must be an integer"),
+    ("fractional id", '{"id": 1.5, "prompt": "p", "chosen": "a", "rejected": "b"}\n',
+     "field 'id' must be an integer or a string, got 1.5"),
+    ("ids of two types", '{"id": 1, "prompt": "p", "chosen": "a", "rejected": "b"}\n'
+     '{"id": "2", "prompt": "p", "chosen": "a", "rejected": "c"}\n',
+     ":2: id '2' is a str but the first row's id is a int"),
     ("HH without a shared turn", '{"chosen": "\\n\\nHuman: a", "rejected": "\\n\\nHuman: b"}\n',
      "no shared 'Assistant:' turn"),
     ("truncated gzip", gzip.compress(TRL.encode() * 50)[:30], "cannot decode gzip"),
@@ -274,7 +285,19 @@ for label, content, message in DATA_CASES:
                           "{d}/out"), message, files=(("pairs.jsonl", content),)))  # fmt: skip
 CASES += [
     Case("data check: missing file", _file("data", "check", "{d}/nope.jsonl"), "cannot read"),
-    Case("data check: a folder", _file("data", "check", "{d}"), "cannot read (Is a directory)"),
+    Case("data check: an empty folder", _file("data", "check", "{d}"),
+         "not a folder that datasets.load_dataset can load (EmptyDatasetError"),
+    Case("data check: a folder of other data", _file("data", "check", "{d}/texts"),
+         "texts, row 1: missing field 'chosen' (fields present: text)",
+         files=(("texts/a.txt", "hello\n"),)),
+    Case("data check: a Hub id not in the cache", _file("data", "check", "nobody/nothing"),
+         "nobody/nothing: not a file or folder here, nor a Hub data set"),
+    Case("data check: not Parquet", _file("data", "check", "{d}/p.parquet"),
+         "p.parquet: cannot read as Parquet", files=(("p.parquet", "PAR1 no"),)),
+    Case("data check: a missing split", _file("data", "check", "{d}/saved:test"),
+         "saved: no split 'test' (splits: train)", prepare=lambda d: _saved_dict(d / "saved")),
+    Case("data check: a split of a JSONL file", _file("data", "check", "{d}/p.jsonl:test"),
+         "p.jsonl: a JSONL file has no split 'test'", files=(("p.jsonl", TRL),)),
     Case("data check: unknown format", _file("data", "check", "{d}/p", "--format", "csv"),
          "invalid choice: 'csv'"),
 ]  # fmt: skip

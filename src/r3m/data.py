@@ -6,11 +6,16 @@ Two shapes of data flow through r3m:
   feature vectors for text rewards): both sides, the label, optionally the ground-truth
   ``corrupted`` flag, and the last learned ``delta`` of every pair, all keyed by a stable
   integer id that is never reused.
-- :class:`TextPair` records come from files: JSONL (optionally gzip) in TRL's preference
-  format (``prompt``/``chosen``/``rejected``), HH-RLHF transcripts (``chosen``/``rejected``
-  full dialogues), or any iterable of such mappings (a Hugging Face ``datasets.Dataset``).
+- :class:`TextPair` records come from a *source* (:func:`load_records`): a JSONL(.gz) file,
+  a Parquet file, a ``datasets`` folder (``save_to_disk``), a folder of data files or a Hub
+  id (both through ``datasets.load_dataset``; offline from its cache), or from Python a
+  ``datasets.Dataset``, a pandas DataFrame or a list of dicts. Records are in TRL's
+  preference format (``prompt``/``chosen``/``rejected``, standard or conversational),
+  HH-RLHF transcripts (``chosen``/``rejected`` full dialogues: TRL's implicit prompt) or
+  TL;DR comparisons; every other column is kept in :attr:`Records.rows`.
 
-Bad input raises :class:`DataError` whose message starts with ``file:line:``.
+Bad input raises :class:`DataError` whose message starts with ``file:line:`` (JSONL) or
+``source, row N:`` (tables).
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import gzip
 import io
 import json
 import os
+import re
 import sys
 import typing
 import zlib
@@ -36,8 +42,10 @@ __all__ = [
     "FORMATS",
     "DataError",
     "PairStore",
+    "Records",
     "TextPair",
     "load_pairs",
+    "load_records",
     "pairs_from_records",
     "read_jsonl",
     "split_hh_transcripts",
@@ -60,15 +68,16 @@ class TextPair:
     """One text preference: ``chosen`` was preferred to ``rejected`` after ``prompt``.
 
     Attributes:
-        id: stable integer id (the file's ``id`` field, else the 0-based record index).
+        id: stable id: the record's ``id`` field (an integer or a string), else its 0-based
+            index in the source.
         prompt: the shared context (for HH-RLHF, the dialogue up to the final
             ``"\\n\\nAssistant:"`` inclusive).
         chosen: the preferred response.
         rejected: the other response.
-        line: 1-based line in the source file (record index + 1 for in-memory data).
+        line: 1-based line of a JSONL file, else the record's 1-based row.
     """
 
-    id: int
+    id: int | str
     prompt: str
     chosen: str
     rejected: str
@@ -211,12 +220,14 @@ def _text_field(record: Mapping[str, Any], key: str, where: str) -> str:
     return text
 
 
-def _record_id(record: Mapping[str, Any], index: int, where: str) -> int:
+def _record_id(record: Mapping[str, Any], index: int, where: str) -> int | str:
     if "id" not in record:
         return index
     value = record["id"]
+    if isinstance(value, str) and value.strip():
+        return value
     if isinstance(value, bool) or not isinstance(value, int):
-        raise DataError(f"{where}: field 'id' must be an integer, got {value!r}")
+        raise DataError(f"{where}: field 'id' must be an integer or a string, got {value!r}")
     return value
 
 
@@ -247,6 +258,7 @@ def pairs_from_records(
     records: Iterable[tuple[int, Mapping[str, Any]]] | Iterable[Mapping[str, Any]],
     source: str = "<records>",
     fmt: Format = "auto",
+    unit: Literal["line", "row"] = "line",
 ) -> list[TextPair]:
     """Turn preference records into :class:`TextPair` s, validating every field.
 
@@ -254,6 +266,8 @@ def pairs_from_records(
         records: mappings (e.g. rows of a Hugging Face ``Dataset``) or ``(line, mapping)``
             pairs as :func:`read_jsonl` yields.
         source: the name used in error messages.
+        unit: how messages name a record: ``source:LINE`` (a JSONL file) or ``source, row
+            N`` (a table: Parquet, a data set, records in memory).
         fmt: ``"trl"`` (``prompt``/``chosen``/``rejected``), ``"hh"`` (full transcripts in
             ``chosen``/``rejected``), ``"tldr"`` (TL;DR comparisons: ``info.post``,
             ``summaries``, ``choice``; prompt ``"POST: {post}\n\nTL;DR:"``), or ``"auto"``
@@ -264,14 +278,14 @@ def pairs_from_records(
             duplicate id, or ``source: no preference pairs`` when there are none.
     """
     pairs: list[TextPair] = []
-    seen: dict[int, int] = {}
+    seen: dict[int | str, int] = {}
     same: list[int] = []  # lines whose chosen and rejected responses are identical
     for index, item in enumerate(records):
         if isinstance(item, tuple):
             line, record = item
         else:
             line, record = index + 1, item
-        where = f"{source}:{line}"
+        where = f"{source}:{line}" if unit == "line" else f"{source}, row {line}"
         if fmt == "auto":
             fmt = _detect(record)
         if fmt == "tldr":
@@ -281,37 +295,231 @@ def pairs_from_records(
             chosen = _text_field(record, "chosen", where)
             rejected = _text_field(record, "rejected", where)
         else:
+            both = _text_field(record, "chosen", where), _text_field(record, "rejected", where)
             try:
-                prompt, chosen, rejected = split_hh_transcripts(
-                    _text_field(record, "chosen", where), _text_field(record, "rejected", where)
-                )
+                prompt, chosen, rejected = split_hh_transcripts(*both)
             except ValueError as err:
                 raise DataError(f"{where}: {err}") from None
         if chosen == rejected:
             same.append(line)
         pair_id = _record_id(record, index, where)
+        if pairs and type(pair_id) is not type(pairs[0].id):
+            raise DataError(
+                f"{where}: id {pair_id!r} is a {type(pair_id).__name__} but the first row's id "
+                f"is a {type(pairs[0].id).__name__}; give every id as an integer or every id "
+                "as a string"
+            )
         if pair_id in seen:
-            raise DataError(f"{where}: duplicate id {pair_id} (first on line {seen[pair_id]})")
+            raise DataError(
+                f"{where}: duplicate id {pair_id!r} (first on {unit} {seen[pair_id]})"
+            )
         seen[pair_id] = line
         pairs.append(TextPair(pair_id, prompt, chosen, rejected, line))
     if not pairs:
         raise DataError(f"{source}: no preference pairs (empty input)")
     if same:
+        first = f"{source}:{same[0]}" if unit == "line" else f"{source}, row {same[0]}"
         raise DataError(
-            f"{source}:{same[0]}: chosen and rejected are identical in {len(same)} of "
-            f"{len(pairs)} pairs (lines {', '.join(map(str, same[:5]))}"
+            f"{first}: chosen and rejected are identical in {len(same)} of "
+            f"{len(pairs)} pairs ({unit}s {', '.join(map(str, same[:5]))}"
             f"{', ...' if len(same) > 5 else ''}); such a pair states no preference"
         )
     return pairs
 
 
-def load_pairs(path: str | os.PathLike[str], fmt: Format = "auto") -> list[TextPair]:
-    """Load a preference file: JSONL or JSONL.gz in TRL or HH-RLHF format.
+def load_pairs(source: Any, fmt: Format = "auto", split: str | None = None) -> list[TextPair]:
+    """Load preference pairs from any source :func:`load_records` reads.
 
     Raises:
-        DataError: see :func:`read_jsonl` and :func:`pairs_from_records`.
+        DataError: see :func:`load_records` and :func:`pairs_from_records`.
     """
-    return pairs_from_records(read_jsonl(path), source=str(path), fmt=fmt)
+    return load_records(source, split).pairs(fmt)
+
+
+@dataclass(frozen=True)
+class Records:
+    """The records of a preference source, as read, every column kept.
+
+    Attributes:
+        name: the source as messages name it (a path, a Hub id, ``<Dataset>``).
+        rows: the records, plain Python values (ids as given).
+        lines: each record's 1-based line (JSONL) or row (tables).
+        kind: ``jsonl``, ``parquet``, ``datasets`` (a saved ``Dataset``), ``load_dataset``
+            (a folder of data files or a Hub id) or ``memory``.
+        path: the file or folder read, when there is one.
+    """
+
+    name: str
+    rows: list[dict[str, Any]]
+    lines: list[int]
+    kind: str
+    path: Path | None = None
+
+    @property
+    def unit(self) -> Literal["line", "row"]:
+        """How messages name one record: JSONL by line, tables by row."""
+        return "line" if self.kind == "jsonl" else "row"
+
+    def pairs(self, fmt: Format = "auto") -> list[TextPair]:
+        """The records as validated :class:`TextPair` s (see :func:`pairs_from_records`)."""
+        return pairs_from_records(
+            zip(self.lines, self.rows, strict=True), source=self.name, fmt=fmt, unit=self.unit
+        )
+
+
+_HUB_ID = re.compile(r"^[A-Za-z0-9][\w.-]*/[\w.-]+$")
+"""What a Hub data set id looks like: ``owner/name``."""
+
+
+def _name_and_split(text: str, split: str | None) -> tuple[str, str | None]:
+    """``NAME:SPLIT`` (a Hub id or folder with a split) into its parts, unless ``text`` is a
+    path as it stands."""
+    base, colon, tail = text.rpartition(":")
+    if colon and base and tail and not Path(text).exists() and "/" not in tail:
+        if split is not None and split != tail:
+            raise DataError(f"{text}: names split {tail!r} but split {split!r} was given")
+        return base, tail
+    return text, split
+
+
+def _choose_split(data: Any, name: str, split: str | None) -> Any:
+    """One split of a ``DatasetDict``: the one asked for, else ``train``, else the only one."""
+    splits = list(data)
+    if split is None:
+        if "train" in data or len(splits) == 1:
+            split = "train" if "train" in data else splits[0]
+        else:
+            raise DataError(
+                f"{name}: has splits {', '.join(splits)}; name one as {name}:SPLIT"
+            )
+    if split not in data:
+        raise DataError(f"{name}: no split {split!r} (splits: {', '.join(splits)})")
+    return data[split]
+
+
+def _table_rows(table: Any) -> list[dict[str, Any]]:
+    """A pyarrow table's rows as plain Python dicts (numpy scalars never reach the parser)."""
+    return list(table.to_pylist())
+
+
+def _from_dataset(data: Any, name: str, split: str | None, kind: str, path: Path | None) -> Records:
+    import datasets
+
+    if isinstance(data, datasets.DatasetDict):
+        data = _choose_split(data, name, split)
+    elif not isinstance(data, datasets.Dataset):
+        raise DataError(f"{name}: a {type(data).__name__}; give a Dataset or a DatasetDict")
+    elif split is not None and str(data.split) != split:
+        raise DataError(f"{name}: is one split ({data.split}); it has no split {split!r}")
+    rows = data.to_list()  # plain Python values, in the data set's order (its indices applied)
+    return Records(name, rows, list(range(1, len(rows) + 1)), kind, path)
+
+
+def _read_parquet(path: Path) -> Records:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowException, OSError) as err:
+        first = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise DataError(f"{path}: cannot read as Parquet ({first})") from None
+    rows = _table_rows(table)
+    return Records(str(path), rows, list(range(1, len(rows) + 1)), "parquet", path)
+
+
+def _load_dataset(name: str, split: str | None, path: Path | None) -> Records:
+    """A folder of data files or a Hub id through ``datasets.load_dataset`` (offline, with
+    ``HF_DATASETS_OFFLINE=1``, from the datasets cache)."""
+    import datasets
+    from datasets.utils import logging as datasets_logging
+
+    quiet = path is not None and datasets_logging.is_progress_bar_enabled()
+    if quiet:  # a local folder loads in moments: no bars (a Hub download keeps its own)
+        datasets_logging.disable_progress_bar()
+    try:
+        loaded = datasets.load_dataset(name)
+    except Exception as err:  # noqa: BLE001 - any failure of the loader is the input's
+        first = str(err).splitlines()[0] if str(err) else type(err).__name__
+        what = "a folder" if path is not None else "a file or folder here, nor a Hub data set"
+        raise DataError(
+            f"{name}: not {what} that datasets.load_dataset can load ({type(err).__name__}: "
+            f"{first})"
+        ) from None
+    finally:
+        if quiet:
+            datasets_logging.enable_progress_bar()
+    return _from_dataset(loaded, name, split, "load_dataset", path)
+
+
+def _read_folder(path: Path, split: str | None) -> Records:
+    """A folder: a saved ``Dataset``/``DatasetDict`` (``save_to_disk``), else data files."""
+    import datasets
+
+    if (path / "dataset_dict.json").is_file() or (path / "state.json").is_file():
+        try:
+            loaded = datasets.load_from_disk(str(path))
+        except Exception as err:  # noqa: BLE001 - a damaged folder is the input's
+            first = str(err).splitlines()[0] if str(err) else type(err).__name__
+            raise DataError(f"{path}: cannot read the saved data set ({first})") from None
+        return _from_dataset(loaded, str(path), split, "datasets", path)
+    return _load_dataset(str(path), split, path)
+
+
+def load_records(source: Any, split: str | None = None) -> Records:
+    """Read a preference source's records (see the module doc), every column kept.
+
+    Args:
+        source: a path (``-`` is standard input, JSONL), ``NAME`` or ``NAME:SPLIT`` for a
+            folder or Hub id, a ``datasets.Dataset``/``DatasetDict``, a pandas DataFrame or
+            a list of dicts.
+        split: the split of a multi-split source; default ``train``, else its only split.
+
+    Raises:
+        DataError: one line naming the source (and line or row) and what is wrong.
+    """
+    if isinstance(source, (str, os.PathLike)):
+        text, split = _name_and_split(os.fspath(source), split)
+        path = Path(text)
+        if text != "-" and path.is_dir():
+            return _read_folder(path, split)
+        if text != "-" and (path.is_file() or path.exists()):
+            if path.name.lower().endswith(".parquet"):
+                return _read_parquet(path)
+        elif text != "-" and _HUB_ID.match(text) and not text.startswith((".", "/")):
+            return _load_dataset(text, split, None)
+        if split is not None:
+            raise DataError(f"{text}: a JSONL file has no split {split!r}")
+        lines, rows = [], []
+        for line, record in read_jsonl(path):
+            lines.append(line)
+            rows.append(record)
+        return Records(text, rows, lines, "jsonl", None if text == "-" else path)
+    return _from_memory(source, split)
+
+
+def _from_memory(source: Any, split: str | None) -> Records:
+    """A ``datasets`` object, a pandas DataFrame or a list of dicts."""
+    kind = type(source).__module__.split(".")[0]
+    if kind == "datasets":
+        return _from_dataset(source, f"<{type(source).__name__}>", split, "memory", None)
+    if kind == "pandas":
+        import pyarrow as pa
+
+        rows = _table_rows(pa.Table.from_pandas(source, preserve_index=False))
+        return Records("<DataFrame>", rows, list(range(1, len(rows) + 1)), "memory")
+    if isinstance(source, (list, tuple)):
+        rows = []
+        for number, record in enumerate(source, start=1):
+            if not isinstance(record, Mapping):
+                kind_name = type(record).__name__
+                raise DataError(f"<records>, row {number}: expected a dict, got {kind_name}")
+            rows.append(dict(record))
+        return Records("<records>", rows, list(range(1, len(rows) + 1)), "memory")
+    raise DataError(
+        f"cannot read preference data from a {type(source).__name__}: give a path, a Hub id, "
+        "a datasets.Dataset, a pandas DataFrame or a list of dicts"
+    )
 
 
 FloatArray = NDArray[np.float64]

@@ -24,20 +24,20 @@ def test_drop_and_flip_keep_ids_and_format(tmp_path: Path) -> None:
     records = [{k: v for k, v in r.items() if k != "id"} for r in _records(40)]  # no ids
     data = tmp_path / "prefs.jsonl"
     data.write_text("".join(json.dumps(r) + "\n" for r in records))
-    assert _audit(tmp_path, data, "a", "--export-clean", str(tmp_path / "drop.jsonl"),
+    assert _audit(tmp_path, data, "a", "--export-clean", str(tmp_path / "d" / "drop.jsonl"),
                   "--drop", "0.1") == 0  # fmt: skip
-    kept = [json.loads(x) for x in (tmp_path / "drop.jsonl").read_text().splitlines()]
+    kept = [json.loads(x) for x in (tmp_path / "d" / "drop.jsonl").read_text().splitlines()]
     removed = [json.loads(x) for x in (tmp_path / "a" / "removed.jsonl").read_text().splitlines()]
     assert len(kept) == 36 and len(removed) == 4
     assert sorted(r["id"] for r in kept + removed) == list(range(40))
     suspects = [json.loads(x) for x in (tmp_path / "a" / "suspects.jsonl").read_text().splitlines()]
     assert {r["id"] for r in removed} == {r["id"] for r in suspects[:4]}
     assert set(kept[0]) == {"id", "prompt", "chosen", "rejected"}  # the input's format
-    assert main(["data", "check", str(tmp_path / "drop.jsonl")]) == 0
+    assert main(["data", "check", str(tmp_path / "d" / "drop.jsonl")]) == 0
     # flip, at two threads: the same suspects, their sides swapped, nothing dropped
     assert _audit(tmp_path, data, "b", "--threads", "2", "--export-clean",
-                  str(tmp_path / "flip.jsonl"), "--flip", "0.1") == 0  # fmt: skip
-    flipped = [json.loads(x) for x in (tmp_path / "flip.jsonl").read_text().splitlines()]
+                  str(tmp_path / "f" / "flip.jsonl"), "--flip", "0.1") == 0  # fmt: skip
+    flipped = [json.loads(x) for x in (tmp_path / "f" / "flip.jsonl").read_text().splitlines()]
     assert len(flipped) == 40
     by_id = {r["id"]: r for r in flipped}
     for row in removed:
@@ -74,6 +74,8 @@ def test_hh_flip_swaps_transcripts(tmp_path: Path) -> None:
         (["--export-clean", "{d}/o.jsonl", "--drop", "nan"], "--drop must lie in (0, 0.5]"),
         (["--export-clean", "{d}/p.jsonl", "--drop", "0.1"], "is the input file"),
         (["--export-clean", "{d}/taken.jsonl", "--drop", "0.1"], "exists; r3m writes a new"),
+        (["--export-clean", "{d}/o.csv", "--drop", "0.1"], "write .jsonl, .jsonl.gz, .parquet"),
+        (["--export-clean", "{d}/card/o.jsonl", "--drop", "0.1"], "README.md exists"),
         (
             ["--export-clean", "{d}/o.jsonl", "--drop", "0.1", "--inject-flips", "0.1"],
             "drop --inject-flips",
@@ -86,9 +88,13 @@ def test_export_bad_input_exit_2_nothing_written(
     data = tmp_path / "p.jsonl"
     data.write_text("".join(json.dumps(r) + "\n" for r in _records(12)))
     (tmp_path / "taken.jsonl").write_text("mine")
+    (tmp_path / "card").mkdir()
+    (tmp_path / "card" / "README.md").write_text("mine")
     args = [a.replace("{d}", str(tmp_path)) for a in extra]
     assert main(["audit", str(data), "--out", str(tmp_path / "out"), *args]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
     assert not (tmp_path / "out").exists() and not (tmp_path / "o.jsonl").exists()
     assert (tmp_path / "taken.jsonl").read_text() == "mine"
+    assert (tmp_path / "card" / "README.md").read_text() == "mine"
+    assert sorted(p.name for p in (tmp_path / "card").iterdir()) == ["README.md"]

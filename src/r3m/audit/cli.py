@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import json
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -44,41 +44,42 @@ def _audit_config_class() -> type:
 
 
 def _cmd_audit(args: argparse.Namespace) -> int:
+    import shlex
+    import sys
+
     from transformers.utils import logging as hf_logging
 
+    from r3m.audit.api import audit, run_audit_folder_check
     from r3m.audit.config import AuditConfig
-    from r3m.audit.export import check_export, export_clean
-    from r3m.audit.features import PRESETS
-    from r3m.audit.report import run_audit
+    from r3m.audit.export import check_export
 
     hf_logging.disable_progress_bar()  # type: ignore[no-untyped-call]  # weight-loading bar
     config = config_from_args(AuditConfig, args)
     if args.preset is not None and args.encoder is not None:
         raise UsageError("--preset names an encoder; give --preset or --encoder, not both")
-    preset = None if args.encoder is not None else args.preset or "fast"
-    encoder = args.encoder if preset is None else PRESETS[preset]
     if config.scorer == "cleanlab":
         check_cleanlab_installed()
     out = args.out if args.out is not None else Path("runs") / "audit" / Path(args.data).stem
     check_count_flag("--threads", args.threads)
     if (args.policy is None) != (args.reference is None):
         raise UsageError("--policy and --reference go together (a DPO policy and its reference)")
-    dpo_pair = (args.policy, args.reference) if args.policy is not None else None
     export = check_export(args.data, args.export_clean, args.drop, args.flip, config.inject_flips)
-    summary = run_audit(
+    run_audit_folder_check(out, args.overwrite)  # refuse a foreign folder up front
+    result = audit(
         args.data,
-        out,
-        config,
-        fmt=args.format,
-        cache_dir=args.cache,
+        format=args.format,
+        cache=args.cache,
         threads=args.threads,
         reward_model=args.reward_model,
-        dpo_pair=dpo_pair,
+        policy=args.policy,
+        reference=args.reference,
         beta=args.beta,
-        encoder=encoder,
-        overwrite=args.overwrite,
-        preset=preset,
+        preset=args.preset,
+        encoder=args.encoder,
+        command=shlex.join(["r3m", *sys.argv[1:]]),
+        **dataclasses.asdict(config),
     )
+    result.save(out, overwrite=args.overwrite)
     print((out / "report.md").read_text("utf-8").split("![delta")[0].rstrip())
     print(
         f"\nwrote {out}/report.html (open it in a browser), report.md, suspects.jsonl, "
@@ -86,16 +87,16 @@ def _cmd_audit(args: argparse.Namespace) -> int:
     )
     if export is not None:
         mode, share = export
-        suspects = [json.loads(x) for x in (out / "suspects.jsonl").read_text("utf-8").splitlines()]
-        counts = export_clean(
-            args.data, suspects, args.export_clean, out / "removed.jsonl", mode, share
+        written = result.export(
+            args.export_clean, **{mode: share}, removed=out / "removed.jsonl"
         )
-        done = counts.get("dropped", counts.get("flipped"))
+        done = written.get("dropped", written.get("flipped"))
         print(
-            f"wrote {args.export_clean} ({counts['rows']} rows; the top {share:.0%} suspects, "
-            f"{done} pairs, {'dropped' if mode == 'drop' else 'flipped'}) and {out}/removed.jsonl"
+            f"wrote {args.export_clean} ({written['rows']} rows; the top {share:.0%} suspects, "
+            f"{done} pairs, {'dropped' if mode == 'drop' else 'flipped'}), its dataset card "
+            f"{written['card']} and {out}/removed.jsonl"
         )
-    return 0 if summary else 1
+    return 0
 
 
 def add_parser(sub: Any) -> None:
@@ -106,7 +107,12 @@ def add_parser(sub: Any) -> None:
         description="Cross-fitted R^3M deltas on sentence-embedding features: ranked "
         "suspects (JSONL, CSV), a delta histogram and a Markdown report.",
     )
-    audit.add_argument("data", type=Path, help="JSONL(.gz): TRL prompt/chosen/rejected or HH")
+    audit.add_argument(
+        "data",
+        type=Path,
+        help="JSONL(.gz), Parquet, a datasets folder, or a Hub id (owner/name[:split], "
+        "offline from the datasets cache): TRL prompt/chosen/rejected, HH or TL;DR",
+    )
     audit.add_argument("--out", type=Path, default=None, help="default: runs/audit/NAME")
     add_overwrite(audit)
     audit.add_argument("--format", choices=FORMATS, default="auto")
@@ -147,9 +153,11 @@ def add_parser(sub: Any) -> None:
         "--export-clean",
         type=Path,
         default=None,
-        metavar="OUT.jsonl",
-        help="also write the file with its top suspects dropped (--drop) or flipped (--flip), "
-        "in the input's format, each row keeping its id; those rows go to OUT/removed.jsonl",
+        metavar="TARGET",
+        help="also write the data with its top suspects dropped (--drop) or flipped (--flip), "
+        "in the input's format, each row keeping its id: .jsonl, .jsonl.gz, .parquet or a new "
+        "folder (save_to_disk), with a dataset card README.md beside it; the rows taken out "
+        "go to OUT/removed.jsonl",
     )
     audit.add_argument(
         "--drop",

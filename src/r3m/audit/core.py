@@ -33,7 +33,7 @@ from r3m.reward import RewardMLP, RewardTrainer, RewardTrainerConfig
 from r3m.stats import auroc, corruption_split
 
 __all__ = [
-    "AuditResult",
+    "PairScores",
     "audit_features",
     "audit_margins",
     "auroc",
@@ -49,8 +49,8 @@ FloatArray = NDArray[np.float32]
 
 
 @dataclass
-class AuditResult:
-    """Per-pair outputs (in input order) and the summary numbers."""
+class PairScores:
+    """The audit's numbers: per-pair arrays (in input order) and the summary values."""
 
     margin: NDArray[np.float64]
     """Held-out R^3M margin r(chosen) - r(rejected) of every pair (after injection)."""
@@ -87,7 +87,7 @@ class AuditResult:
         return float(np.mean(self.margin > 0)) if self.margin.size else float("nan")
 
 
-def detection(result: AuditResult) -> dict[str, float]:
+def detection(result: PairScores) -> dict[str, float]:
     """Precision@k and recall@k (k = number of injected flips), AUROC of the ranking, and
     precision/recall of the flagged set, against the injected truth."""
     truth = result.injected
@@ -174,7 +174,7 @@ def fold_ids(n: int, config: AuditConfig) -> NDArray[np.int64]:
     return fold_of
 
 
-def audit_features(chosen: FloatArray, rejected: FloatArray, config: AuditConfig) -> AuditResult:
+def audit_features(chosen: FloatArray, rejected: FloatArray, config: AuditConfig) -> PairScores:
     """Audit pairs given features of both sides, ``(n, d)`` each (see the module doc).
 
     Raises:
@@ -220,7 +220,7 @@ def cleanlab_result(
     injected: NDArray[np.bool_],
     fold: NDArray[np.int64],
     config: AuditConfig,
-) -> AuditResult:
+) -> PairScores:
     """The audit's result with confident learning as the scorer: held-out CE probabilities
     (:func:`oriented_probabilities`) ranked by cleanlab's self-confidence (lowest first) and
     flagged by its ``find_label_issues``; margin and delta are the CE ones."""
@@ -259,7 +259,7 @@ def with_injected_flips(
     return chosen, rejected, injected
 
 
-def audit_margins(margin: NDArray[np.floating], config: AuditConfig) -> AuditResult:
+def audit_margins(margin: NDArray[np.floating], config: AuditConfig) -> PairScores:
     """Audit pairs scored by an external reward (a reward model, or a DPO policy against its
     reference): ``margin[i] = r(chosen_i) - r(rejected_i)`` of the file's labels. No head is
     trained, so no cross-fitting applies; that the scorer never trained on these pairs is the
@@ -286,14 +286,14 @@ def _result(
     config: AuditConfig,
     fold: NDArray[np.int64] | None = None,
     suspicion: NDArray[np.float64] | None = None,
-) -> AuditResult:
+) -> PairScores:
     """The result ranked by ``suspicion`` (default: R^3M's delta, ties by lowest margin)."""
     n = margin.size
     delta = r3m_delta(torch.from_numpy(margin), lam).numpy()
     order = np.lexsort((margin, -(delta if suspicion is None else suspicion)))
     rank = np.empty(n, np.int64)
     rank[order] = np.arange(n)
-    return AuditResult(
+    return PairScores(
         margin=margin,
         delta=delta,
         ce_margin=ce_margin,

@@ -1,7 +1,8 @@
-"""``r3m audit DATA``: load a preference file, embed, audit, write a report a data team can act on.
+"""The audit's report: scoring the pairs (:func:`score_pairs`), their ranked rows, and the
+files a data team can act on (:func:`write_outputs`; :mod:`r3m.audit.api` runs them).
 
-Outputs (all built in a temporary folder beside ``out`` and moved into place only when
-complete, so an audit never leaves a partial report): ``suspects.jsonl`` and
+Outputs (each written by an atomic rename, summary.json last, so an audit never leaves a
+partial report): ``suspects.jsonl`` and
 ``suspects.csv`` (every pair, most suspicious first: id, rank, delta, margins, fold, flags,
 excerpts), ``delta_hist.png``, ``summary.json``, ``report.md`` and ``report.html`` (the
 ranked pairs with their whole responses, to search and sort in a browser).
@@ -10,28 +11,33 @@ ranked pairs with their whole responses, to search and sort in a browser).
 from __future__ import annotations
 
 import csv
-import dataclasses
 import io
 import json
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from r3m.audit.config import AuditConfig
-from r3m.audit.core import AuditResult, audit_features, audit_margins, detection
+from r3m.audit.core import PairScores, audit_features, audit_margins
 from r3m.audit.html import HTML_ROWS, render_html
-from r3m.data import DataError, TextPair, load_pairs
+from r3m.data import TextPair
 from r3m.runs import (
     atomic_write_json,
     atomic_write_text,
-    claim_locked,
-    claim_output,
     default_cache_dir,
 )
 
-__all__ = ["default_cache_dir", "excerpt", "markdown_cell", "prompt_tail", "run_audit"]
+__all__ = [
+    "AUDIT_FILES",
+    "build_rows",
+    "default_cache_dir",
+    "excerpt",
+    "markdown_cell",
+    "prompt_tail",
+    "score_pairs",
+    "write_outputs",
+]
 
 EXCERPT = 240
 """Characters of each text that suspects.jsonl/csv and report.md keep."""
@@ -66,7 +72,8 @@ def prompt_tail(prompt: str, limit: int = PROMPT_TAIL) -> str:
     return prompt if len(prompt) <= limit else "…" + prompt[-limit:]
 
 
-def _rows(pairs: list[TextPair], result: AuditResult) -> list[dict[str, Any]]:
+def build_rows(pairs: list[TextPair], result: PairScores) -> list[dict[str, Any]]:
+    """Every pair's row of suspects.jsonl, most suspicious first."""
     injected = result.injected if result.injected.size else np.zeros(len(pairs), bool)
     fold = result.fold if result.fold.size else None
     quality = result.label_quality if result.label_quality.size else None
@@ -158,14 +165,14 @@ def _markdown(summary: dict[str, Any], rows: list[dict[str, Any]], top: int) -> 
     return "\n".join(lines) + "\n"
 
 
-def _histogram(result: AuditResult, path: Path) -> None:
+def _histogram(result: PairScores, path: Path) -> None:
     from r3m.losses import r3m_threshold
     from r3m.plots import plot_audit_margins
 
     plot_audit_margins(result.margin, result.flagged, r3m_threshold(result.lam), path)
 
 
-def _score(
+def score_pairs(
     pairs: list[TextPair],
     config: AuditConfig,
     cache_dir: Path | None,
@@ -173,7 +180,7 @@ def _score(
     dpo_pair: tuple[Path, Path] | None,
     beta: float,
     encoder: str,
-) -> tuple[AuditResult, str]:
+) -> tuple[PairScores, str]:
     """The audit result and a description of the features it used: an external reward model,
     a DPO policy's implicit reward, or cross-fitted heads on encoder features."""
     if reward_model is not None:
@@ -221,13 +228,12 @@ def _page_rows(pairs: list[TextPair], rows: list[dict[str, Any]]) -> list[dict[s
     return page + rows[HTML_ROWS:]
 
 
-def _write_outputs(
+def write_outputs(
     out: Path,
     pairs: list[TextPair],
     rows: list[dict[str, Any]],
-    result: AuditResult,
+    result: PairScores,
     summary: dict[str, Any],
-    top: int,
 ) -> None:
     """The audit's files, each by an atomic rename; summary.json, last, marks it complete."""
     buffer = io.StringIO()
@@ -239,7 +245,7 @@ def _write_outputs(
     )
     atomic_write_text(out / "suspects.csv", buffer.getvalue())
     _histogram(result, out / "delta_hist.png")
-    atomic_write_text(out / "report.md", _markdown(summary, rows, top))
+    atomic_write_text(out / "report.md", _markdown(summary, rows, summary["config"]["top"]))
     atomic_write_text(
         out / "report.html",
         render_html(summary, _page_rows(pairs, rows), result.delta, result.margin),
@@ -256,71 +262,3 @@ AUDIT_FILES = (
     "summary.json",
 )
 """What an audit writes into its folder."""
-
-
-def run_audit(
-    data: Path,
-    out: Path,
-    config: AuditConfig,
-    fmt: str = "auto",
-    cache_dir: Path | None = None,
-    threads: int = 1,
-    reward_model: Path | None = None,
-    dpo_pair: tuple[Path, Path] | None = None,
-    beta: float = 0.1,
-    encoder: str = "minilm",
-    overwrite: bool = False,
-    preset: str | None = None,
-) -> dict[str, Any]:
-    """Audit ``data`` into folder ``out``: an audit folder is updated file by file; any
-    other existing folder is refused unless ``overwrite`` (and even then only r3m's files
-    are replaced).
-
-    Raises:
-        DataError / ValueError: for unreadable data, missing fields, duplicate ids, or bad
-            settings (before anything is written).
-    """
-    import torch
-
-    torch.set_num_threads(threads)
-    start = time.perf_counter()
-    claim: dict[str, Any] = {
-        "overwrite": overwrite,
-        "writes": AUDIT_FILES,
-        "legacy": AUDIT_FILES[:1],
-    }
-    claim_output(out, "audit", create=False, **claim)  # refuse a foreign folder up front
-    pairs = load_pairs(data, fmt=fmt)  # type: ignore[arg-type]
-    empty = sum(1 for pair in pairs if not pair.chosen.strip() or not pair.rejected.strip())
-    if empty == len(pairs):
-        raise DataError(
-            f"{data}: every pair has an empty response ({empty} of {len(pairs)} rows); "
-            "an audit needs pairs of two different, non-empty responses"
-        )
-    if len(pairs) < max(2, config.folds):
-        raise DataError(
-            f"{data}: {len(pairs)} pairs; an audit with {config.folds} folds needs more"
-        )
-    result, features = _score(pairs, config, cache_dir, reward_model, dpo_pair, beta, encoder)
-    rows = _rows(pairs, result)
-    summary: dict[str, Any] = {
-        "data": str(data),
-        "pairs": len(pairs),
-        "features": features,
-        "preset": preset,
-        "scorer": "reward_model" if reward_model else "dpo" if dpo_pair else "head",
-        "config": dataclasses.asdict(config),
-        "lam": result.lam,
-        "lam_rule": config.lam_rule,
-        "corruption_estimate": result.corruption_estimate,
-        "flagged": int(result.flagged.sum()),
-        "sparsity": result.sparsity,
-        "heldout_accuracy": result.accuracy,
-        "seconds": time.perf_counter() - start,
-    }
-    if result.injected.size:
-        summary["detection"] = detection(result)
-    folder, lock = claim_locked(out, "audit", "audit", **claim)  # one audit writes it at a time
-    with lock:
-        _write_outputs(folder, pairs, rows, result, summary, config.top)
-    return summary

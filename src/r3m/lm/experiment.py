@@ -350,10 +350,7 @@ def audit_and_clean(
     flips' ids, and the audit's numbers on those flips."""
     import torch
 
-    from r3m.audit.config import AuditConfig
-    from r3m.audit.export import export_clean
-    from r3m.audit.features import PRESETS
-    from r3m.audit.report import run_audit
+    from r3m.audit.api import audit
     from r3m.data import load_pairs
     from r3m.lm.run import with_flips
     from r3m.runs import atomic_write_text
@@ -365,16 +362,16 @@ def audit_and_clean(
     work.mkdir(parents=True)
     noisy = work / "noisy.jsonl"
     atomic_write_text(noisy, "".join(json.dumps(r) + "\n" for r in rows))
-    summary = run_audit(noisy, work / "audit", AuditConfig(seed=seed), encoder=PRESETS["fast"],
-                        preset="fast", threads=torch.get_num_threads())  # fmt: skip
-    suspects = [json.loads(x) for x in (work / "audit" / "suspects.jsonl").read_text().splitlines()]
+    result = audit(noisy, seed=seed, preset="fast", threads=torch.get_num_threads())
+    result.save(work / "audit")
+    summary, suspects = result.summary, result.rows
     share = min(float(summary["corruption_estimate"]), 0.5)
     cleaned = work / "clean.jsonl"
     if round(share * len(rows)) == 0:  # the audit estimates no corruption: train on the file
         atomic_write_text(cleaned, noisy.read_text())
         taken: set[int] = set()
     else:
-        export_clean(noisy, suspects, cleaned, work / "audit" / "removed.jsonl", mode, share)
+        result.export(cleaned, **{mode: share}, removed=work / "audit" / "removed.jsonl")
         removed = (work / "audit" / "removed.jsonl").read_text().splitlines()
         taken = {json.loads(x)["id"] for x in removed}
     injected = set(flipped)

@@ -173,7 +173,7 @@ def _parquet(rows: list[dict[str, Any]]) -> bytes:
 
 def _save_folder(target: Path, rows: list[dict[str, Any]]) -> str:
     """``rows`` saved with ``save_to_disk`` into the new folder ``target`` (created here, so
-    a failure removes only what r3m made); returns the data files' glob for the card."""
+    a failure removes only what r3m made); ``load_from_disk`` reads it back."""
     import datasets
 
     record_output(target)
@@ -183,7 +183,6 @@ def _save_folder(target: Path, rows: list[dict[str, Any]]) -> str:
     except BaseException:
         shutil.rmtree(target)  # the folder r3m just created, nothing else
         raise
-    return "data-*.arrow"
 
 
 def write_export(
@@ -198,8 +197,9 @@ def write_export(
 ) -> dict[str, Any]:
     """Write the cleaned rows to ``target``, its card, and ``removed`` (see the module doc)."""
     kind = _kind(target)
+    data_files: str | None = None
     if kind == "folder":
-        data_files = _save_folder(target, kept)
+        _save_folder(target, kept)
     else:
         data = _parquet(kept) if kind == ".parquet" else _jsonl(kept)
         if kind == ".jsonl.gz":
@@ -222,14 +222,15 @@ def _yaml_string(text: str) -> str:
 
 
 def dataset_card(
-    data_files: str,
+    data_files: str | None,
     counts: dict[str, int],
     mode: str,
     share: float,
     summary: dict[str, Any],
     provenance: dict[str, Any],
 ) -> str:
-    """The cleaned data set's ``README.md``: Hub YAML front matter and the provenance."""
+    """The cleaned data set's ``README.md``: Hub YAML front matter (with ``configs`` naming
+    ``data_files`` for a file; a ``save_to_disk`` folder has none) and the provenance."""
     from r3m import __version__
 
     source = provenance.get("source", summary["data"])
@@ -251,11 +252,24 @@ def dataset_card(
         "- r3m",
         "- preference-data",
         "- rlhf",
-        "configs:",
-        "- config_name: default",
-        "  data_files:",
-        "  - split: train",
-        f"    path: {_yaml_string(data_files)}",
+    ]
+    if data_files is not None:
+        lines += [
+            "configs:",
+            "- config_name: default",
+            "  data_files:",
+            "  - split: train",
+            f"    path: {_yaml_string(data_files)}",
+        ]
+    publish = (
+        'Load it with `datasets.load_dataset("path/to/this/folder")`; publish the folder, data '
+        "and card, with `hf upload you/name path/to/this/folder --repo-type dataset`."
+        if data_files is not None
+        else 'Load it with `datasets.load_from_disk("path/to/this/folder")`; publish it with '
+        '`push_to_hub("you/name")` on what that returns, then this card with '
+        '`huggingface_hub.DatasetCard.load("README.md").push_to_hub("you/name")`.'
+    )
+    lines += [
         "---",
         "",
         f"# {Path(str(source)).name}, cleaned by r3m",
@@ -270,7 +284,7 @@ def dataset_card(
         f"| source | `{source}` ({provenance.get('source_kind', 'file')}) |",
         f"| source SHA-256 | `{provenance.get('sha256', '')}` (of {provenance.get('sha256_of', '')}) |",
         f"| r3m version | {__version__} |",
-        f"| command | `{provenance.get('command', '')}` |",
+        f"| command | `{str(provenance.get('command', '')).replace('|', '\\|')}` |",
         f"| options | `{json.dumps(options, sort_keys=True)}` |",
         f"| audited pairs | {summary['pairs']} |",
         f"| pairs {verb} | {done} (the top {share:.0%} by the audit's rank) |",
@@ -284,9 +298,7 @@ def dataset_card(
         "docs/results/audit.md). Check a sample of the removed pairs before relying on the "
         "cleaned set.",
         "",
-        "Load it with `datasets.load_dataset(\"path/to/this/folder\")`; publish it with "
-        "`Dataset.push_to_hub(\"you/name\")` or `hf upload you/name path/to/this/folder "
-        "--repo-type dataset`.",
+        publish,
         "",
     ]
     return "\n".join(lines)

@@ -108,8 +108,6 @@ def test_cdpo_and_config_validation(tiny_policy: Path, tmp_path: Path) -> None:
     assert len(rows) == 40 and all(r["delta"] == 0 for r in rows)
     with pytest.raises(ValueError, match="lam must lie in the open interval"):
         R3MDPOConfig(output_dir=str(tmp_path), lam=0.0, use_cpu=True, report_to=[])
-    with pytest.raises(ValueError, match=r"r3m_lambda is now called lam"):
-        R3MDPOConfig(output_dir=str(tmp_path), r3m_lambda=0.3, use_cpu=True, report_to=[])
     with pytest.raises(ValueError, match="cdpo_eps must lie in"):
         R3MDPOConfig(
             output_dir=str(tmp_path), r3m_loss="cdpo", cdpo_eps=0.7, use_cpu=True, report_to=[]

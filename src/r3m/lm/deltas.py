@@ -41,6 +41,25 @@ class BatchMetrics:
         gathered = self.accelerator.gather_for_metrics(value.detach().float())
         self._batch_metrics()[mode][key].append(gathered.mean().item())
 
+    @torch.no_grad()
+    def record_ratio(self, key: str, total: torch.Tensor, count: torch.Tensor) -> None:
+        """Record ``total / count`` summed over processes (a token-weighted mean; 0 when
+        ``count`` is 0, as TRL's)."""
+        mode = "train" if self.model.training else "eval"
+        total = self.accelerator.gather_for_metrics(total.detach().float().reshape(1)).sum()
+        count = self.accelerator.gather_for_metrics(count.detach().float().reshape(1)).sum()
+        value = (total / count).item() if count.item() > 0 else 0.0
+        self._batch_metrics()[mode][key].append(value)
+
+    @torch.no_grad()
+    def count_tokens(self, tokens: torch.Tensor) -> None:
+        """Add a training batch's tokens (over processes) to ``num_tokens``, logged as the
+        running total (TRL's metric)."""
+        gathered = self.accelerator.gather_for_metrics(tokens.detach().reshape(1)).sum().item()
+        total = self.__dict__.get("_r3m_tokens", 0) + int(gathered)
+        self.__dict__["_r3m_tokens"] = total
+        self._batch_metrics()["train"]["num_tokens"] = [float(total)]
+
     def record_r3m(self, delta: torch.Tensor) -> None:
         """``r3m/sparsity`` (share of pairs with delta > 0) and ``r3m/delta_mean``."""
         self.record("r3m/sparsity", delta > 0)

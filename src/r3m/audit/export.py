@@ -237,6 +237,7 @@ def dataset_card(
     done = counts.get("dropped", counts.get("flipped", 0))
     verb = "dropped" if mode == "drop" else "flipped"
     estimate = float(summary["corruption_estimate"])
+    command = str(provenance.get("command", "")).replace("|", "\\|")  # inside a table cell
     options = {
         "preset": summary.get("preset"),
         "encoder": provenance.get("encoder"),
@@ -284,7 +285,7 @@ def dataset_card(
         f"| source | `{source}` ({provenance.get('source_kind', 'file')}) |",
         f"| source SHA-256 | `{provenance.get('sha256', '')}` (of {provenance.get('sha256_of', '')}) |",
         f"| r3m version | {__version__} |",
-        f"| command | `{str(provenance.get('command', '')).replace('|', '\\|')}` |",
+        f"| command | `{command}` |",
         f"| options | `{json.dumps(options, sort_keys=True)}` |",
         f"| audited pairs | {summary['pairs']} |",
         f"| pairs {verb} | {done} (the top {share:.0%} by the audit's rank) |",

@@ -21,6 +21,7 @@ Bad input raises :class:`DataError` whose message starts with ``file:line:`` (JS
 from __future__ import annotations
 
 import gzip
+import hashlib
 import io
 import json
 import os
@@ -220,6 +221,12 @@ def _text_field(record: Mapping[str, Any], key: str, where: str) -> str:
     return text
 
 
+def id_order(value: int | str) -> tuple[int, int, str]:
+    """A sort key for pair ids: integers in numeric order, then strings (a data set's ids
+    are all one or the other)."""
+    return (0, value, "") if isinstance(value, int) else (1, 0, value)
+
+
 def _record_id(record: Mapping[str, Any], index: int, where: str) -> int | str:
     if "id" not in record:
         return index
@@ -310,9 +317,7 @@ def pairs_from_records(
                 "as a string"
             )
         if pair_id in seen:
-            raise DataError(
-                f"{where}: duplicate id {pair_id!r} (first on {unit} {seen[pair_id]})"
-            )
+            raise DataError(f"{where}: duplicate id {pair_id!r} (first on {unit} {seen[pair_id]})")
         seen[pair_id] = line
         pairs.append(TextPair(pair_id, prompt, chosen, rejected, line))
     if not pairs:
@@ -360,6 +365,19 @@ class Records:
         """How messages name one record: JSONL by line, tables by row."""
         return "line" if self.kind == "jsonl" else "row"
 
+    def sha256(self) -> tuple[str, str]:
+        """A SHA-256 of what was read and what it is of: a file's bytes, else the records as
+        canonical JSON lines (keys sorted)."""
+        if self.path is not None and self.path.is_file():
+            from r3m.runs import file_sha256
+
+            return file_sha256(self.path), "the file's bytes"
+        digest = hashlib.sha256()
+        for row in self.rows:
+            text = json.dumps(row, sort_keys=True, ensure_ascii=False, default=str)
+            digest.update(text.encode("utf-8") + b"\n")
+        return digest.hexdigest(), "the records as JSON lines with sorted keys"
+
     def pairs(self, fmt: Format = "auto") -> list[TextPair]:
         """The records as validated :class:`TextPair` s (see :func:`pairs_from_records`)."""
         return pairs_from_records(
@@ -389,9 +407,7 @@ def _choose_split(data: Any, name: str, split: str | None) -> Any:
         if "train" in data or len(splits) == 1:
             split = "train" if "train" in data else splits[0]
         else:
-            raise DataError(
-                f"{name}: has splits {', '.join(splits)}; name one as {name}:SPLIT"
-            )
+            raise DataError(f"{name}: has splits {', '.join(splits)}; name one as {name}:SPLIT")
     if split not in data:
         raise DataError(f"{name}: no split {split!r} (splits: {', '.join(splits)})")
     return data[split]
@@ -439,7 +455,7 @@ def _load_dataset(name: str, split: str | None, path: Path | None) -> Records:
         datasets_logging.disable_progress_bar()
     try:
         loaded = datasets.load_dataset(name)
-    except Exception as err:  # noqa: BLE001 - any failure of the loader is the input's
+    except Exception as err:
         first = str(err).splitlines()[0] if str(err) else type(err).__name__
         what = "a folder" if path is not None else "a file or folder here, nor a Hub data set"
         raise DataError(
@@ -459,7 +475,7 @@ def _read_folder(path: Path, split: str | None) -> Records:
     if (path / "dataset_dict.json").is_file() or (path / "state.json").is_file():
         try:
             loaded = datasets.load_from_disk(str(path))
-        except Exception as err:  # noqa: BLE001 - a damaged folder is the input's
+        except Exception as err:
             first = str(err).splitlines()[0] if str(err) else type(err).__name__
             raise DataError(f"{path}: cannot read the saved data set ({first})") from None
         return _from_dataset(loaded, str(path), split, "datasets", path)

@@ -85,7 +85,8 @@ def _source(kind: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Any:
 
 
 KINDS = ["jsonl", "jsonl.gz", "parquet", "save_to_disk", "DatasetDict folder, a split",
-         "data folder", "Hub id (offline cache)", "Dataset", "DataFrame", "list of dicts"]  # fmt: skip
+         "data folder", "Hub id (offline cache)", "Dataset", "DataFrame",
+         "list of dicts"]  # fmt: skip
 
 
 @pytest.fixture(scope="module")

@@ -67,9 +67,10 @@ def test_trls_loss_and_metrics_on_the_same_batch(
     def build(trainer_class: Any, config_class: Any, **extra: Any) -> Any:
         args = config_class(output_dir=str(tmp_path / trainer_class.__name__), **COMMON,
                             **options, **extra)  # fmt: skip
-        return trainer_class(model=AutoModelForCausalLM.from_pretrained(tiny_policy), args=args,
-                             train_dataset=Dataset.from_list(_rows()),
-                             processing_class=AutoTokenizer.from_pretrained(tiny_policy))  # fmt: skip
+        model = AutoModelForCausalLM.from_pretrained(tiny_policy)
+        tokenizer = AutoTokenizer.from_pretrained(tiny_policy)
+        return trainer_class(model=model, args=args, train_dataset=Dataset.from_list(_rows()),
+                             processing_class=tokenizer)  # fmt: skip
 
     theirs = build(DPOTrainer, DPOConfig)
     ours = build(R3MDPOTrainer, R3MDPOConfig, **({} if options.get("loss_type") else
@@ -152,7 +153,9 @@ def _swapped_script(folder: Path) -> Path:
     return path
 
 
-def test_trls_own_dpo_script_with_the_two_classes_swapped(tiny_policy: Path, tmp_path: Path) -> None:
+def test_trls_own_dpo_script_with_the_two_classes_swapped(
+    tiny_policy: Path, tmp_path: Path
+) -> None:
     from datasets import Dataset
 
     rows = _rows(12)
@@ -177,4 +180,6 @@ def test_trls_own_dpo_script_with_the_two_classes_swapped(tiny_policy: Path, tmp
         assert f"'{name}'" in printed, name
     bad = subprocess.run([*argv[:-2], "--loss_type", "ipo"], env=env, capture_output=True,
                          text=True, timeout=600, check=False)  # fmt: skip
-    assert bad.returncode != 0 and "loss_type='ipo' is not a loss R3MDPOTrainer trains" in bad.stderr
+    assert (
+        bad.returncode != 0 and "loss_type='ipo' is not a loss R3MDPOTrainer trains" in bad.stderr
+    )

@@ -11,8 +11,6 @@
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,7 +21,7 @@ from r3m.audit.export import check_target, clean_rows, write_export
 from r3m.audit.report import AUDIT_FILES, build_rows, score_pairs, write_outputs
 from r3m.data import DataError, Format, Records, TextPair, load_records
 from r3m.errors import InputError
-from r3m.runs import claim_locked, claim_output, file_sha256
+from r3m.runs import claim_locked, claim_output
 
 if TYPE_CHECKING:
     import datasets
@@ -135,18 +133,6 @@ def _mode(drop: float | None, flip: float | None) -> tuple[str, float]:
     return mode, share
 
 
-def source_sha256(records: Records) -> tuple[str, str]:
-    """A SHA-256 of what was audited and what it is of: a file's bytes, else the records as
-    canonical JSON lines (keys sorted)."""
-    if records.path is not None and records.path.is_file():
-        return file_sha256(records.path), "the file's bytes"
-    digest = hashlib.sha256()
-    for row in records.rows:
-        digest.update(json.dumps(row, sort_keys=True, ensure_ascii=False, default=str).encode())
-        digest.update(b"\n")
-    return digest.hexdigest(), "the records as JSON lines with sorted keys"
-
-
 def _encoder_choice(preset: str | None, encoder: str | None) -> tuple[str | None, str]:
     from r3m.audit.features import PRESETS
 
@@ -175,13 +161,15 @@ def _check_pairs(name: str, pairs: list[TextPair], config: AuditConfig) -> None:
             "an audit needs pairs of two different, non-empty responses"
         )
     if len(pairs) < max(2, config.folds):
-        raise DataError(f"{name}: {len(pairs)} pairs; an audit with {config.folds} folds needs more")
+        raise DataError(
+            f"{name}: {len(pairs)} pairs; an audit with {config.folds} folds needs more"
+        )
 
 
 def audit(
     data: Any,
     *,
-    format: Format = "auto",  # noqa: A002 - the CLI's --format
+    format: Format = "auto",
     split: str | None = None,
     preset: str | None = None,
     encoder: str | None = None,
@@ -258,7 +246,7 @@ def audit(
         from r3m.audit.core import detection
 
         summary["detection"] = detection(scores)
-    sha, sha_of = source_sha256(records)
+    sha, sha_of = records.sha256()
     provenance = {
         "source": records.name,
         "source_kind": records.kind,

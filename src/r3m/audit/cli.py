@@ -87,9 +87,7 @@ def _cmd_audit(args: argparse.Namespace) -> int:
     )
     if export is not None:
         mode, share = export
-        written = result.export(
-            args.export_clean, **{mode: share}, removed=out / "removed.jsonl"
-        )
+        written = result.export(args.export_clean, **{mode: share}, removed=out / "removed.jsonl")
         done = written.get("dropped", written.get("flipped"))
         print(
             f"wrote {args.export_clean} ({written['rows']} rows; the top {share:.0%} suspects, "

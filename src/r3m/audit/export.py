@@ -80,9 +80,13 @@ def check_target(target: Path, records: Records | None = None) -> None:
         InputError: naming the path and what is allowed.
     """
     _kind(target)
-    if records is not None and records.path is not None and target.exists():
-        if target.resolve() == records.path.resolve():
-            raise InputError(f"export {target}: is the input; choose another path")
+    if (
+        records is not None
+        and records.path is not None
+        and target.exists()
+        and target.resolve() == records.path.resolve()
+    ):
+        raise InputError(f"export {target}: is the input; choose another path")
     if target.exists() or target.is_symlink():
         raise InputError(f"export {target}: exists; r3m writes a new file or folder only")
     card = card_path(target)
@@ -171,7 +175,7 @@ def _parquet(rows: list[dict[str, Any]]) -> bytes:
     return bytes(buffer.getvalue().to_pybytes())
 
 
-def _save_folder(target: Path, rows: list[dict[str, Any]]) -> str:
+def _save_folder(target: Path, rows: list[dict[str, Any]]) -> None:
     """``rows`` saved with ``save_to_disk`` into the new folder ``target`` (created here, so
     a failure removes only what r3m made); ``load_from_disk`` reads it back."""
     import datasets
@@ -283,7 +287,8 @@ def dataset_card(
         "| | |",
         "|---|---|",
         f"| source | `{source}` ({provenance.get('source_kind', 'file')}) |",
-        f"| source SHA-256 | `{provenance.get('sha256', '')}` (of {provenance.get('sha256_of', '')}) |",
+        f"| source SHA-256 | `{provenance.get('sha256', '')}` "
+        f"(of {provenance.get('sha256_of', '')}) |",
         f"| r3m version | {__version__} |",
         f"| command | `{command}` |",
         f"| options | `{json.dumps(options, sort_keys=True)}` |",

@@ -87,18 +87,20 @@ class PoolConfig:
             raise InputError(f"pool budgets must increase strictly, got {self.budgets!r}")
         object.__setattr__(self, "budgets", budgets)
         if self.env == "text":
-            if not self.data or not Path(self.data).is_file():
-                raise InputError(f"text pool: data must be a preference file, got {self.data!r}")
+            if not self.data:
+                raise InputError("text pool: data must name a preference source (text:DATA)")
         elif self.env != "linear":
             from r3m.control.envs import check_env_id
 
             check_env_id(self.env)
 
     def identity(self) -> dict[str, Any]:
-        """What the pool's content depends on: the config, a text pool's file by its
-        content (SHA-256) rather than its path."""
+        """What the pool's content depends on: the config, a text pool's data by its
+        content (SHA-256 of a file's bytes, else of its records) rather than its name."""
+        from r3m.data import load_records
+
         data = dataclasses.asdict(self)
-        data["data"] = file_sha256(self.data) if self.env == "text" else ""
+        data["data"] = load_records(self.data).sha256()[0] if self.env == "text" else ""
         identity: dict[str, Any] = json.loads(json.dumps(data))
         return identity
 

@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-import torch.nn.functional as F  # noqa: N812 - torch's own spelling
+import torch.nn.functional as F
 from trl.trainer.dpo_config import DPOConfig
 from trl.trainer.dpo_trainer import DPOTrainer
 
@@ -140,7 +140,7 @@ class R3MDPOConfig(DPOConfig):
         'hinge'`` is 1, unless ``loss_param`` is given)."""
         name = self.r3m_loss or "r3m"
         param = self.loss_param
-        base = list(self.loss_type)[0]
+        base = next(iter(self.loss_type))
         if param is None and name == "cdpo":
             param = self.cdpo_eps
         elif param is None and base == "robust":
@@ -223,7 +223,9 @@ class R3MDPOTrainer(BatchMetrics, DPOTrainer):
         else:
             reference = self.ref_model if self.ref_model is not None else model
             ref_chosen, ref_rejected = self.compute_ref_log_probs(reference, inputs)  # type: ignore[no-untyped-call]
-        return _Forward(chosen - ref_chosen, rejected - ref_rejected, chosen, rejected, outputs, mask)
+        return _Forward(
+            chosen - ref_chosen, rejected - ref_rejected, chosen, rejected, outputs, mask
+        )
 
     def _margin(self, forward: _Forward) -> torch.Tensor:
         """``beta`` times the difference of the two f-divergence scores."""
@@ -242,7 +244,9 @@ class R3MDPOTrainer(BatchMetrics, DPOTrainer):
         """WPO's per-pair weights (Zhou et al. 2024, eq. 2), as TRL's ``use_weighting``."""
         outputs, mask = forward.outputs, forward.mask
         with torch.no_grad():
-            aligned = outputs.log_probs[:, -mask.size(1) :] - outputs.log_sum_sq_probs[:, -mask.size(1) :]
+            aligned = (
+                outputs.log_probs[:, -mask.size(1) :] - outputs.log_sum_sq_probs[:, -mask.size(1) :]
+            )
             weights = torch.exp((aligned * mask).sum(dim=1) / mask.sum(dim=1).clamp_min(1))
         chosen, rejected = weights.chunk(2, dim=0)
         return chosen * rejected

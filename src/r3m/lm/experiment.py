@@ -318,7 +318,7 @@ def build_data(folder: Path, model: Path, task: SentimentTask, device: str = "cp
     return folder
 
 
-def stochastic_labels(data: Path, tau: float, seed: int) -> tuple[Path, list[int]]:
+def stochastic_labels(data: Path, tau: float, seed: int) -> tuple[Path, list[int | str]]:
     """The pairs relabelled by a stochastic teacher: each keeps the gold order with
     probability ``sigmoid(gold_gap / tau)``, else it is swapped; returns the file and the
     swapped ids (written once per ``(tau, seed)``)."""
@@ -342,7 +342,7 @@ def stochastic_labels(data: Path, tau: float, seed: int) -> tuple[Path, list[int
 
 def audit_and_clean(
     pairs_file: Path, work: Path, rate: float, seed: int, mode: str
-) -> tuple[Path, list[int], dict[str, Any]]:
+) -> tuple[Path, list[int | str], dict[str, Any]]:
     """The pairs with ``rate`` of them flipped (as a run with that rate and seed flips them),
     audited with ``r3m audit``'s fast preset at ``seed`` (``work/audit``), and exported with
     the top suspects dropped or flipped back (``mode``), as many as the audit's estimated
@@ -416,7 +416,7 @@ class _Labels:
     file)."""
     true_rate: float
     """The share of labels that disagree with the gold order before any cleaning."""
-    flipped: list[int] | None = None
+    flipped: list[int | str] | None = None
     """The ids of the wrong labels when they are not the trainer's own injected flips (the
     stochastic teacher's, or the injected flips the audit then cleaned)."""
     audit: dict[str, Any] = dataclasses.field(default_factory=dict)

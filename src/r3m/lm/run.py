@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from r3m.config import check_seed, is_number
-from r3m.data import FORMATS, TextPair
+from r3m.data import FORMATS, TextPair, id_order
 from r3m.errors import InputError
 from r3m.lm.baselines import METHODS, DPOSettings
 from r3m.noise import order_only_teacher
@@ -82,14 +82,14 @@ class LMRunConfig:
         return f"flip_exact:{self.inject_flips!r}" if self.inject_flips else None
 
 
-def write_flipped(out: Path, ids: list[int]) -> None:
+def write_flipped(out: Path, ids: Sequence[int | str]) -> None:
     """Record the ids of the pairs whose labels were swapped (``out/flipped.jsonl``)."""
     from r3m.runs import atomic_write_text
 
     atomic_write_text(out / "flipped.jsonl", "".join(json.dumps({"id": i}) + "\n" for i in ids))
 
 
-def read_flipped(run: Path) -> set[int]:
+def read_flipped(run: Path) -> set[int | str]:
     """The swapped ids a run recorded (empty when it flipped nothing).
 
     Raises:
@@ -136,7 +136,7 @@ def train_lm_run(config: LMRunConfig, out: Path, overwrite: bool = False) -> dic
 
 def with_teacher(
     pairs: Sequence[TextPair], spec: str | None, seed: int
-) -> tuple[list[dict[str, Any]], list[int]]:
+) -> tuple[list[dict[str, Any]], list[int | str]]:
     """TRL rows (id, prompt, chosen, rejected) of ``pairs`` with the pairs the teacher
     ``spec`` (one that needs no true returns; None: no noise) mislabels swapped, drawn by
     ``seed``, and the sorted ids of the swapped ones.
@@ -156,11 +156,11 @@ def with_teacher(
     for index, p in enumerate(pairs):
         chosen, rejected = (p.rejected, p.chosen) if index in flipped else (p.chosen, p.rejected)
         rows.append({"id": p.id, "prompt": p.prompt, "chosen": chosen, "rejected": rejected})
-    return rows, sorted(pairs[i].id for i in flipped)
+    return rows, sorted((pairs[i].id for i in flipped), key=id_order)
 
 
 def with_flips(
     pairs: Sequence[TextPair], rate: float, seed: int
-) -> tuple[list[dict[str, Any]], list[int]]:
+) -> tuple[list[dict[str, Any]], list[int | str]]:
     """:func:`with_teacher` with exactly ``round(rate * n)`` pairs swapped (``flip_exact``)."""
     return with_teacher(pairs, f"flip_exact:{rate!r}", seed)

@@ -30,7 +30,8 @@ def _section(title: str) -> str:
 
 
 def _blocks(section: str, language: str) -> list[str]:
-    return re.findall(rf"^```{language}\n(.*?)^```", section, re.M | re.S)
+    fences = re.findall(r"^```(\w*)\n(.*?)^```", section, re.M | re.S)  # opening to closing
+    return [body for lang, body in fences if lang == language]
 
 
 def _commands(section: str) -> list[list[str]]:
@@ -75,10 +76,14 @@ def test_quick_start_2_audit_cli_and_python(
     monkeypatch.chdir(tmp_path)
     (command,) = _commands(section)
     assert command[0] == "r3m" and main(command[1:]) == 0
-    assert (tmp_path / "clean.jsonl").exists() and (tmp_path / "audit" / "report.html").exists()
+    assert (tmp_path / "clean" / "train.jsonl").exists()
+    assert (tmp_path / "clean" / "README.md").exists()  # the dataset card
+    assert (tmp_path / "audit" / "report.html").exists()
     (code,) = _blocks(section, "python")
     out = _python(code, tmp_path)
-    assert "of the labels look corrupted" in out
+    assert "of the labels look corrupted" in out and "ce_margin" in out
+    assert (tmp_path / "clean-py" / "README.md").exists()
+    assert (tmp_path / "audit-py" / "report.html").exists()
 
 
 def test_quick_start_3_control(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -20,7 +20,7 @@ from typing import Any, NoReturn
 from r3m import __version__
 from r3m.config import EXIT_INTERRUPTED, EXIT_TERMINATED, UsageError, add_overwrite
 from r3m.console import filter_known_warnings, set_quiet, set_verbose
-from r3m.data import FORMATS
+from r3m.data import FORMATS, SOURCE_HELP
 from r3m.errors import InputError, Terminated
 
 __all__ = ["main"]
@@ -67,8 +67,8 @@ def _add_data_parser(sub: Any) -> None:
     """``r3m data check``."""
     data = sub.add_parser("data", help=COMMANDS["data"])
     data_sub = data.add_subparsers(dest="data_command", required=True, metavar="ACTION")
-    check = data_sub.add_parser("check", help="load and validate a preference file")
-    check.add_argument("path", type=Path, help="JSONL or JSONL.gz file")
+    check = data_sub.add_parser("check", help="load and validate preference data")
+    check.add_argument("path", type=Path, help=SOURCE_HELP)
     check.add_argument(
         "--format",
         choices=FORMATS,

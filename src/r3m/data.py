@@ -41,10 +41,12 @@ from r3m.errors import InputError
 
 __all__ = [
     "FORMATS",
+    "SOURCE_HELP",
     "DataError",
     "PairStore",
     "Records",
     "TextPair",
+    "id_order",
     "load_pairs",
     "load_records",
     "pairs_from_records",
@@ -56,6 +58,11 @@ ASSISTANT_TAG = "\n\nAssistant:"
 Format = Literal["auto", "trl", "hh", "tldr"]
 FORMATS: tuple[str, ...] = typing.get_args(Format)
 """The ``--format`` choices: auto-detect, TRL prompt/chosen/rejected, HH transcripts, TL;DR."""
+SOURCE_HELP = (
+    "preferences: JSONL(.gz), Parquet, a datasets folder, or a Hub id (NAME[:SPLIT], offline "
+    "from the datasets cache)"
+)
+"""What a command's preference-data argument accepts (:func:`load_records`), in its help."""
 TLDR_PROMPT = "POST: {post}\n\nTL;DR:"
 """The paper's summarization prompt."""
 

@@ -320,3 +320,37 @@ def test_train_writes_every_pairs_delta_by_the_users_row_through_truncation(
     named = [{**r, "id": f"pair-{i}"} for i, r in enumerate(rows)]
     written = train(Dataset.from_list(named), tmp_path / "b")
     assert [r["id"] for r in written] == [f"pair-{i}" for i in kept]
+
+
+@pytest.mark.parametrize("kind", ["parquet", "save_to_disk", "data folder"])
+def test_lm_commands_read_hub_format_data(
+    kind: str, tiny_policy: Path, tiny_reward_model: Path, tmp_path: Path
+) -> None:
+    """``r3m lm dpo``, ``lm sft`` and ``lm reward`` take Parquet, a saved data set and a
+    folder of data files, with string ids, as they take JSONL."""
+    from datasets import Dataset
+
+    from r3m.cli import main
+
+    rows = [{"id": f"p{i}", "prompt": "the answer is", "chosen": " good kind", "rejected":
+             " bad rude", "source": "team"} for i in range(8)]  # fmt: skip
+    ds = Dataset.from_list(rows)
+    if kind == "parquet":
+        ds.to_parquet(str(tmp_path / "prefs.parquet"))
+        data = tmp_path / "prefs.parquet"
+    elif kind == "save_to_disk":
+        ds.save_to_disk(str(tmp_path / "saved"))
+        data = tmp_path / "saved"
+    else:
+        (tmp_path / "repo").mkdir()
+        ds.to_json(str(tmp_path / "repo" / "train.jsonl"))
+        data = tmp_path / "repo"
+    common = ["--data", str(data), "--epochs", "1"]
+    assert main(["lm", "dpo", "--model", str(tiny_policy), "--out", str(tmp_path / "dpo"),
+                 *common]) == 0  # fmt: skip
+    deltas = [json.loads(x) for x in (tmp_path / "dpo" / "delta.jsonl").read_text().splitlines()]
+    assert sorted(r["id"] for r in deltas) == sorted(r["id"] for r in rows)
+    assert main(["lm", "sft", "--model", str(tiny_policy), "--out", str(tmp_path / "sft"),
+                 *common]) == 0  # fmt: skip
+    assert main(["lm", "reward", "--model", str(tiny_reward_model), "--out",
+                 str(tmp_path / "rm"), *common]) == 0  # fmt: skip

@@ -14,7 +14,7 @@ from r3m.config import (
     check_count_flag,
     config_from_args,
 )
-from r3m.data import FORMATS
+from r3m.data import FORMATS, SOURCE_HELP
 
 __all__ = ["COMMANDS", "add_parser", "check_cleanlab_installed"]
 
@@ -108,8 +108,7 @@ def add_parser(sub: Any) -> None:
     audit.add_argument(
         "data",
         type=Path,
-        help="JSONL(.gz), Parquet, a datasets folder, or a Hub id (owner/name[:split], "
-        "offline from the datasets cache): TRL prompt/chosen/rejected, HH or TL;DR",
+        help=SOURCE_HELP + ": TRL prompt/chosen/rejected, HH or TL;DR",
     )
     audit.add_argument("--out", type=Path, default=None, help="default: runs/audit/NAME")
     add_overwrite(audit)

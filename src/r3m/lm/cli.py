@@ -17,7 +17,7 @@ from r3m.config import (
     check_count_flag,
     config_from_args,
 )
-from r3m.data import FORMATS
+from r3m.data import FORMATS, SOURCE_HELP
 
 __all__ = ["COMMANDS", "add_parser"]
 
@@ -241,7 +241,7 @@ def _add_reward(lm_sub: Any) -> None:
         "(final delta of every training pair by id).",
     )
     reward.add_argument("--model", type=Path, required=True, help="local Hugging Face model")
-    reward.add_argument("--data", type=Path, required=True, help="preference JSONL(.gz)")
+    reward.add_argument("--data", type=Path, required=True, help=SOURCE_HELP)
     reward.add_argument("--format", choices=FORMATS, default="auto")
     reward.add_argument("--out", type=Path, required=True, help="output folder")
     add_overwrite(reward)
@@ -256,7 +256,9 @@ def _add_sft(lm_sub: Any) -> None:
     """``lm sft``: the reference policy."""
     sft = lm_sub.add_parser("sft", help="supervised fine-tuning: the reference policy for DPO")
     sft.add_argument("--model", type=Path, required=True, help="local causal LM folder")
-    sft.add_argument("--data", type=Path, required=True, help="preference JSONL(.gz): chosen")
+    sft.add_argument(
+        "--data", type=Path, required=True, help=SOURCE_HELP + "; SFT trains on chosen"
+    )
     sft.add_argument("--format", choices=FORMATS, default="auto")
     sft.add_argument("--out", type=Path, required=True)
     add_overwrite(sft)
@@ -279,7 +281,7 @@ def _add_dpo(lm_sub: Any) -> None:
         "label noise (the swapped pairs' ids recorded in OUT/flipped.jsonl).",
     )
     dpo.add_argument("--model", type=Path, required=True, help="local reference policy folder")
-    dpo.add_argument("--data", type=Path, required=True, help="preference JSONL(.gz)")
+    dpo.add_argument("--data", type=Path, required=True, help=SOURCE_HELP)
     dpo.add_argument("--format", choices=FORMATS, default="auto")
     dpo.add_argument("--out", type=Path, required=True, help="output folder")
     add_overwrite(dpo)

@@ -191,8 +191,15 @@ def test_text_pool_holds_fixed_pairs_and_admits_only_label_flips(
     )
     with pytest.raises(InputError, match="needs a true reward; the text pool"):
         dataclasses.replace(config, noises=("stochastic:tau=1",))
-    with pytest.raises(InputError, match="text pool: data must be a preference file"):
+    with pytest.raises(InputError, match="text pool: data must be preference data"):
         BenchConfig(pools=("text:/no/such/file.jsonl",))
+    import datasets  # the same pairs as Parquet: a pool of the same pairs
+
+    datasets.load_dataset("json", data_files=str(data), split="train").to_parquet(
+        str(tmp_path / "prefs.parquet")
+    )
+    parquet = load_pool(config.pool_config(f"text:{tmp_path / 'prefs.parquet'}"), tmp_path / "c")
+    assert (parquet.pair_segments("train")[0].features == chosen.features).all()
 
 
 def test_bench_cells_in_worker_processes_equal_one_process(

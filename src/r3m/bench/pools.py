@@ -87,8 +87,15 @@ class PoolConfig:
             raise InputError(f"pool budgets must increase strictly, got {self.budgets!r}")
         object.__setattr__(self, "budgets", budgets)
         if self.env == "text":
+            from r3m.data import DataError, load_records
+
             if not self.data:
                 raise InputError("text pool: data must name a preference source (text:DATA)")
+            try:
+                sha = load_records(self.data).sha256()[0]
+            except DataError as err:
+                raise InputError(f"text pool: data must be preference data ({err})") from None
+            object.__setattr__(self, "_data_sha256", sha)  # what identity() names it by
         elif self.env != "linear":
             from r3m.control.envs import check_env_id
 
@@ -97,10 +104,8 @@ class PoolConfig:
     def identity(self) -> dict[str, Any]:
         """What the pool's content depends on: the config, a text pool's data by its
         content (SHA-256 of a file's bytes, else of its records) rather than its name."""
-        from r3m.data import load_records
-
         data = dataclasses.asdict(self)
-        data["data"] = load_records(self.data).sha256()[0] if self.env == "text" else ""
+        data["data"] = getattr(self, "_data_sha256", "")
         identity: dict[str, Any] = json.loads(json.dumps(data))
         return identity
 

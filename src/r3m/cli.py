@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import shlex
 import signal
 import sys
 import threading
@@ -232,6 +233,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = _command_in(argv)
     parser = build_parser(commands=() if command is None else (command,))
     args = parser.parse_args(argv)
+    args.command_line = shlex.join(["r3m", *argv])  # as given: what a dataset card records
     if args.quiet:
         set_quiet()
     if args.verbose:

@@ -209,3 +209,29 @@ def test_clean_refuses_bad_shares(reference: AuditResult) -> None:
                             ({"flip": True}, "flip must be a number")]:  # fmt: skip
         with pytest.raises(InputError, match=message):
             reference.clean(**kwargs)
+
+
+@pytest.mark.parametrize(
+    ("kind", "target"),
+    [("jsonl.gz", "clean"), ("parquet", "clean.parquet"), ("save_to_disk", "clean.jsonl"),
+     ("Hub id (offline cache)", "clean.jsonl.gz"), ("data folder", "clean.parquet")],
+)  # fmt: skip
+def test_the_cli_reads_each_source_and_writes_each_format(
+    kind: str, target: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+    reference: AuditResult,
+) -> None:  # fmt: skip
+    source = _source(kind, tmp_path, monkeypatch)
+    out = tmp_path / "export" / target
+    assert main(["audit", str(source), "--out", str(tmp_path / "audit"), "--cache",
+                 str(tmp_path / "f"), "--encoder", "minilm", "--folds", "4", "--epochs", "5",
+                 "--export-clean", str(out), "--drop", "0.1"]) == 0  # fmt: skip
+    expected = reference.clean(drop=0.1).to_list()
+    if target == "clean":
+        assert datasets.load_from_disk(str(out)).to_list() == expected
+        card = (out / "README.md").read_text()
+    else:
+        assert datasets.load_dataset(str(out.parent))["train"].to_list() == expected
+        card = (out.parent / "README.md").read_text()
+    assert f"`r3m audit {source}" in card and "| pairs dropped | 4 " in card
+    removed = (tmp_path / "audit" / "removed.jsonl").read_text().splitlines()
+    assert len(removed) == 4

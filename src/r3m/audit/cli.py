@@ -44,9 +44,6 @@ def _audit_config_class() -> type:
 
 
 def _cmd_audit(args: argparse.Namespace) -> int:
-    import shlex
-    import sys
-
     from transformers.utils import logging as hf_logging
 
     from r3m.audit.api import audit, run_audit_folder_check
@@ -76,7 +73,7 @@ def _cmd_audit(args: argparse.Namespace) -> int:
         beta=args.beta,
         preset=args.preset,
         encoder=args.encoder,
-        command=shlex.join(["r3m", *sys.argv[1:]]),
+        command=args.command_line,
         **dataclasses.asdict(config),
     )
     result.save(out, overwrite=args.overwrite)

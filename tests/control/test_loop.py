@@ -396,3 +396,39 @@ def test_demo_twice_with_resume_reuses_the_runs(tmp_path: Path) -> None:
     before = (tmp_path / "r3m" / "metrics.jsonl").read_text()
     run_demo(tmp_path, base=tiny(timesteps=512), workers=1, resume=True, paired_config=paired)
     assert (tmp_path / "r3m" / "metrics.jsonl").read_text() == before
+
+
+def _lam_forms() -> list[tuple[str, str]]:
+    from r3m.losses import available_losses
+
+    return [(loss, form) for loss in available_losses() for form in ("raw", "share", "auto")]
+
+
+@pytest.mark.parametrize(("loss", "form"), _lam_forms())
+def test_every_loss_and_lambda_form_trains_as_it_says_or_is_refused(loss: str, form: str) -> None:
+    """Each registry loss x each form of R^3M's lambda: the reward trainer gets the loss the
+    config names, or the config is refused with one line (``lam auto`` with ``r3mm`` once
+    trained silently at lam 0.5). Losses that take no lam ignore it, so one grid can list
+    them beside CE (``configured_loss``)."""
+    from r3m.errors import InputError
+    from r3m.losses import loss_info
+
+    value = {"raw": {"lam": 0.3}, "share": {"lam_share": 0.3}, "auto": {"lam": "auto"}}[form]
+    info = loss_info(loss)
+    takes_lam = info.param == "lam"
+    refused = (form == "auto" and loss != "r3m") or (
+        form == "share" and takes_lam and info.share_form is None
+    )
+    if refused:
+        with pytest.raises(InputError, match="lam auto is R\\^3M's|takes lam, not lam_share"):
+            tiny(loss=loss, **value)
+        return
+    built = tiny(loss=loss, **value).reward_config().make_loss()
+    if form == "raw" and takes_lam:
+        assert (built.name, built.param) == (loss, 0.3)
+    elif form == "share" and takes_lam:  # the scale-free form: the batch quantile
+        assert (built.name, built.param) == (info.share_form, 0.3)
+    elif form == "auto":  # the loop refits R^3M at its estimate each stage (first fit: CE)
+        assert built.name == "r3m"
+    else:
+        assert built.name == loss and built.param == info.default

@@ -212,8 +212,11 @@ class ControlConfig:
 
         check_lam_choice(self.lam, self.lam_share)
         if self.lam == "auto":
-            if loss_info(self.loss).param != "lam":
-                raise InputError(f"lam auto is R^3M's; loss {self.loss!r} does not take lam")
+            if self.loss != "r3m":  # the loop refits R^3M itself at the lambda it estimates
+                raise InputError(
+                    f"lam auto is R^3M's (loss r3m); loss {self.loss!r} takes "
+                    f"{loss_info(self.loss).param or 'no parameter'}, not lam auto"
+                )
             configured_loss(self.loss, 0.5, self.loss_param)
         else:
             configured_loss(self.loss, self.lam, self.loss_param, self.lam_share)

@@ -420,7 +420,7 @@ def test_every_loss_and_lambda_form_trains_as_it_says_or_is_refused(loss: str, f
         form == "share" and takes_lam and info.share_form is None
     )
     if refused:
-        with pytest.raises(InputError, match="lam auto is R\\^3M's|takes lam, not lam_share"):
+        with pytest.raises(InputError, match=r"lam auto is R\^3M's|takes lam, not lam_share"):
             tiny(loss=loss, **value)
         return
     built = tiny(loss=loss, **value).reward_config().make_loss()

@@ -167,3 +167,12 @@ def test_a_utf8_byte_order_mark_is_accepted(tmp_path: Path) -> None:
     path.write_bytes(b"\xef\xbb\xbf" + b'{"prompt": "p", "chosen": "a", "rejected": "b"}\n')
     (pair,) = load_pairs(path)
     assert (pair.prompt, pair.chosen, pair.rejected) == ("p", "a", "b")
+
+
+def test_an_empty_prompt_is_valid_trl_data() -> None:
+    """TRL's rows may carry ``prompt: ""`` (the context is in the responses); a response may
+    not be empty."""
+    (pair,) = pairs_from_records([{"prompt": "", "chosen": "yes", "rejected": "no"}])
+    assert (pair.prompt, pair.chosen, pair.rejected) == ("", "yes", "no")
+    with pytest.raises(DataError, match="field 'chosen' is empty"):
+        pairs_from_records([{"prompt": "", "chosen": " ", "rejected": "no"}])

@@ -306,6 +306,9 @@ CASES += [
 for flags, message in [
     (("--threads", "0"), "--threads must be >= 1, got 0"),
     (("--threads", "-1"), "--threads must be >= 1, got -1"),
+    (("--threads", "100000"), "--threads must be at most 1024, got 100000"),
+    (("--beta", "0"), "beta (the policy's DPO beta) must be a finite number > 0, got 0.0"),
+    (("--beta", "-1"), "beta (the policy's DPO beta) must be a finite number > 0, got -1.0"),
     (("--folds", "0"), "folds must be a positive integer"),
     (("--lam", "1.5"), "lam must be 'auto' or lie in (0, 1)"),
     (("--lam", "nan"), "lam must be 'auto' or lie in (0, 1)"),
@@ -382,7 +385,28 @@ for label, text, message in [
     ),
     ("unknown key", "grid: []\n", "a sweep file needs 'grids'"),
     ("extra key", "grids: [{seed: 0}]\nworkers: 2\n", "unknown key(s) workers"),
-    ("retries: -1", "retries: -1\ngrids: [{seed: 0}]\n", "retries must be an integer >= 0"),
+    ("retries: -1", "retries: -1\ngrids: [{seed: 0}]\n", "retries must be an integer in [0, 100]"),
+    (
+        "retries: 10**12",
+        "retries: 1000000000000\ngrids: [{seed: 0}]\n",
+        "retries must be an integer in [0, 100], got 1000000000000",
+    ),
+    (
+        "name a relative path",
+        "name: ../../../x\n" + BASE + "grids: [{seed: 0}]\n",
+        "name must be a plain name",
+    ),
+    (
+        "name an absolute path",
+        "name: /tmp/x\n" + BASE + "grids: [{seed: 0}]\n",
+        "name must be a plain name",
+    ),
+    (
+        "name with a NUL",
+        'name: "a\\0b"\n' + BASE + "grids: [{seed: 0}]\n",
+        "name must be a plain name",
+    ),
+    ("name a number", "name: 5\n" + BASE + "grids: [{seed: 0}]\n", "name must be a plain name"),
     ("base: 5", "base: 5\ngrids: [{seed: 0}]\n", "base must be a mapping"),
     ("field without values", BASE + "grids: [{seed: []}]\n", "field 'seed' has no values"),
     ("ppo not a mapping", BASE + "grids: [{ppo: 3}]\n", "ppo must be a mapping"),
@@ -399,6 +423,8 @@ CASES += [
          "--workers must be >= 1, got -1"),
     Case("sweep --workers 0", _file("sweep", "reduced", "--out", "{d}/out", "--workers", "0"),
          "--workers must be >= 1, got 0"),
+    Case("sweep --workers 100000", _file("sweep", "reduced", "--out", "{d}/out", "--workers",
+         "100000"), "--workers must be at most 1024, got 100000"),
     Case("demo --workers 0", _file("control", "demo", "--out", "{d}/out", "--workers", "0"),
          "--workers must be >= 1, got 0"),
     Case("report on nothing", _file("report", "{d}/none"), "no run folder"),
@@ -437,6 +463,12 @@ for flags, message, files in [
 ]:
     CASES.append(Case(f"lm dpo {' '.join(flags) or message[:30]}", _file(*LM, *flags),
                       message, files=files))  # fmt: skip
+if not __import__("torch").cuda.is_available():  # cuda where there is none: refused, not CPU
+    _SFT = ("lm", "sft", "--model", "{d}/model", "--data", "{d}/pairs.jsonl", "--out", "{d}/o")
+    _RM = ("lm", "reward", "--model", "{d}/model", "--data", "{d}/pairs.jsonl", "--out", "{d}/o")
+    CASES += [Case(f"{argv[1]} --device cuda without CUDA", _file(*argv, "--device", "cuda"),
+                   "device cuda: torch sees no CUDA device on this machine", files=MODEL)
+              for argv in (LM, _SFT, _RM)]  # fmt: skip
 CASES += [
     Case("lm dpo bad data", _file(*LM), ":1: not valid JSON",
          files=(("model/config.json", "{}"), ("pairs.jsonl", "{"))),

@@ -156,14 +156,22 @@ def check_renamed(names: Iterable[str], where: str) -> None:
             raise InputError(f"{where}: {name} is now called {RENAMED_FIELDS[name]}")
 
 
+MAX_COUNT = 1024
+"""The most processes or threads a count flag may ask for (more is a typo, and would hang
+the machine)."""
+
+
 def check_count_flag(flag: str, value: int | None) -> None:
-    """A command-line count (``--workers``, ``--threads``, ...) is None (its default) or >= 1.
+    """A command-line count (``--workers``, ``--threads``, ...) is None (its default) or in
+    [1, :data:`MAX_COUNT`].
 
     Raises:
-        UsageError: ``--flag must be >= 1, got value``.
+        UsageError: ``--flag must be >= 1, got value`` or ``... at most 1024``.
     """
     if value is not None and value < 1:
         raise UsageError(f"{flag} must be >= 1, got {value}")
+    if value is not None and value > MAX_COUNT:
+        raise UsageError(f"{flag} must be at most {MAX_COUNT}, got {value}")
 
 
 def add_overwrite(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:

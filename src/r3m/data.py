@@ -206,7 +206,7 @@ def _render_messages(value: Any) -> str | None:
     )
 
 
-def _text_field(record: Mapping[str, Any], key: str, where: str) -> str:
+def _text_field(record: Mapping[str, Any], key: str, where: str, allow_empty: bool = False) -> str:
     if key not in record:
         present = ", ".join(sorted(record)) or "none"
         raise DataError(f"{where}: missing field {key!r} (fields present: {present})")
@@ -223,7 +223,7 @@ def _text_field(record: Mapping[str, Any], key: str, where: str) -> str:
     text = value if isinstance(value, str) else _render_messages(value)
     if text is None:
         raise DataError(f"{where}: field {key!r} must be a string or a list of messages")
-    if not text.strip():
+    if not text.strip() and not allow_empty:
         raise DataError(f"{where}: field {key!r} is empty")
     return text
 
@@ -305,7 +305,7 @@ def pairs_from_records(
         if fmt == "tldr":
             prompt, chosen, rejected = _tldr(record, where)
         elif fmt == "trl":
-            prompt = _text_field(record, "prompt", where)
+            prompt = _text_field(record, "prompt", where, allow_empty=True)  # TRL allows ""
             chosen = _text_field(record, "chosen", where)
             rejected = _text_field(record, "rejected", where)
         else:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import gzip
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -191,7 +192,8 @@ def test_conversational_records_keep_their_messages(tmp_path: Path) -> None:
         (lambda r: audit(r, lam_shar=0.1), "unknown audit option 'lam_shar'"),
         (lambda r: audit(r, preset="fast", encoder="minilm"), "give preset or encoder"),
         (lambda r: audit(r, preset="huge"), "preset must be one of fast, strong"),
-        (lambda r: audit(r, threads=0), "threads must be a positive integer"),
+        (lambda r: audit(r, threads=0), "threads must be an integer in [1, 1024]"),
+        (lambda r: audit(r, beta=0), "beta (the policy's DPO beta) must be a finite number > 0"),
         (lambda r: audit(r, policy="p"), "policy and reference go together"),
         (lambda r: audit(r[:1], **OPTIONS), "1 pairs; an audit with 4 folds needs more"),
         (lambda r: audit({"a": 1}), "cannot read preference data from a dict"),
@@ -199,7 +201,7 @@ def test_conversational_records_keep_their_messages(tmp_path: Path) -> None:
     ],
 )
 def test_bad_calls_raise_one_input_error(call: Any, message: str) -> None:
-    with pytest.raises(InputError, match=message.replace("(", r"\(")):
+    with pytest.raises(InputError, match=re.escape(message)):
         call(_rows())
 
 

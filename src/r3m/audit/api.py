@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 from r3m.audit.config import AuditConfig
 from r3m.audit.export import check_target, clean_rows, write_export
 from r3m.audit.report import AUDIT_FILES, build_rows, score_pairs, write_outputs
+from r3m.config import MAX_COUNT
 from r3m.data import DataError, Format, Records, TextPair, load_records
 from r3m.errors import InputError
 from r3m.runs import claim_locked, claim_output
@@ -215,8 +217,10 @@ def audit(
         check_cleanlab_installed()
     if (policy is None) != (reference is None):
         raise InputError("policy and reference go together (a DPO policy and its reference)")
-    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-        raise InputError(f"threads must be a positive integer, got {threads!r}")
+    if isinstance(threads, bool) or not isinstance(threads, int) or not 1 <= threads <= MAX_COUNT:
+        raise InputError(f"threads must be an integer in [1, {MAX_COUNT}], got {threads!r}")
+    if not (isinstance(beta, (int, float)) and math.isfinite(beta) and beta > 0):
+        raise InputError(f"beta (the policy's DPO beta) must be a finite number > 0, got {beta!r}")
     torch.set_num_threads(threads)
     start = time.perf_counter()
     records = load_records(data, split)

@@ -34,12 +34,13 @@ def _cmd_lm_reward(args: argparse.Namespace) -> int:
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     from r3m.data import load_pairs
     from r3m.lm.deltas import read_delta_file
-    from r3m.lm.local import HF_WRITES, check_model_folder
+    from r3m.lm.local import HF_WRITES, check_device_available, check_model_folder
     from r3m.lm.reward import train_reward_model
     from r3m.lm.settings import RewardSettings
     from r3m.runs import claim_output
 
     settings = config_from_args(RewardSettings, args)
+    check_device_available(settings.device)
     check_model_folder(args.model)
     pairs = load_pairs(args.data, fmt=args.format)
     claim_output(args.out, "lm-reward", overwrite=args.overwrite, writes=HF_WRITES)
@@ -200,12 +201,13 @@ def _cmd_lm_eval(args: argparse.Namespace) -> int:
 
 def _cmd_lm_sft(args: argparse.Namespace) -> int:
     from r3m.data import load_pairs
-    from r3m.lm.local import HF_WRITES, check_model_folder
+    from r3m.lm.local import HF_WRITES, check_device_available, check_model_folder
     from r3m.lm.settings import SFTSettings
     from r3m.lm.sft import train_sft
     from r3m.runs import claim_output
 
     settings = config_from_args(SFTSettings, args)
+    check_device_available(settings.device)
     check_model_folder(args.model)
     pairs = load_pairs(args.data, fmt=args.format)
     claim_output(args.out, "lm-sft", overwrite=args.overwrite, writes=HF_WRITES)

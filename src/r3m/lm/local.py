@@ -81,13 +81,36 @@ def lam_share_field() -> Any:
     )  # fmt: skip
 
 
+def check_device_available(device: str) -> None:
+    """Refuse ``device`` cuda where torch sees no CUDA device (never train on the CPU while
+    recording cuda). Checked on the machine that trains, before anything is written, not
+    where a sweep's grid is expanded (a CPU head node may drive GPU workers).
+
+    Raises:
+        InputError: naming torch's build.
+    """
+    import torch
+
+    if device == "cuda" and not torch.cuda.is_available():
+        raise InputError(
+            "device cuda: torch sees no CUDA device on this machine (torch "
+            f"{torch.__version__}, CUDA build {torch.version.cuda or 'none'}); use --device cpu"
+        )
+
+
 def trainer_options(out: str | os.PathLike[str], settings: Any) -> dict[str, Any]:
     """The Hugging Face ``TrainingArguments`` every r3m trainer shares, from a settings
     object with ``epochs``, ``lr``, ``batch_size``, ``max_length``, ``seed`` and ``device``:
     no checkpoints (r3m saves the final model), a log row every 10 steps, reported to W&B
-    when ``settings.wandb`` (:func:`r3m.tracking.wandb_report_to`), else nowhere."""
+    when ``settings.wandb`` (:func:`r3m.tracking.wandb_report_to`), else nowhere.
+
+    Raises:
+        InputError: see :func:`check_device_available`.
+    """
     from r3m.console import quiet
     from r3m.tracking import wandb_report_to
+
+    check_device_available(settings.device)
 
     return {
         "output_dir": str(out),

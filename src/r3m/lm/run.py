@@ -124,6 +124,9 @@ def train_lm_run(config: LMRunConfig, out: Path, overwrite: bool = False) -> dic
 
     check_model_folder(config.model)
     pairs = load_pairs(config.data, fmt=config.format)  # type: ignore[arg-type]
+    from r3m.lm.local import check_device_available
+
+    check_device_available(config.settings.device)
     claim = {"overwrite": overwrite, "writes": HF_WRITES, "legacy": ("config.json",)}
     folder, lock = claim_locked(out, "lm-dpo", "DPO run", **claim)
     with lock:

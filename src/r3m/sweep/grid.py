@@ -24,6 +24,7 @@ import hashlib
 import itertools
 import json
 import os
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -58,6 +59,12 @@ REWARD_FIELDS = (
     "normalize_reward",
 )
 """Fields an oracle run ignores (set to their defaults so oracle runs deduplicate)."""
+
+
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
+"""A sweep's name: the default --out is runs/sweeps/NAME, so never a path."""
+MAX_RETRIES = 100
+"""The most retries a sweep file may ask for a failing run."""
 
 
 class SweepSpecError(InputError):
@@ -247,11 +254,17 @@ def expand(spec: dict[str, Any], where: str = "sweep") -> SweepSpec:
         raise SweepSpecError(
             f"{where}: grids must be a non-empty list of mappings field: [values], got {grids!r}"
         )
-    if not isinstance(spec.get("name", "sweep"), str):
-        raise SweepSpecError(f"{where}: name must be a string, got {spec['name']!r}")
+    name = spec.get("name", "sweep")
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
+        raise SweepSpecError(
+            f"{where}: name must be a plain name (letters, digits, '.', '_', '-', starting "
+            f"with a letter or digit, at most 100 characters; not a path), got {name!r}"
+        )
     retries = spec.get("retries", 2)
-    if not isinstance(retries, int) or isinstance(retries, bool) or retries < 0:
-        raise SweepSpecError(f"{where}: retries must be an integer >= 0, got {retries!r}")
+    if not isinstance(retries, int) or isinstance(retries, bool) or not 0 <= retries <= MAX_RETRIES:
+        raise SweepSpecError(
+            f"{where}: retries must be an integer in [0, {MAX_RETRIES}], got {retries!r}"
+        )
     pipeline = spec.get("pipeline", "control")
     if pipeline not in _BUILDERS:
         raise SweepSpecError(

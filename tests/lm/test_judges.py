@@ -257,3 +257,74 @@ def test_http_judge_stops_at_once_on_401(tmp_path: Path, monkeypatch: pytest.Mon
     finally:
         server.shutdown()
     assert hits == [1] and time.perf_counter() - start < 1.0
+
+
+def _serve(body: bytes) -> tuple[HTTPServer, list[int]]:
+    """A loopback server answering every POST with ``body`` (status 200)."""
+    hits: list[int] = []
+
+    class Handler(BaseHTTPRequestHandler):
+        def do_POST(self) -> None:
+            hits.append(1)
+            self.send_response(200)
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *args: object) -> None:
+            pass
+
+    server = HTTPServer(("127.0.0.1", 0), Handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    return server, hits
+
+
+def test_http_judge_stops_at_once_on_what_a_retry_cannot_fix(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A refused connection and an answer that is not chat-completions JSON end at once with
+    one line; a file:// URL and unbounded retries are refused before any request."""
+    import socket
+    import time
+
+    from r3m.errors import InputError
+
+    monkeypatch.setenv("R3M_JUDGE_MODEL", "stub-model")
+    with socket.socket() as probe:  # a port nothing listens on
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    monkeypatch.setenv("R3M_JUDGE_BASE_URL", f"http://127.0.0.1:{port}/v1")
+    start = time.perf_counter()
+    with pytest.raises(InputError, match="connection refused"):
+        HTTPJudge("dialogue", tmp_path / "c", backoff=5.0).compare("q", "a", "b")
+    assert time.perf_counter() - start < 2.0
+    server, hits = _serve(b"<html>a proxy's page</html>")
+    monkeypatch.setenv("R3M_JUDGE_BASE_URL", f"http://127.0.0.1:{server.server_port}/v1")
+    try:
+        with pytest.raises(InputError, match="not an OpenAI chat-completions reply"):
+            HTTPJudge("dialogue", tmp_path / "c", backoff=5.0).compare("q", "a", "b")
+    finally:
+        server.shutdown()
+    assert hits == [1]
+    for url, message in [("file:///etc/passwd", "http:// or https://"), ("ftp://x", "http")]:
+        monkeypatch.setenv("R3M_JUDGE_BASE_URL", url)
+        with pytest.raises(InputError, match=message):
+            HTTPJudge("dialogue", tmp_path / "c")
+    monkeypatch.setenv("R3M_JUDGE_BASE_URL", "http://127.0.0.1:1/v1")
+    with pytest.raises(InputError, match="judge retries must lie in"):
+        HTTPJudge("dialogue", tmp_path / "c", retries=10**12)
+
+
+def test_a_torn_judge_cache_is_asked_again(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    reply = json.dumps({"choices": [{"message": {"content": "More helpful: A"}}]}).encode()
+    server, hits = _serve(reply)
+    monkeypatch.setenv("R3M_JUDGE_BASE_URL", f"http://127.0.0.1:{server.server_port}/v1")
+    monkeypatch.setenv("R3M_JUDGE_MODEL", "stub-model")
+    try:
+        judge = HTTPJudge("dialogue", tmp_path / "c", backoff=0.01)
+        assert judge.compare("q", "a", "b") == "A" and hits == [1]
+        (cached,) = (tmp_path / "c").rglob("*.json")
+        cached.write_text('{"reply": "More hel')  # torn
+        assert HTTPJudge("dialogue", tmp_path / "c").compare("q", "a", "b") == "A"
+        assert hits == [1, 1] and json.loads(cached.read_text())["reply"] == "More helpful: A"
+    finally:
+        server.shutdown()

@@ -24,6 +24,7 @@ import os
 import re
 import time
 import urllib.error
+import urllib.parse
 import urllib.request
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -109,8 +110,21 @@ class Judge(Protocol):
     def compare(self, prompt: str, a: str, b: str) -> Verdict: ...
 
 
+MAX_RETRIES = 10
+"""The most retries of one judge request."""
+MAX_TIMEOUT = 600.0
+"""The longest wait for one judge reply, in seconds."""
 FINAL_HTTP_CODES = (400, 401, 403, 404)
 """HTTP statuses a retry cannot change (bad request, credentials, permission, wrong URL)."""
+
+
+def _reply_text(raw: bytes) -> str | None:
+    """``choices[0].message.content`` of a chat-completions answer; None if it is not one."""
+    try:
+        content = json.loads(raw.decode("utf-8"))["choices"][0]["message"]["content"]
+    except (ValueError, KeyError, IndexError, TypeError):
+        return None
+    return content if isinstance(content, str) else None
 
 
 class HTTPJudge:
@@ -137,6 +151,16 @@ class HTTPJudge:
         self.model = model or os.environ.get("R3M_JUDGE_MODEL", "")
         if not self.base_url or not self.model:
             raise InputError("the HTTP judge needs R3M_JUDGE_BASE_URL and R3M_JUDGE_MODEL")
+        if urllib.parse.urlsplit(self.base_url).scheme not in ("http", "https"):
+            raise InputError(
+                f"R3M_JUDGE_BASE_URL {self.base_url!r}: the judge is an http:// or https:// "
+                "endpoint (OpenAI-compatible chat completions)"
+            )
+        if not (0 <= retries <= MAX_RETRIES and 0 < timeout <= MAX_TIMEOUT):
+            raise InputError(
+                f"judge retries must lie in [0, {MAX_RETRIES}] and its timeout in (0, "
+                f"{MAX_TIMEOUT:g}] s, got {retries} and {timeout}"
+            )
         self._key = os.environ.get("R3M_JUDGE_API_KEY", "")
         self.cache_dir = Path(cache_dir)
         self.retries, self.backoff, self.timeout = retries, backoff, timeout
@@ -150,10 +174,20 @@ class HTTPJudge:
         digest = hashlib.sha256(f"{self.model}\0{text}".encode()).hexdigest()
         return self.cache_dir / digest[:2] / f"{digest}.json"
 
+    def _cached(self, path: Path) -> str | None:
+        """A cached reply; None when there is none or the file is not one (torn, replaced:
+        asked again and rewritten)."""
+        try:
+            reply = json.loads(path.read_text("utf-8"))["reply"]
+        except (OSError, ValueError, KeyError, TypeError):
+            return None
+        return reply if isinstance(reply, str) else None
+
     def _ask(self, text: str) -> str:
         path = self._cache_path(text)
-        if path.exists():
-            return str(json.loads(path.read_text("utf-8"))["reply"])
+        cached = self._cached(path)
+        if cached is not None:
+            return cached
         body = json.dumps(
             {"model": self.model, "temperature": 0, "messages": [{"role": "user", "content": text}]}
         ).encode()
@@ -168,10 +202,7 @@ class HTTPJudge:
             try:
                 self.requests += 1
                 with urllib.request.urlopen(request, timeout=self.timeout) as response:
-                    data = json.loads(response.read().decode("utf-8"))
-                reply = str(data["choices"][0]["message"]["content"])
-                atomic_write_text(path, json.dumps({"reply": reply}) + "\n")
-                return reply
+                    raw = response.read()
             except urllib.error.HTTPError as err:
                 if err.code in FINAL_HTTP_CODES:
                     raise InputError(
@@ -180,10 +211,33 @@ class HTTPJudge:
                     ) from None
                 last = err
                 time.sleep(self.backoff * 2**attempt)
-            except (urllib.error.URLError, TimeoutError, KeyError, ValueError) as err:
+                continue
+            except urllib.error.URLError as err:
+                if isinstance(err.reason, ConnectionRefusedError):
+                    raise InputError(
+                        f"judge at {self.base_url}: connection refused (is the server "
+                        "running, and is R3M_JUDGE_BASE_URL its address?)"
+                    ) from None
                 last = err
                 time.sleep(self.backoff * 2**attempt)
-        raise RuntimeError(f"judge request failed after {self.retries + 1} attempts: {last}")
+                continue
+            except (TimeoutError, OSError) as err:
+                last = err
+                time.sleep(self.backoff * 2**attempt)
+                continue
+            reply = _reply_text(raw)
+            if reply is None:
+                raise InputError(
+                    f"judge at {self.base_url} answered {len(raw)} bytes that are not an "
+                    "OpenAI chat-completions reply (JSON with choices[0].message.content); "
+                    "check R3M_JUDGE_BASE_URL (it should end in /v1)"
+                )
+            atomic_write_text(path, json.dumps({"reply": reply}) + "\n")
+            return reply
+        raise InputError(
+            f"judge at {self.base_url}: no reply after {self.retries + 1} attempts "
+            f"({type(last).__name__}: {last})"
+        )
 
     def compare(self, prompt: str, a: str, b: str) -> Verdict:
         """Ask which of ``a`` and ``b`` is better (cached)."""

@@ -196,7 +196,9 @@ def audit(
         preset: ``fast`` (default) or ``strong``; or give ``encoder`` instead.
         encoder: features for the head (``minilm``, ``smollm2@20``, a local causal LM, ...).
         reward_model: score pairs with this local sequence-classification reward model.
-        policy, reference: score pairs by a DPO policy's implicit reward (with ``beta``).
+        policy: score pairs by this DPO policy's implicit reward (with ``reference``).
+        reference: the policy's reference model.
+        beta: the policy's DPO beta.
         cache: the feature and model cache folder (default ``~/.cache/r3m``).
         threads: torch threads.
         command: how the card names the call (the CLI passes its command line).

@@ -407,6 +407,12 @@ for label, text, message in [
         "name must be a plain name",
     ),
     ("name a number", "name: 5\n" + BASE + "grids: [{seed: 0}]\n", "name must be a plain name"),
+    (
+        "a key named twice",
+        "retries: 1\n" + BASE + "grids: [{seed: 0}]\nretries: 2\n",
+        ":4: not valid YAML (duplicate key 'retries' (first on line 1))",
+    ),
+    ("a field named twice", BASE + "grids: [{seed: [0], seed: [1]}]\n", "duplicate key 'seed'"),
     ("base: 5", "base: 5\ngrids: [{seed: 0}]\n", "base must be a mapping"),
     ("field without values", BASE + "grids: [{seed: []}]\n", "field 'seed' has no values"),
     ("ppo not a mapping", BASE + "grids: [{ppo: 3}]\n", "ppo must be a mapping"),

@@ -299,6 +299,39 @@ def expand(spec: dict[str, Any], where: str = "sweep") -> SweepSpec:
     return SweepSpec(str(spec.get("name", "sweep")), tuple(runs.values()), retries)
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """YAML's safe loader that refuses a mapping naming a key twice (the safe loader keeps
+    the last silently: which one did the author mean?)."""
+
+
+def _unique_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict[Any, Any]:
+    seen: dict[Any, int] = {}
+    for key_node, _ in node.value:
+        if key_node.tag == "tag:yaml.org,2002:merge":  # <<: *anchor, which keys may override
+            continue
+        key = loader.construct_object(key_node, deep=True)  # type: ignore[no-untyped-call]
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None,
+                None,
+                f"duplicate key {key!r} (first on line {seen[key]})",
+                key_node.start_mark,
+            )
+        seen[key] = key_node.start_mark.line + 1
+    return loader.construct_mapping(node, deep=True)
+
+
+_UniqueKeyLoader.add_constructor(
+    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG,
+    _unique_mapping,  # type: ignore[arg-type]
+)
+
+
+def read_yaml(text: str) -> Any:
+    """``text`` as YAML with the safe loader, a key named twice in a mapping refused."""
+    return yaml.load(text, Loader=_UniqueKeyLoader)
+
+
 def load_spec(path: str | os.PathLike[str]) -> SweepSpec:
     """Read and expand a sweep YAML file (a bare name finds a shipped preset,
     e.g. ``paper-robotics`` or ``reduced``).
@@ -313,9 +346,7 @@ def load_spec(path: str | os.PathLike[str]) -> SweepSpec:
         shipped = resources.files("r3m.presets").joinpath(f"{path.stem}.yaml")
         if (path.parent == Path(".") or path.parent.name == "presets") and shipped.is_file():
             text = shipped.read_text("utf-8")
-            return dataclasses.replace(
-                expand(yaml.safe_load(text), f"presets/{path.stem}"), source=text
-            )
+            return dataclasses.replace(expand(read_yaml(text), f"presets/{path.stem}"), source=text)
         names = sorted(
             item.name[:-5]
             for item in resources.files("r3m.presets").iterdir()
@@ -324,7 +355,7 @@ def load_spec(path: str | os.PathLike[str]) -> SweepSpec:
         raise SweepSpecError(f"{path}: no such sweep file (shipped presets: {', '.join(names)})")
     try:
         text = path.read_text("utf-8")
-        data = yaml.safe_load(text)
+        data = read_yaml(text)
     except (OSError, UnicodeDecodeError) as err:
         raise SweepSpecError(f"{path}: cannot read ({err})") from None
     except yaml.YAMLError as err:

@@ -198,6 +198,13 @@ def _guard(path: Path) -> None:
             _write_manifest(folder, manifest)
 
 
+def in_claimed_folder(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` lies in a folder this process claimed as r3m's output (where r3m may
+    replace its own files; elsewhere it only creates new ones)."""
+    target = Path(path).resolve()
+    return any(target.parent == folder or folder in target.parents for folder in _CLAIMS)
+
+
 def record_output(path: str | os.PathLike[str]) -> None:
     """Check and record an entry about to be written by other means than the atomic writers
     (an appended log, a folder a library fills)."""

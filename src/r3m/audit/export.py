@@ -24,7 +24,7 @@ from typing import Any
 
 from r3m.data import Records
 from r3m.errors import InputError
-from r3m.runs import create_file_bytes, record_output
+from r3m.runs import atomic_write_bytes, create_file_bytes, in_claimed_folder, record_output
 
 __all__ = [
     "CARD",
@@ -215,8 +215,9 @@ def write_export(
     text = dataset_card(data_files, counts, mode, share, summary, provenance)
     create_file_bytes(card, text.encode("utf-8"))
     written = {**counts, "data": str(target), "card": str(card)}
-    if removed is not None:
-        create_file_bytes(removed, _jsonl(taken))
+    if removed is not None:  # r3m's own file in its audit folder is replaced; elsewhere: new only
+        write = atomic_write_bytes if in_claimed_folder(removed) else create_file_bytes
+        write(removed, _jsonl(taken))
         written["removed"] = str(removed)
     return written
 

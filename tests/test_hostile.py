@@ -500,20 +500,20 @@ CASES += [
          "{d}/out", "--pairs", "-1", "--judge", "vader"), "--pairs must be >= 1, got -1"),
     Case("lm agreement no delta.jsonl", _file("lm", "agreement", "--run", "{d}/run", "--out",
          "{d}/out", "--judge", "vader"), "no delta.jsonl",
-         files=(("run/config.json", "{}"),)),
+         files=(("run/run.json", "{}"),)),
     Case("lm agreement torn delta.jsonl", _file("lm", "agreement", "--run", "{d}/run", "--out",
          "{d}/out", "--judge", "vader"), "delta.jsonl:2: torn or invalid JSON",
-         files=(("run/config.json", json.dumps({"data": "{d}/pairs.jsonl"})),
+         files=(("run/run.json", json.dumps({"data": "{d}/pairs.jsonl"})),
                 ("run/delta.jsonl", '{"id": 0, "margin": 1, "delta": 0}\n{"id": 1, "ma'),
                 ("pairs.jsonl", _pairs()))),
     Case("lm agreement torn flipped.jsonl", _file("lm", "agreement", "--run", "{d}/run",
          "--out", "{d}/out", "--judge", "vader"), "flipped.jsonl:1: torn or invalid JSON",
-         files=(("run/config.json", json.dumps({"data": "{d}/pairs.jsonl"})),
+         files=(("run/run.json", json.dumps({"data": "{d}/pairs.jsonl"})),
                 ("run/delta.jsonl", '{"id": 0, "margin": 1, "delta": 0}\n'),
                 ("run/flipped.jsonl", '{"id'), ("pairs.jsonl", _pairs()))),
     Case("lm agreement config without data", _file("lm", "agreement", "--run", "{d}/run",
          "--out", "{d}/out", "--judge", "vader"), "not an r3m lm dpo run config",
-         files=(("run/config.json", "[]"), ("run/delta.jsonl", ""))),
+         files=(("run/run.json", "[]"), ("run/delta.jsonl", ""))),
 ]  # fmt: skip
 
 FINISHED: Path = Path()
@@ -664,7 +664,7 @@ def test_judge_401_stops_at_once_one_line_exit_2(
     (tmp_path / "pairs.jsonl").write_text(_pairs(2))
     run = tmp_path / "run"
     run.mkdir()
-    (run / "config.json").write_text(json.dumps({"data": str(tmp_path / "pairs.jsonl")}))
+    (run / "run.json").write_text(json.dumps({"data": str(tmp_path / "pairs.jsonl")}))
     (run / "delta.jsonl").write_text('{"id": 0, "margin": 1, "delta": 0}\n')
     start = time.perf_counter()
     try:

@@ -431,9 +431,9 @@ class RunDir:
         """``metrics.jsonl`` in the folder."""
         return self.path / "metrics.jsonl"
 
-    def save_config(self, config: Any) -> Path:
-        """Write ``config.json`` atomically."""
-        return atomic_write_json(self.path / "config.json", config_to_dict(config))
+    def save_config(self, config: Any, name: str = "config.json") -> Path:
+        """Write the run's config (``config.json``, or ``name``) atomically."""
+        return atomic_write_json(self.path / name, config_to_dict(config))
 
     def log(self, row: Mapping[str, Any]) -> None:
         """Append one metrics row and flush it to disk."""

@@ -354,3 +354,23 @@ def test_lm_commands_read_hub_format_data(
                  *common]) == 0  # fmt: skip
     assert main(["lm", "reward", "--model", str(tiny_reward_model), "--out",
                  str(tmp_path / "rm"), *common]) == 0  # fmt: skip
+
+
+def test_lm_agreement_reads_a_fresh_lm_dpo_run(tiny_policy: Path, tmp_path: Path) -> None:
+    """The model saved into an ``lm dpo`` run writes its own config.json; the run's config is
+    run.json, so ``lm agreement --run`` finds its data."""
+    pytest.importorskip("vaderSentiment")
+    from r3m.cli import main
+
+    data = tmp_path / "prefs.jsonl"
+    data.write_text("".join(json.dumps({"prompt": "the answer is", "chosen": " good kind",
+                                        "rejected": " bad rude"}) + "\n" for _ in range(6)))  # fmt: skip
+    run = tmp_path / "run"
+    assert main(["lm", "dpo", "--model", str(tiny_policy), "--data", str(data), "--out",
+                 str(run), "--epochs", "1"]) == 0  # fmt: skip
+    assert json.loads((run / "run.json").read_text())["data"] == str(data)
+    assert "vocab_size" in json.loads((run / "config.json").read_text())  # the model's
+    assert main(["lm", "agreement", "--run", str(run), "--judge", "vader", "--out",
+                 str(tmp_path / "agree")]) == 0  # fmt: skip
+    agreement = json.loads((tmp_path / "agree" / "agreement.json").read_text())
+    assert agreement["pairs_delta_pos"] + agreement["pairs_delta_zero"] == 6

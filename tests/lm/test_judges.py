@@ -210,7 +210,7 @@ def test_cli_lm_agreement_on_a_run_folder(tmp_path: Path) -> None:
     )
     run = tmp_path / "run"
     run.mkdir()
-    (run / "config.json").write_text(json.dumps({"data": str(data), "format": "trl"}))
+    (run / "run.json").write_text(json.dumps({"data": str(data), "format": "trl"}))
     (run / "flipped.jsonl").write_text(json.dumps({"id": 1}) + "\n")
     (run / "delta.jsonl").write_text(
         json.dumps({"id": 0, "margin": 1.0, "delta": 0.0})

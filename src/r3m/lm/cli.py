@@ -105,17 +105,17 @@ def _cmd_lm_agreement(args: argparse.Namespace) -> int:
     from r3m.data import load_pairs
     from r3m.lm.deltas import read_delta_file
     from r3m.lm.judges import agreement_by_delta
-    from r3m.lm.run import read_flipped
+    from r3m.lm.run import RUN_CONFIG, read_flipped
     from r3m.runs import atomic_write_json, claim_output, read_json
 
     run = args.run
     check_count_flag("--pairs", args.pairs)
-    for name in ("config.json", "delta.jsonl"):
+    for name in (RUN_CONFIG, "delta.jsonl"):
         if not (run / name).is_file():
             raise UsageError(f"--run {run}: no {name} (an r3m lm dpo --method r3m|cdpo run folder)")
-    config = read_json(run / "config.json", "run config")
+    config = read_json(run / RUN_CONFIG, "run config")
     if not isinstance(config, dict) or not isinstance(config.get("data"), str):
-        raise UsageError(f"{run}/config.json: not an r3m lm dpo run config (no 'data' path)")
+        raise UsageError(f"{run}/{RUN_CONFIG}: not an r3m lm dpo run config (no 'data' path)")
     flipped = read_flipped(run)
     by_id = {p.id: p for p in load_pairs(config["data"], fmt=config.get("format", "auto"))}
     deltas = read_delta_file(run / "delta.jsonl")

@@ -110,8 +110,12 @@ def read_flipped(run: Path) -> set[int | str]:
     return ids
 
 
+RUN_CONFIG = "run.json"
+"""An ``lm dpo`` run's config: not ``config.json``, which the model saved beside it owns."""
+
+
 def train_lm_run(config: LMRunConfig, out: Path, overwrite: bool = False) -> dict[str, Any]:
-    """Load, flip, train; writes flipped.jsonl, config.json and the method's outputs.
+    """Load, flip, train; writes flipped.jsonl, :data:`RUN_CONFIG` and the method's outputs.
 
     Raises:
         InputError: for a model path that is not a local model folder, bad data, or an
@@ -127,11 +131,11 @@ def train_lm_run(config: LMRunConfig, out: Path, overwrite: bool = False) -> dic
     from r3m.lm.local import check_device_available
 
     check_device_available(config.settings.device)
-    claim = {"overwrite": overwrite, "writes": HF_WRITES, "legacy": ("config.json",)}
+    claim = {"overwrite": overwrite, "writes": (*HF_WRITES, RUN_CONFIG), "legacy": ("config.json",)}
     folder, lock = claim_locked(out, "lm-dpo", "DPO run", **claim)
     with lock:
         rows, flipped = with_teacher(pairs, config.teacher, config.inject_seed)
-        RunDir(folder).save_config(config)
+        RunDir(folder).save_config(config, RUN_CONFIG)
         if flipped:
             write_flipped(folder, flipped)
         return train_dpo(config.method, config.model, rows, folder, config.settings)

@@ -363,8 +363,8 @@ def test_lm_agreement_reads_a_fresh_lm_dpo_run(tiny_policy: Path, tmp_path: Path
     from r3m.cli import main
 
     data = tmp_path / "prefs.jsonl"
-    data.write_text("".join(json.dumps({"prompt": "the answer is", "chosen": " good kind",
-                                        "rejected": " bad rude"}) + "\n" for _ in range(6)))  # fmt: skip
+    row = {"prompt": "the answer is", "chosen": " good kind", "rejected": " bad rude"}
+    data.write_text((json.dumps(row) + "\n") * 6)
     run = tmp_path / "run"
     assert main(["lm", "dpo", "--model", str(tiny_policy), "--data", str(data), "--out",
                  str(run), "--epochs", "1"]) == 0  # fmt: skip

@@ -408,6 +408,15 @@ for label, text, message in [
     ),
     ("name a number", "name: 5\n" + BASE + "grids: [{seed: 0}]\n", "name must be a plain name"),
     (
+        "10^10 runs by YAML anchors",
+        BASE
+        + "grids: [{seed: &s [0, 1, 2, 3, 4, 5, 6, 7, 8, 9], "
+        + ", ".join(f"lr{i}: *s" for i in range(9))
+        + "}]\n",
+        "10000000000 combinations (10 x 10 x 10 x 10 x 10 x 10 x 10 x 10 x 10 x 10); a sweep "
+        "holds at most 100000 runs",
+    ),
+    (
         "a key named twice",
         "retries: 1\n" + BASE + "grids: [{seed: 0}]\nretries: 2\n",
         ":4: not valid YAML (duplicate key 'retries' (first on line 1))",
@@ -538,6 +547,7 @@ for flags, message in [
     (("--weight-decays", "nan"), "weight_decays must lie in [0, 1), got nan"),
     (("--epochs", "0"), "epochs must be positive integers, got [0]"),
     (("--seeds", "0"), "seeds must be a positive integer"),
+    (("--seeds", "1000000000", "--dry-run"), "seeds must be at most 10000, got 1000000000"),
     (("--lr", "inf"), "lr must be a finite number > 0"),
     (("--pool-budgets", "5", "3"), "pool budgets must increase strictly"),
 ]:

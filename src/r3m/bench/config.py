@@ -28,6 +28,10 @@ TEXT_NOISES = {"flip", "mistake", "flip_exact"}
 """Noise models that only flip labels: the ones a text pool (no true reward) admits."""
 
 
+MAX_SEEDS = 10_000
+"""The most seeds one bench run takes (its cells are listed before any runs)."""
+
+
 @dataclass(frozen=True)
 class BenchConfig:
     """What ``r3m bench`` measures."""
@@ -88,6 +92,8 @@ class BenchConfig:
             parse_noise(spec)
         counts = ("seeds", "train_pairs", "train_pairs_long", "val_pairs", "test_pairs")
         check_positive_ints(self, (*counts, "batch_size", "pool_steps", "workers"))
+        if self.seeds > MAX_SEEDS:
+            raise InputError(f"seeds must be at most {MAX_SEEDS}, got {self.seeds}")
         check_positive_floats(self, ("lr",))
         check_seed(self, ("first_seed", "pool_seed"))
         for wd in self.weight_decays:

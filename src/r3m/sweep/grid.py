@@ -23,6 +23,7 @@ import dataclasses
 import hashlib
 import itertools
 import json
+import math
 import os
 import re
 from collections.abc import Callable
@@ -63,6 +64,8 @@ REWARD_FIELDS = (
 
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 """A sweep's name: the default --out is runs/sweeps/NAME, so never a path."""
+MAX_RUNS = 100_000
+"""The most runs one sweep expands to (counted before any is built: no hang on a huge grid)."""
 MAX_RETRIES = 100
 """The most retries a sweep file may ask for a failing run."""
 
@@ -281,6 +284,12 @@ def expand(spec: dict[str, Any], where: str = "sweep") -> SweepSpec:
                 raise SweepSpecError(f"{place}: field names must be strings, got {name!r}")
             if not options:
                 raise SweepSpecError(f"{place}: field {name!r} has no values")
+        size = math.prod(len(options) for options in axes.values())
+        if len(runs) + size > MAX_RUNS:
+            raise SweepSpecError(
+                f"{place}: {size} combinations ({' x '.join(str(len(v)) for v in axes.values())})"
+                f"; a sweep holds at most {MAX_RUNS} runs (split it into several sweeps)"
+            )
         for combination in itertools.product(*axes.values()):
             values: dict[str, Any] = {**base, **dict(zip(axes, combination, strict=True))}
             if isinstance(base.get("ppo"), dict) and isinstance(values.get("ppo"), dict):

@@ -438,6 +438,11 @@ def _from_dataset(data: Any, name: str, split: str | None, kind: str, path: Path
     return Records(name, rows, list(range(1, len(rows) + 1)), kind, path)
 
 
+def _first_line(err: BaseException) -> str:
+    """The first line of a library's error message (its name when it has none)."""
+    return str(err).splitlines()[0] if str(err) else type(err).__name__
+
+
 def _read_parquet(path: Path) -> Records:
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -445,7 +450,7 @@ def _read_parquet(path: Path) -> Records:
     try:
         table = pq.read_table(path)
     except (pa.ArrowException, OSError) as err:
-        first = str(err).splitlines()[0] if str(err) else type(err).__name__
+        first = _first_line(err)
         raise DataError(f"{path}: cannot read as Parquet ({first})") from None
     rows = _table_rows(table)
     return Records(str(path), rows, list(range(1, len(rows) + 1)), "parquet", path)
@@ -463,7 +468,7 @@ def _load_dataset(name: str, split: str | None, path: Path | None) -> Records:
     try:
         loaded = datasets.load_dataset(name)
     except Exception as err:
-        first = str(err).splitlines()[0] if str(err) else type(err).__name__
+        first = _first_line(err)
         what = "a folder" if path is not None else "a file or folder here, nor a Hub data set"
         raise DataError(
             f"{name}: not {what} that datasets.load_dataset can load ({type(err).__name__}: "
@@ -483,7 +488,7 @@ def _read_folder(path: Path, split: str | None) -> Records:
         try:
             loaded = datasets.load_from_disk(str(path))
         except Exception as err:
-            first = str(err).splitlines()[0] if str(err) else type(err).__name__
+            first = _first_line(err)
             raise DataError(f"{path}: cannot read the saved data set ({first})") from None
         return _from_dataset(loaded, str(path), split, "datasets", path)
     return _load_dataset(str(path), split, path)
@@ -506,7 +511,7 @@ def load_records(source: Any, split: str | None = None) -> Records:
         path = Path(text)
         if text != "-" and path.is_dir():
             return _read_folder(path, split)
-        if text != "-" and (path.is_file() or path.exists()):
+        if text != "-" and path.exists():
             if path.name.lower().endswith(".parquet"):
                 return _read_parquet(path)
         elif text != "-" and _HUB_ID.match(text) and not text.startswith((".", "/")):

@@ -187,9 +187,8 @@ def _guard(path: Path) -> None:
     if not _CLAIMS:
         return
     target = path.resolve()
-    for folder, manifest in _CLAIMS.items():
-        if target.parent != folder and folder not in target.parents:
-            continue
+    for folder in _claims_holding(target):  # each claimed folder that holds it (they may nest)
+        manifest = _CLAIMS[folder]
         top = target.relative_to(folder).parts[0]
         if top in manifest["foreign"]:
             raise InputError(f"{folder / top}: r3m did not write this and will not replace it")
@@ -201,8 +200,12 @@ def _guard(path: Path) -> None:
 def in_claimed_folder(path: str | os.PathLike[str]) -> bool:
     """Whether ``path`` lies in a folder this process claimed as r3m's output (where r3m may
     replace its own files; elsewhere it only creates new ones)."""
-    target = Path(path).resolve()
-    return any(target.parent == folder or folder in target.parents for folder in _CLAIMS)
+    return any(_claims_holding(Path(path).resolve()))
+
+
+def _claims_holding(target: Path) -> list[Path]:
+    """The claimed folders that hold the resolved path ``target``."""
+    return [f for f in _CLAIMS if target.parent == f or f in target.parents]
 
 
 def record_output(path: str | os.PathLike[str]) -> None:

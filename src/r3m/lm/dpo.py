@@ -235,11 +235,6 @@ class R3MDPOTrainer(BatchMetrics, DPOTrainer):
             - f_divergence_scores(forward.rejected_logratio, kind, alpha)
         )
 
-    def _logratios(self, model: Any, inputs: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
-        """Policy-minus-reference completion log-probs, chosen and rejected."""
-        forward = self._forward(model, inputs)
-        return forward.chosen_logratio, forward.rejected_logratio
-
     def _wpo_weights(self, forward: _Forward) -> torch.Tensor:
         """WPO's per-pair weights (Zhou et al. 2024, eq. 2), as TRL's ``use_weighting``."""
         outputs, mask = forward.outputs, forward.mask

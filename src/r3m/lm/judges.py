@@ -210,8 +210,6 @@ class HTTPJudge:
                         f"{err.reason}); check R3M_JUDGE_API_KEY / R3M_JUDGE_MODEL"
                     ) from None
                 last = err
-                time.sleep(self.backoff * 2**attempt)
-                continue
             except urllib.error.URLError as err:
                 if isinstance(err.reason, ConnectionRefusedError):
                     raise InputError(
@@ -219,21 +217,19 @@ class HTTPJudge:
                         "running, and is R3M_JUDGE_BASE_URL its address?)"
                     ) from None
                 last = err
-                time.sleep(self.backoff * 2**attempt)
-                continue
             except (TimeoutError, OSError) as err:
                 last = err
-                time.sleep(self.backoff * 2**attempt)
-                continue
-            reply = _reply_text(raw)
-            if reply is None:
-                raise InputError(
-                    f"judge at {self.base_url} answered {len(raw)} bytes that are not an "
-                    "OpenAI chat-completions reply (JSON with choices[0].message.content); "
-                    "check R3M_JUDGE_BASE_URL (it should end in /v1)"
-                )
-            atomic_write_text(path, json.dumps({"reply": reply}) + "\n")
-            return reply
+            else:
+                reply = _reply_text(raw)
+                if reply is None:
+                    raise InputError(
+                        f"judge at {self.base_url} answered {len(raw)} bytes that are not an "
+                        "OpenAI chat-completions reply (JSON with choices[0].message.content); "
+                        "check R3M_JUDGE_BASE_URL (it should end in /v1)"
+                    )
+                atomic_write_text(path, json.dumps({"reply": reply}) + "\n")
+                return reply
+            time.sleep(self.backoff * 2**attempt)  # a transient failure: wait, then again
         raise InputError(
             f"judge at {self.base_url}: no reply after {self.retries + 1} attempts "
             f"({type(last).__name__}: {last})"

@@ -32,6 +32,7 @@ nav:
       - Lambda end to end: results/lam-e2e.md
       - Control: results/control.md
       - Audit: results/audit.md
+      - The audit's default path: results/audit-default.md
       - Language models: results/lm.md
       - Tabular theory: results/bandit.md
       - Sweeps: results/sweep.md

@@ -20,9 +20,19 @@ from typing import Any, TypeVar
 
 from tqdm.auto import tqdm
 
-__all__ = ["run_in_processes"]
+__all__ = ["run_in_processes", "usable_cores"]
 
 R = TypeVar("R")
+
+
+def usable_cores() -> int:
+    """The CPU cores this process may run on (its affinity where the OS reports one, else
+    the machine's count): the default number of worker processes and of an audit's torch
+    threads."""
+    affinity = getattr(os, "sched_getaffinity", None)
+    if affinity is not None:
+        return max(1, len(affinity(0)))
+    return os.cpu_count() or 1
 
 
 def _die_with_parent() -> None:

@@ -24,6 +24,7 @@ from r3m.config import MAX_COUNT
 from r3m.data import DataError, Format, Records, TextPair, load_records
 from r3m.errors import InputError
 from r3m.runs import claim_locked, claim_output
+from r3m.workers import usable_cores
 
 if TYPE_CHECKING:
     import datasets
@@ -180,7 +181,8 @@ def audit(
     reference: str | Path | None = None,
     beta: float = 0.1,
     cache: str | Path | None = None,
-    threads: int = 1,
+    threads: int | None = None,
+    precision: str = "auto",
     command: str | None = None,
     **options: Any,
 ) -> AuditResult:
@@ -200,7 +202,10 @@ def audit(
         reference: the policy's reference model.
         beta: the policy's DPO beta.
         cache: the feature and model cache folder (default ``~/.cache/r3m``).
-        threads: torch threads.
+        threads: torch threads (default: every core this process may use).
+        precision: the encoder's arithmetic: ``auto`` (bfloat16 where the CPU runs it
+            natively, else float32), ``float32``, ``bfloat16`` or ``int8``
+            (:data:`r3m.audit.features.PRECISIONS`).
         command: how the card names the call (the CLI passes its command line).
         **options: :class:`~r3m.audit.config.AuditConfig` fields (``folds``, ``lam``,
             ``lam_share``, ``inject_flips``, ``seed``, ``scorer``, ...).
@@ -219,8 +224,13 @@ def audit(
         check_cleanlab_installed()
     if (policy is None) != (reference is None):
         raise InputError("policy and reference go together (a DPO policy and its reference)")
+    if threads is None:
+        threads = usable_cores()
     if isinstance(threads, bool) or not isinstance(threads, int) or not 1 <= threads <= MAX_COUNT:
         raise InputError(f"threads must be an integer in [1, {MAX_COUNT}], got {threads!r}")
+    from r3m.audit.features import resolve_precision
+
+    precision = resolve_precision(precision)
     if not (isinstance(beta, (int, float)) and math.isfinite(beta) and beta > 0):
         raise InputError(f"beta (the policy's DPO beta) must be a finite number > 0, got {beta!r}")
     torch.set_num_threads(threads)
@@ -232,12 +242,15 @@ def audit(
     scores, features = score_pairs(
         pairs, config, None if cache is None else Path(cache),
         None if reward_model is None else Path(reward_model), dpo_pair, beta, encoder,
+        precision,
     )  # fmt: skip
     summary: dict[str, Any] = {
         "data": records.name,
         "pairs": len(pairs),
         "features": features,
         "preset": preset,
+        "precision": precision,
+        "threads": threads,
         "scorer": "reward_model" if reward_model else "dpo" if dpo_pair else "head",
         "config": dataclasses.asdict(config),
         "lam": scores.lam,

@@ -67,6 +67,7 @@ def _cmd_audit(args: argparse.Namespace) -> int:
         format=args.format,
         cache=args.cache,
         threads=args.threads,
+        precision=args.precision,
         reward_model=args.reward_model,
         policy=args.policy,
         reference=args.reference,
@@ -113,7 +114,17 @@ def add_parser(sub: Any) -> None:
     audit.add_argument(
         "--cache", type=Path, default=None, help="embedding cache folder (default: ~/.cache/r3m)"
     )
-    audit.add_argument("--threads", type=int, default=1, help="torch threads")
+    audit.add_argument(
+        "--threads", type=int, default=None, help="torch threads (default: every usable core)"
+    )
+    audit.add_argument(
+        "--precision",
+        choices=("auto", "float32", "bfloat16", "int8"),
+        default="auto",
+        help="the encoder's arithmetic: auto (default: bfloat16 where the CPU runs it "
+        "natively, else float32), float32, bfloat16, or int8 (dynamic quantization); part of "
+        "the feature cache's key",
+    )
     audit.add_argument(
         "--preset",
         choices=("fast", "strong"),

@@ -180,6 +180,7 @@ def score_pairs(
     dpo_pair: tuple[Path, Path] | None,
     beta: float,
     encoder: str,
+    precision: str = "float32",
 ) -> tuple[PairScores, str]:
     """The audit result and a description of the features it used: an external reward model,
     a DPO policy's implicit reward, or cross-fitted heads on encoder features."""
@@ -199,10 +200,12 @@ def score_pairs(
     from r3m.audit.features import encoder_for, pair_features
 
     cache = cache_dir if cache_dir is not None else default_cache_dir()
-    chosen, rejected = pair_features(pairs, encoder_for(encoder, cache, cache / "models"))
+    chosen, rejected = pair_features(
+        pairs, encoder_for(encoder, cache, cache / "models", precision)
+    )
     described = " + ".join(_describe_encoder(part) for part in encoder.split("+"))
     return audit_features(chosen, rejected, config), (
-        f"{described} of prompt+response and response (left-truncated to 256 tokens)"
+        f"{described} of prompt+response and response (left-truncated to 256 tokens), {precision}"
     )
 
 

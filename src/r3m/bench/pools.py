@@ -72,6 +72,10 @@ class PoolConfig:
     """The preference file of the 'text' pool (ignored otherwise)."""
     encoder: str = "minilm"
     """The audit's encoder for the 'text' pool: minilm, smollm2@20, ... (ignored otherwise)."""
+    precision: str = "auto"
+    """The 'text' pool encoder's arithmetic, as ``r3m audit --precision`` (auto: bfloat16
+    where the CPU runs it natively); resolved once here, so the pool's key names the
+    arithmetic its features came from (ignored otherwise)."""
     seed: int = 0
     """Seeds PPO, the rollouts and the split."""
 
@@ -96,6 +100,9 @@ class PoolConfig:
             except DataError as err:
                 raise InputError(f"text pool: data must be preference data ({err})") from None
             object.__setattr__(self, "_data_sha256", sha)  # what identity() names it by
+            from r3m.audit.features import resolve_precision
+
+            object.__setattr__(self, "precision", resolve_precision(self.precision))
         elif self.env != "linear":
             from r3m.control.envs import check_env_id
 
@@ -106,6 +113,8 @@ class PoolConfig:
         content (SHA-256 of a file's bytes, else of its records) rather than its name."""
         data = dataclasses.asdict(self)
         data["data"] = getattr(self, "_data_sha256", "")
+        if self.env != "text":  # only a text pool's features depend on it
+            del data["precision"]
         identity: dict[str, Any] = json.loads(json.dumps(data))
         return identity
 
@@ -284,7 +293,8 @@ def _text(
 
     pairs = load_pairs(config.data)
     cache = default_cache_dir()
-    chosen, rejected = pair_features(pairs, encoder_for(config.encoder, cache, cache / "models"))
+    encoder = encoder_for(config.encoder, cache, cache / "models", config.precision)
+    chosen, rejected = pair_features(pairs, encoder)
     feats = [np.stack([c, r]).astype(np.float32) for c, r in zip(chosen, rejected, strict=True)]
     return feats, [np.array([1.0, 0.0])] * len(feats), [0] * len(feats)
 

@@ -21,14 +21,13 @@ Part 1 writes ``OUT/paired/results.jsonl``; part 2 the run folders ``OUT/oracle`
 from __future__ import annotations
 
 import dataclasses
-import os
 import sys
 from pathlib import Path
 from typing import Any
 
 from r3m.bench.config import BenchConfig
 from r3m.control.config import ControlConfig
-from r3m.workers import run_in_processes
+from r3m.workers import run_in_processes, usable_cores
 
 __all__ = ["DEMO", "PAIRED", "PAIRED_FITS", "demo_configs", "paired_table", "run_demo"]
 
@@ -191,7 +190,7 @@ def run_demo(
     configs = demo_configs(base)
     names = ("paired", *configs, "figures")
     claim_output(out, "control-demo", overwrite=overwrite, writes=names)
-    workers = workers or min(2, os.cpu_count() or 1)
+    workers = workers or min(2, usable_cores())
     first, n = paired_config.first_seed, paired_config.seeds
     print(f"r3m demo, part 1: {paired_config.pools[0]}, {paired_config.noises[0]}, seeds "
           f"{first}-{first + n - 1}: CE, R^3M (default), Dr. DPO", flush=True)  # fmt: skip

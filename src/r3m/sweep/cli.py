@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 from typing import Any
 
 from r3m.config import EXIT_INTERRUPTED, EXIT_TERMINATED, add_overwrite, check_count_flag
 from r3m.errors import Terminated
+from r3m.workers import usable_cores
 
 __all__ = ["COMMANDS", "add_parser"]
 
@@ -30,7 +30,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else Path("runs") / "sweeps" / spec.name
     if args.dry_run:
         cost = estimate_cost(spec, out)
-        workers = args.workers or os.cpu_count() or 1
+        workers = args.workers or usable_cores()
         print(
             f"{spec.name}: {cost['runs']} runs ({cost['finished']} finished in {out}), "
             f"about {cost['cpu_hours']:.1f} CPU-hours for the rest (about "

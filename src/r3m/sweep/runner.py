@@ -14,7 +14,6 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import json
-import os
 import statistics
 import time
 import traceback
@@ -36,7 +35,7 @@ from r3m.runs import (
     read_timing,
 )
 from r3m.sweep.grid import SweepSpec
-from r3m.workers import run_in_processes
+from r3m.workers import run_in_processes, usable_cores
 
 __all__ = ["cost_key", "estimate_cost", "execute", "run_sweep", "sweep_status"]
 
@@ -380,7 +379,7 @@ def run_sweep(
             beside the files there and never replaces them), or another process is writing
             it (the holder's pid named); before anything is written.
     """
-    workers = workers or os.cpu_count() or 1
+    workers = workers or usable_cores()
     claim = {"overwrite": overwrite, "writes": SWEEP_WRITES, "legacy": ("sweep.json",)}
     folder, lock = claim_locked(out, "sweep", "sweep", **claim)
     with lock:

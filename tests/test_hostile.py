@@ -602,6 +602,69 @@ CASES += [
     Case("bandit --seed 2**32", _file("bandit", "--quick", "--seed", str(2**32), "--out", "{d}/o"),
          "seed must be at most 2**32 - 1"),
     Case("control --seed 2**64", _control("--seed", str(2**64)), "seed must be at most 2**32 - 1"),
+    Case("bandit --sizes 2**40", _file("bandit", "--quick", "--sizes", str(2**40), "--out",
+         "{d}/o"), "sizes must be integers in [2, 10,000,000]"),
+    Case("bandit --seeds 10**9", _file("bandit", "--quick", "--seeds", str(10**9), "--out",
+         "{d}/o"), "seeds must be at most 10,000"),
+]  # fmt: skip
+
+
+# -- ownership is what a manifest records: no marker-file guess, no foreign file replaced --
+_MANIFEST = ".r3m-manifest.json"
+
+
+def _manifest(command: str, files: object = (), foreign: object = ()) -> tuple[str, str]:
+    value = {"command": command, "files": list(files) if isinstance(files, tuple) else files,
+             "foreign": list(foreign) if isinstance(foreign, tuple) else foreign}  # fmt: skip
+    return f"out/{_MANIFEST}", json.dumps(value)
+
+
+def _lock_link(folder: Path) -> None:
+    (folder / "out").mkdir()
+    (folder / "out" / _MANIFEST).write_text(json.dumps({"command": "control", "files": [],
+                                                        "foreign": []}))  # fmt: skip
+    (folder / "precious.txt").write_text("the user's own file")
+    (folder / "out" / ".r3m-lock").symlink_to(folder / "precious.txt")
+
+
+def _lock_folder(folder: Path) -> None:
+    (folder / "out" / ".r3m-lock").mkdir(parents=True)
+    (folder / "out" / _MANIFEST).write_text(json.dumps({"command": "control", "files": [],
+                                                        "foreign": []}))  # fmt: skip
+
+
+_BANDIT = ("bandit", "--quick", "--out", "{d}/out")
+CASES += [
+    Case("bandit into a folder holding the user's results.json and metrics.jsonl",
+         _file(*_BANDIT), "holds files r3m did not write",
+         files=(("out/results.json", "{}"), ("out/metrics.jsonl", "mine\n"))),
+    Case("bandit --overwrite beside the user's metrics.jsonl", _file(*_BANDIT, "--overwrite"),
+         "would replace metrics.jsonl, which r3m did not write",
+         files=(("out/metrics.jsonl", "mine\n"),)),
+    Case("control train into a model folder (its config.json)", _control(),
+         "holds files r3m did not write", files=(("out/config.json", '{"model_type": "x"}'),)),
+    Case("control --resume --overwrite beside the user's metrics.jsonl",
+         _control("--resume", "--overwrite"), "would replace metrics.jsonl",
+         files=(("out/metrics.jsonl", "mine\n"),)),
+    Case("lm dpo --overwrite beside the user's training_args.bin",
+         _file(*LM, "--overwrite"), "would replace training_args.bin",
+         files=(*MODEL, ("out/training_args.bin", b"user bytes"))),
+    Case("lm dpo --out the model folder itself", _file("lm", "dpo", "--model", "{d}/model",
+         "--data", "{d}/pairs.jsonl", "--out", "{d}/model"), "holds files r3m did not write",
+         files=MODEL),
+    Case("plot --out a folder holding the user's table.md",
+         lambda d: ["plot", str(FINISHED), "--out", str(d / "n")],
+         "holds files r3m did not write", files=(("n/table.md", "mine"),)),
+    Case("report --out a folder holding the user's table.md",
+         lambda d: ["report", str(FINISHED), "--out", str(d / "n")],
+         "holds files r3m did not write", files=(("n/table.md", "mine"),)),
+    Case("a manifest with foreign: null", _control(), "'foreign' must be a list of entry names",
+         files=(_manifest("control", (), None),)),
+    Case("a manifest listing a path", _control(), "'files' must be a list of entry names",
+         files=(_manifest("control", ("../elsewhere",)),)),
+    Case(".r3m-lock a link to a user's file", _control(), "lock file cannot be opened (a "
+         "symbolic link)", prepare=_lock_link),
+    Case(".r3m-lock a folder", _control(), "lock file cannot be opened", prepare=_lock_folder),
 ]  # fmt: skip
 
 
@@ -686,3 +749,32 @@ def test_judge_401_stops_at_once_one_line_exit_2(
     assert code == 2 and len(err) == 1 and "HTTP 401" in err[0], err
     assert time.perf_counter() - start < 10
     assert not (tmp_path / "out").exists()
+
+
+def _long_name(d: Path) -> Path:
+    return d / ("x" * 300)
+
+
+def _looping(d: Path) -> Path:
+    (d / "loop").symlink_to(d / "loop")
+    return d / "loop"
+
+
+def _under_a_file(d: Path) -> Path:
+    (d / "file").write_text("the user's")
+    return d / "file" / "out"
+
+
+@pytest.mark.parametrize("out", [_long_name, _looping, _under_a_file], ids=lambda f: f.__name__)
+def test_an_unusable_out_path_is_one_line_exit_1(
+    out: Callable[[Path], Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """What the operating system refuses about a path (a name over 255 bytes, a link to
+    itself, a file where a folder must be): one line naming it, exit 1, nothing written."""
+    target = out(tmp_path)
+    before = _snapshot(tmp_path)
+    code = main(["control", "train", *TINY_CONTROL, "--out", str(target)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code in (1, 2) and len(err) == 1 and "Traceback" not in err[0], err
+    assert err[0].startswith("r3m: error: "), err
+    assert _snapshot(tmp_path) == before

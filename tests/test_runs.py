@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import gzip
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -91,12 +92,17 @@ def test_overwrite_writes_beside_foreign_files_and_never_replaces_them(tmp_path:
         atomic_write_text(mine / "report.md", "replaced")
 
 
-def test_legacy_output_recognized_file_refused(tmp_path: Path) -> None:
+def test_ownership_is_never_guessed_from_file_names(tmp_path: Path) -> None:
+    """A folder without a manifest that holds a command's usual names (the user's
+    results.json) is someone else's: refused, and with --overwrite those names are foreign."""
     old = tmp_path / "old"
     old.mkdir()
     (old / "results.json").write_text("{}")
-    claim_output(old, "bandit", legacy=("results.json",))
-    assert _manifest(old)["files"] == ["results.json"]
+    with pytest.raises(InputError, match="holds files r3m did not write"):
+        claim_output(old, "bandit", writes=("results.json",))
+    with pytest.raises(InputError, match="would replace results.json"):
+        claim_output(old, "bandit", overwrite=True, writes=("results.json",))
+    assert (old / "results.json").read_text() == "{}" and not (old / MANIFEST).exists()
     (tmp_path / "f").write_text("x")
     with pytest.raises(InputError, match="exists and is not a folder"):
         claim_output(tmp_path / "f", "audit")
@@ -107,11 +113,66 @@ def test_stray_temporaries_of_a_killed_write_are_removed_on_the_next_claim(
 ) -> None:
     out = tmp_path / "out"
     claim_output(out, "control")
-    (out / "checkpoints").mkdir()
+    atomic_write_text(out / "checkpoints" / "latest.json", "{}")  # r3m's folder
     stray = out / "checkpoints" / f"{TEMP_PREFIX}tensors.pt.abc123"
     stray.write_bytes(b"half")
+    top = out / f"{TEMP_PREFIX}summary.json.x1"
+    top.write_bytes(b"half")
+    (out / "sub").mkdir()  # the user's, made after the claim: not r3m's to clean
+    keep = out / "sub" / f"{TEMP_PREFIX}keep"
+    keep.write_bytes(b"the user's")
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / f"{TEMP_PREFIX}precious").write_bytes(b"the user's")
+    (out / "checkpoints" / "linked").symlink_to(outside)  # never descended into
     claim_output(out, "control")
-    assert not stray.exists()
+    assert not stray.exists() and not top.exists()
+    assert keep.read_bytes() == b"the user's"
+    assert (outside / f"{TEMP_PREFIX}precious").read_bytes() == b"the user's"
+
+
+def test_remove_own_removes_only_what_r3m_wrote(tmp_path: Path) -> None:
+    from r3m.runs import remove_own
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "metrics.jsonl").write_text("the user's")
+    claim_output(out, "bandit", overwrite=True)  # metrics.jsonl is foreign now
+    assert not remove_own(out / "metrics.jsonl")
+    assert (out / "metrics.jsonl").read_text() == "the user's"
+    atomic_write_text(out / "mine.json", "{}")
+    assert remove_own(out / "mine.json") and not (out / "mine.json").exists()
+    assert not remove_own(tmp_path / "elsewhere.txt")  # not in a claimed folder
+    (tmp_path / "target").mkdir()
+    (tmp_path / "target" / "f.txt").write_text("the user's")
+    atomic_write_text(out / "sub" / "x.txt", "r3m's")
+    shutil.rmtree(out / "sub")
+    (out / "sub").symlink_to(tmp_path / "target")
+    with pytest.raises(InputError, match="is a symbolic link"):
+        remove_own(out / "sub" / "f.txt")
+    assert (tmp_path / "target" / "f.txt").read_text() == "the user's"
+
+
+def test_checkpoints_never_follow_a_link_or_remove_a_user_folder(tmp_path: Path) -> None:
+    from r3m.checkpoint import save_checkpoint
+
+    root = tmp_path / "run" / "checkpoints"
+    backup = root / "stage-mybackup"
+    backup.mkdir(parents=True)
+    (backup / "notes.txt").write_text("the user's")
+    for stage in range(1, 4):
+        save_checkpoint(root, f"stage-{stage:06d}", {}, {"stage": stage}, stage)
+    assert sorted(p.name for p in root.iterdir() if p.is_dir()) == [
+        "stage-000002", "stage-000003", "stage-mybackup",
+    ]  # fmt: skip
+    outside = tmp_path / "outside"
+    (outside / "stage-000001").mkdir(parents=True)
+    linked = tmp_path / "run2" / "checkpoints"
+    linked.parent.mkdir()
+    linked.symlink_to(outside)
+    with pytest.raises(InputError, match="is a symbolic link"):
+        save_checkpoint(linked, "stage-000002", {}, {}, 2)
+    assert (outside / "stage-000001").is_dir() and not (outside / "stage-000002").exists()
 
 
 def test_failed_write_leaves_the_old_file_and_no_temporary(

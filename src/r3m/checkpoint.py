@@ -17,6 +17,7 @@ intact it raises :class:`~r3m.errors.InputError` naming the file.
 from __future__ import annotations
 
 import pickle
+import re
 import shutil
 import warnings
 import zipfile
@@ -35,6 +36,8 @@ LATEST = "latest.json"
 TENSORS = "tensors.pt"
 STATE = "state.json"
 HASHES = "hashes.json"
+STAGE = re.compile(r"stage-\d{6}")
+"""The name of a checkpoint folder r3m writes (``stage-000012``)."""
 
 
 @dataclass(frozen=True)
@@ -55,10 +58,21 @@ def save_checkpoint(
     root: Path, name: str, tensors: dict[str, Any], state: dict[str, Any], stage: int
 ) -> Path:
     """Write checkpoint ``root/name`` and point ``latest.json`` at it; older checkpoints but
-    the previous one are removed (all of them r3m's own folders under ``root``)."""
+    the previous one are removed: r3m's own ``stage-NNNNNN`` folders under ``root``, never a
+    link, never another name (a user's ``stage-mybackup`` stays).
+
+    Raises:
+        InputError: ``root`` or the checkpoint is a symbolic link (r3m follows none).
+    """
     import io
 
     folder = root / name
+    for path in (root, folder):
+        if path.is_symlink():
+            raise InputError(
+                f"{path}: is a symbolic link; r3m does not follow links out of its run "
+                "folders (remove the link)"
+            )
     if folder.exists():
         shutil.rmtree(folder)
     buffer = io.BytesIO()
@@ -79,7 +93,8 @@ def save_checkpoint(
     keep = {name} | ({previous} if previous else set())
     atomic_write_json(pointer, {"folder": name, "previous": previous, "stage": stage})
     for old in root.iterdir():
-        if old.is_dir() and old.name.startswith("stage-") and old.name not in keep:
+        mine = STAGE.fullmatch(old.name) and old.is_dir() and not old.is_symlink()
+        if mine and old.name not in keep:
             shutil.rmtree(old, ignore_errors=True)
     return folder
 

@@ -56,7 +56,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
     runs = load_runs(list(args.runs))
     out = args.out if args.out is not None else args.runs[0] / "figures"
-    claim_output(out, "plot", overwrite=args.overwrite, legacy=("table.md",))
+    claim_output(out, "plot", overwrite=args.overwrite)
     table = format_table(summarize_groups(runs))
     print(table)
     written = [*plot_control(runs, out), atomic_write_text(out / "table.md", table + "\n")]
@@ -220,8 +220,13 @@ def build_parser(commands: Collection[str] | None = None) -> argparse.ArgumentPa
     return parser
 
 
-ENVIRONMENT_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EROFS, errno.EPERM)
-"""OS errors that are the machine's state, not r3m's bug: reported in one line, exit 1."""
+ENVIRONMENT_ERRNOS = (
+    errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EROFS, errno.EPERM, errno.EIO,
+    errno.ENAMETOOLONG, errno.ENOTDIR, errno.EISDIR, errno.ELOOP, errno.EEXIST, errno.EBUSY,
+    errno.EXDEV, errno.EMFILE, errno.ENFILE, errno.ETXTBSY,
+)  # fmt: skip
+"""OS errors that are the machine's or the given paths' state, not r3m's bug: reported in one
+line naming the path and the error, exit 1 (``ENOENT`` too, when it names a path)."""
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -258,7 +263,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         _silence_stdout()
         return EXIT_BROKEN_PIPE
     except OSError as err:
-        if err.errno not in ENVIRONMENT_ERRNOS:
+        named_missing = err.errno == errno.ENOENT and err.filename is not None
+        if err.errno not in ENVIRONMENT_ERRNOS and not named_missing:
             raise
         where = f"{err.filename}: " if err.filename else ""
         print(f"r3m: error: {where}{err.strerror or err}", file=sys.stderr)

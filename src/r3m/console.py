@@ -41,6 +41,9 @@ KNOWN_WARNINGS: tuple[tuple[type[Warning], str], ...] = (
     (MuJoCoWarning, "compiler attribute 'settotalmass' is deprecated"),
     # wandb's telemetry imports a module that opentelemetry 1.46 deprecates
     (DeprecationWarning, "The opentelemetry._logs module is deprecated"),
+    # torch.ao's eager quantization, r3m's call behind `r3m audit --precision int8`
+    (DeprecationWarning, "torch.ao.quantization is deprecated"),
+    (UserWarning, "torch.quantize_per_tensor, torch.quantize_per_channel"),
 )
 """``(category, message start)`` of third-party warnings a user cannot act on."""
 

@@ -101,8 +101,15 @@ def _read_manifest(folder: Path) -> dict[str, Any] | None:
     data = read_json(path, "r3m manifest")
     if not isinstance(data, dict) or not isinstance(data.get("command"), str):
         raise InputError(f"{path}: not an r3m manifest (needs a 'command' string)")
-    data.setdefault("files", [])
-    data.setdefault("foreign", [])
+    for key in ("files", "foreign"):
+        names = data.setdefault(key, [])
+        if not isinstance(names, list) or not all(
+            isinstance(n, str) and n and "/" not in n and n not in (".", "..") for n in names
+        ):
+            raise InputError(
+                f"{path}: not an r3m manifest ('{key}' must be a list of entry names, got "
+                f"{json.dumps(names)[:80]})"
+            )
     return data
 
 
@@ -117,16 +124,16 @@ def claim_output(
     *,
     overwrite: bool = False,
     writes: Sequence[str] = (),
-    legacy: Sequence[str] = (),
     create: bool = True,
 ) -> Path:
     """Make ``path`` an output folder of ``command`` before anything is written to it.
 
     A missing or empty folder is created and claimed. A folder whose manifest names the
-    same ``command`` (or, with no manifest, that holds every name in ``legacy``: an output
-    of an older r3m) is taken as it is. Anything else is refused unless ``overwrite``: a
-    file, another command's output, a folder of someone else's files. With ``overwrite``
-    the entries already there are recorded as foreign and never replaced or removed.
+    same ``command`` is taken as it is; ownership is what the manifest records, never
+    guessed from the names of the files there. Anything else is refused unless
+    ``overwrite``: a file, another command's output, a folder of someone else's files. With
+    ``overwrite`` the entries already there are recorded as foreign and never replaced or
+    removed.
 
     Args:
         path: the folder.
@@ -134,7 +141,6 @@ def claim_output(
         overwrite: write into a folder that is not this command's output.
         writes: top-level names the command will write; checked against foreign entries
             here, so a conflict is refused before anything is written.
-        legacy: names that mark an output of this command made before manifests existed.
         create: create the folder and write the manifest; ``False`` only checks (call it
             again with ``True`` once the input is validated and results are ready).
 
@@ -147,8 +153,6 @@ def claim_output(
     entries = sorted(p.name for p in folder.iterdir()) if folder.is_dir() else []
     manifest = _read_manifest(folder) if folder.is_dir() else None
     others = [name for name in entries if name not in (MANIFEST, LOCK)]
-    if manifest is None and others and legacy and all(name in others for name in legacy):
-        manifest = {"command": command, "files": others, "foreign": []}
     if manifest is not None and manifest["command"] != command:
         if not overwrite:
             raise InputError(
@@ -172,14 +176,60 @@ def claim_output(
         )
     if create:
         if entries:  # this command's folder: temporaries left by a killed write are r3m's
-            for stray in folder.rglob(f"{TEMP_PREFIX}*"):
+            for stray in folder.rglob(f"{TEMP_PREFIX}*"):  # rglob does not enter linked folders
                 top = stray.relative_to(folder).parts[0]
-                if stray.is_file() and top not in manifest["foreign"]:
+                own = stray.parent == folder or top in manifest["files"]  # r3m's temp or folder
+                if own and top not in manifest["foreign"] and _plain_file(stray):
                     stray.unlink()
         folder.mkdir(parents=True, exist_ok=True)
         _write_manifest(folder, manifest)
         _CLAIMS[folder.resolve()] = manifest
     return folder
+
+
+def _plain_file(path: Path) -> bool:
+    """A regular file, not a link."""
+    return path.is_file() and not path.is_symlink()
+
+
+def no_link_below(folder: Path, path: Path) -> None:
+    """Refuse ``path`` if it or any folder between ``folder`` and it is a symbolic link, so
+    that nothing r3m removes or rewrites there lies behind a link out of ``folder``.
+
+    Raises:
+        InputError: naming the link.
+    """
+    current = path
+    while current != folder and folder in current.parents:
+        if current.is_symlink():
+            raise InputError(
+                f"{current}: is a symbolic link; r3m does not follow links out of the folders "
+                "it writes (remove the link or choose another folder)"
+            )
+        current = current.parent
+
+
+def remove_own(path: str | os.PathLike[str]) -> bool:
+    """Remove the file ``path`` if r3m wrote it: it lies in a folder this process claimed,
+    its top-level entry there is recorded as r3m's (not foreign), and neither it nor a folder
+    between the claimed folder and it is a link. Returns whether it was removed; anything
+    else is left alone.
+
+    Raises:
+        InputError: ``path`` lies behind a link (:func:`no_link_below`).
+    """
+    path = Path(path).absolute()
+    for folder in path.parents:  # as spelled: a link below the claimed folder stays visible
+        manifest = _CLAIMS.get(folder.resolve())
+        if manifest is None:
+            continue
+        no_link_below(folder, path)
+        top = path.relative_to(folder).parts[0]
+        if top in manifest["files"] and top not in manifest["foreign"] and _plain_file(path):
+            path.unlink()
+            return True
+        return False
+    return False
 
 
 def _guard(path: Path) -> None:
@@ -352,7 +402,16 @@ def lock_folder(folder: str | os.PathLike[str], what: str) -> IO[str]:
     """
     path = Path(folder) / LOCK
     record_output(path)
-    handle = open(path, "a+", encoding="utf-8")  # noqa: SIM115 (the lock lasts while it is open)
+    flags = os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(path, flags, _MODE)
+    except OSError as err:  # a link (ELOOP), a folder (EISDIR), ...
+        what_is = "a symbolic link" if path.is_symlink() else os.strerror(err.errno or 0)
+        raise InputError(
+            f"{path}: r3m's lock file cannot be opened ({what_is}); r3m does not follow links "
+            "or replace what it did not write: remove it or choose another folder"
+        ) from None
+    handle = os.fdopen(fd, "r+", encoding="utf-8")
     try:
         import fcntl
     except ImportError:

@@ -110,7 +110,7 @@ class AuditResult:
         report.md, suspects.jsonl/csv, delta_hist.png, summary.json); an audit folder is
         updated file by file, any other folder refused unless ``overwrite`` (and then only
         r3m's files are replaced). Returns the folder."""
-        claim = {"overwrite": overwrite, "writes": AUDIT_FILES, "legacy": AUDIT_FILES[:1]}
+        claim = {"overwrite": overwrite, "writes": AUDIT_FILES}
         folder, lock = claim_locked(Path(out), "audit", "audit", **claim)
         with lock:
             write_outputs(folder, self.pairs, self.rows, self.scores, self.summary)
@@ -287,5 +287,4 @@ def _call(data: Any, preset: str | None, encoder: str, options: dict[str, Any]) 
 
 def run_audit_folder_check(out: Path, overwrite: bool) -> None:
     """Refuse an ``--out`` that is not r3m's audit folder before any work is done."""
-    claim_output(out, "audit", overwrite=overwrite, create=False, writes=AUDIT_FILES,
-                 legacy=AUDIT_FILES[:1])  # fmt: skip
+    claim_output(out, "audit", overwrite=overwrite, create=False, writes=AUDIT_FILES)

@@ -17,7 +17,9 @@ import contextlib
 import hashlib
 import io
 import os
+import sys
 import time
+import zipfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -91,30 +93,42 @@ def resolve_precision(precision: str) -> str:
 
 def _quantized(model: Any) -> Any:
     """``model`` with int8 dynamically quantized linear layers (weights int8, activations
-    quantized per batch). torch.ao's eager API warns that it is deprecated; that warning is
-    about r3m's call, not the user's, so it is not shown."""
-    import warnings
-
+    quantized per batch). torch.ao's eager API warns that it is deprecated: a warning about
+    r3m's call, which the command line does not show (:data:`r3m.console.KNOWN_WARNINGS`)."""
     import torch
     from torch.ao.quantization import quantize_dynamic
 
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="torch.ao.quantization is deprecated")
-        warnings.filterwarnings("ignore", message=".*quantize_per_tensor.*")
-        return quantize_dynamic(model, {torch.nn.Linear}, dtype=torch.qint8)  # type: ignore[no-untyped-call]
+    return quantize_dynamic(model, {torch.nn.Linear}, dtype=torch.qint8)  # type: ignore[no-untyped-call]
 
 
 class EmbeddingCache:
-    """Vectors by text hash in one ``.npz`` file, rewritten atomically after additions."""
+    """Vectors by text hash in one ``.npz`` file, rewritten atomically after additions.
+
+    The file is read as input: one that is not a regular file, is torn, holds pickled
+    objects, or whose arrays are not a 1-D list of keys beside a finite 2-D float array of
+    as many rows is ignored with one line on stderr and rebuilt by the next save."""
 
     def __init__(self, path: Path | None) -> None:
         """Open (or start) the cache at ``path``; ``None`` keeps it in memory only."""
         self.path = path
         self.vectors: dict[str, NDArray[np.float32]] = {}
-        if path is not None and path.exists():
-            with np.load(path) as data:
-                keys, values = data["keys"], data["vectors"]
-                self.vectors = {str(k): v for k, v in zip(keys, values, strict=True)}
+        if path is not None and (path.exists() or path.is_symlink()):
+            try:
+                self.vectors = _read_cache(path)
+            except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
+                self._ignore(f"{type(err).__name__}: {_first_line(err)}")
+
+    def _ignore(self, why: str) -> None:
+        print(
+            f"r3m: ignoring the feature cache {self.path} ({why}); it is rebuilt", file=sys.stderr
+        )
+        self.vectors = {}
+
+    def check_dim(self, dim: int) -> None:
+        """Ignore the cache (as an unreadable one) if its vectors are not ``dim`` long."""
+        first = next(iter(self.vectors.values()), None)
+        if first is not None and first.shape != (dim,):
+            self._ignore(f"vectors of {first.shape[0]} dimensions where the encoder gives {dim}")
 
     def save(self) -> None:
         """Write the cache (no-op in memory)."""
@@ -124,6 +138,25 @@ class EmbeddingCache:
         keys = np.asarray(list(self.vectors))
         np.savez(buffer, keys=keys, vectors=np.stack(list(self.vectors.values())))
         atomic_write_bytes(self.path, buffer.getvalue())
+
+
+def _first_line(err: BaseException) -> str:
+    return (str(err).strip().splitlines() or [""])[0]
+
+
+def _read_cache(path: Path) -> dict[str, NDArray[np.float32]]:
+    """The vectors of the cache file ``path``, validated (see :class:`EmbeddingCache`)."""
+    if path.is_symlink() or not path.is_file():
+        raise ValueError("not a regular file")
+    with np.load(path, allow_pickle=False) as data:
+        keys, values = data["keys"], data["vectors"]
+    if keys.ndim != 1 or keys.dtype.kind != "U":
+        raise ValueError("'keys' is not a list of strings")
+    if values.ndim != 2 or values.dtype != np.float32 or len(values) != len(keys):
+        raise ValueError("'vectors' is not a float32 array of one row per key")
+    if not np.isfinite(values).all():
+        raise ValueError("'vectors' holds NaN or infinite values")
+    return {str(k): v for k, v in zip(keys, values, strict=True)}
 
 
 class TextEncoder:
@@ -184,6 +217,8 @@ class TextEncoder:
             digest = hashlib.sha256(self.model_id.encode()).hexdigest()[:8]
             cache = Path(cache_dir) / f"{self.name}-{digest}.npz"
         self.cache = EmbeddingCache(cache)
+        if self.dim:
+            self.cache.check_dim(self.dim)
 
     def id_suffix(self) -> str:
         """What else, beyond model and length, changes the features (part of cache keys)."""
@@ -398,6 +433,7 @@ class DecoderEncoder(TextEncoder):
         if layer is not None and not 0 <= layer <= blocks:
             raise InputError(f"layer {layer} outside [0, {blocks}] for {model_path}")
         self.dim = 2 * int(self.model.config.hidden_size)
+        self.cache.check_dim(self.dim)
 
     def id_suffix(self) -> str:
         """The layer, when not the last (it changes the features)."""

@@ -24,8 +24,15 @@ def _bandit_config_class() -> type:
     return BanditConfig
 
 
-BANDIT_LEGACY = ("results.json",)
-"""What marks a bandit run folder written before manifests existed."""
+BANDIT_WRITES = (
+    "config.json",
+    "metrics.jsonl",
+    "results.json",
+    "results.csv",
+    "table.md",
+    "rates.png",
+)
+"""What a bandit run writes into --out (checked against foreign entries before any work)."""
 
 QUICK_BANDIT = {"sizes": (250, 1000, 4000), "seeds": 2, "theorem_max_n": 1000}
 """What ``r3m bandit --quick`` overrides: three sample sizes, two seeds."""
@@ -35,13 +42,13 @@ def _cmd_bandit(args: argparse.Namespace) -> int:
     from r3m.bandit.config import BanditConfig
     from r3m.bandit.experiment import run_experiment, summarize
     from r3m.bandit.report import format_table, read_results, write_results
-    from r3m.runs import RunDir, claim_output
+    from r3m.runs import RunDir, claim_output, remove_own
 
     if args.from_results is not None:
         config, rows = read_results(args.from_results)
         if not rows:
             raise InputError(f"{args.from_results}/results.json: holds no rows to summarize")
-        claim_output(args.from_results, "bandit", legacy=BANDIT_LEGACY)
+        claim_output(args.from_results, "bandit", writes=BANDIT_WRITES)
         summary = summarize(rows)
         print(format_table(summary))
         written = write_results(args.from_results, config, rows, summary)
@@ -59,9 +66,9 @@ def _cmd_bandit(args: argparse.Namespace) -> int:
     run = None
     if args.out:
         run = RunDir(
-            claim_output(args.out, "bandit", overwrite=args.overwrite, legacy=BANDIT_LEGACY)
+            claim_output(args.out, "bandit", overwrite=args.overwrite, writes=BANDIT_WRITES)
         )
-        run.metrics_path.unlink(missing_ok=True)  # r3m's own rows of an earlier run here
+        remove_own(run.metrics_path)  # r3m's own rows of an earlier run here
         run.save_config(config)
 
     def log_cell(cell: list[dict[str, Any]]) -> None:

@@ -15,6 +15,14 @@ __all__ = ["LEVELS", "BanditConfig"]
 LEVELS = ("0", "n^1/3", "n^1/2", "n^2/3", "n/10")
 
 
+MAX_SIZE = 10_000_000
+"""The largest sample size n (the solver holds n pairs in memory)."""
+MAX_CELLS = 100_000
+"""The largest |S| x |A| (the reward vector's length)."""
+MAX_SEEDS = 10_000
+"""The most repetitions (as ``r3m bench --seeds``)."""
+
+
 @dataclass(frozen=True)
 class BanditConfig:
     """The tabular rate experiment (``r3m bandit``)."""
@@ -63,8 +71,15 @@ class BanditConfig:
             )
         if self.magnitude < 0:
             raise InputError(f"magnitude must be >= 0, got {self.magnitude}")
-        if not self.sizes or min(self.sizes) < 2:
-            raise InputError(f"sizes must be integers >= 2, got {self.sizes}")
+        if not self.sizes or min(self.sizes) < 2 or max(self.sizes) > MAX_SIZE:
+            raise InputError(f"sizes must be integers in [2, {MAX_SIZE:,}], got {self.sizes}")
+        if self.n_states * self.n_actions > MAX_CELLS:
+            raise InputError(
+                f"n_states * n_actions must be at most {MAX_CELLS:,}, got "
+                f"{self.n_states} * {self.n_actions}"
+            )
+        if self.seeds > MAX_SEEDS:
+            raise InputError(f"seeds must be at most {MAX_SEEDS:,}, got {self.seeds}")
         for level in self.levels:
             outlier_count(10, level)
         from r3m.losses import check_lam  # imports torch: on first use, not with the parser

@@ -62,6 +62,7 @@ from r3m.runs import (
     atomic_write_text,
     claim_locked,
     read_json,
+    remove_own,
     to_jsonable,
 )
 from r3m.stats import pearson
@@ -165,6 +166,19 @@ def _added_field_defaults() -> dict[str, Any]:
     return dict(json.loads(json.dumps(dataclasses.asdict(ControlConfig()))))
 
 
+CONTROL_WRITES = (
+    "config.json",
+    "metrics.jsonl",
+    CHECKPOINTS,
+    "evals.csv",
+    "stages.csv",
+    "summary.json",
+    TIMING,
+    "tb",
+)
+"""What a control run writes into its folder (checked against foreign entries up front)."""
+
+
 class ControlRun:
     """One run folder: config.json, metrics.jsonl, checkpoints/, evals.csv, stages.csv,
     summary.json, timing.json, tb/."""
@@ -192,7 +206,7 @@ class ControlRun:
         self.config = config
         # the lock is held until run() ends: no second process writes the folder meanwhile
         folder, self.lock = claim_locked(
-            out, "control", "control run", overwrite=overwrite, legacy=("config.json",)
+            out, "control", "control run", overwrite=overwrite, writes=CONTROL_WRITES
         )
         self.run_dir = RunDir(folder)
         try:
@@ -235,8 +249,8 @@ class ControlRun:
         if resume and checkpointed:
             self._restore()
         else:
-            if self.run_dir.metrics_path.exists():  # killed before its first checkpoint
-                self.run_dir.metrics_path.unlink()
+            remove_own(self.run_dir.metrics_path)  # r3m's rows of a run killed before its
+            # first checkpoint (a foreign metrics.jsonl was refused by the claim)
             self.model = self._new_ppo()
             self.run_dir.save_config(config)
         self.bar: Any = None

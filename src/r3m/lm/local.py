@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from r3m.errors import InputError
+from r3m.runs import remove_own
 
 __all__ = ["HF_WRITES", "check_model_folder", "save_trained_model", "trainer_options"]
 
@@ -28,6 +29,7 @@ HF_WRITES = (
     "flipped.jsonl",
     "kept.jsonl",
     "first-pass",
+    "training_args.bin",
 )
 """Top-level names the LM trainers write into --out (Hugging Face's save_model and r3m's);
 checked against a folder's foreign entries before training starts."""
@@ -61,7 +63,7 @@ def save_trained_model(trainer: Any, out: str | os.PathLike[str]) -> None:
     trainer.save_model(str(out))
     if trainer.accelerator.is_main_process:
         for name in PICKLED:
-            (Path(out) / name).unlink(missing_ok=True)
+            remove_own(Path(out) / name)
 
 
 def lam_field() -> Any:

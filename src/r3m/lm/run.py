@@ -131,7 +131,7 @@ def train_lm_run(config: LMRunConfig, out: Path, overwrite: bool = False) -> dic
     from r3m.lm.local import check_device_available
 
     check_device_available(config.settings.device)
-    claim = {"overwrite": overwrite, "writes": (*HF_WRITES, RUN_CONFIG), "legacy": ("config.json",)}
+    claim = {"overwrite": overwrite, "writes": (*HF_WRITES, RUN_CONFIG)}
     folder, lock = claim_locked(out, "lm-dpo", "DPO run", **claim)
     with lock:
         rows, flipped = with_teacher(pairs, config.teacher, config.inject_seed)

@@ -432,11 +432,11 @@ def write_report(
     if sentiment is not None:  # the gold-judged LM experiment: its own table and figures
         from r3m.lm.experiment_report import figure_lam, write_sentiment_report
 
-        claim_output(out, "report", overwrite=overwrite, legacy=("table.md",))
+        claim_output(out, "report", overwrite=overwrite)
         written = write_sentiment_report(sentiment, out, figure_lam(sentiment))
         return (out / "table.md").read_text("utf-8"), written
     runs = _sweep_runs(sweep_dir)
-    claim_output(out, "report", overwrite=overwrite, legacy=("table.md",))
+    claim_output(out, "report", overwrite=overwrite)
     selections, oracles = select(runs)
     chosen = [r for s in selections for r in s.runs]
     groups = {(g.env_id, g.noise, g.method): g for g in summarize_groups(chosen + oracles)}

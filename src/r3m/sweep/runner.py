@@ -380,7 +380,7 @@ def run_sweep(
             it (the holder's pid named); before anything is written.
     """
     workers = workers or usable_cores()
-    claim = {"overwrite": overwrite, "writes": SWEEP_WRITES, "legacy": ("sweep.json",)}
+    claim = {"overwrite": overwrite, "writes": SWEEP_WRITES}
     folder, lock = claim_locked(out, "sweep", "sweep", **claim)
     with lock:
         return _run_locked(spec, folder, workers, use_ray, ray_address, progress, on_result)

@@ -337,7 +337,7 @@ for flags, message in [
     (("--reward-norm2", "0"), "need 0 < reward_norm2 <= bound"),
     (("--n-states", "0"), "n_states must be a positive integer"),
     (("--n-actions", "1"), "n_states must be >= 1 and n_actions >= 2"),
-    (("--sizes", "1"), "sizes must be integers >= 2"),
+    (("--sizes", "1"), "sizes must be integers in [2, 10,000,000]"),
     (("--seeds", "0"), "seeds must be a positive integer"),
     (("--lams", "0"), "lam must lie in the open interval"),
     (("--lams", "nan"), "lam must lie in the open interval"),

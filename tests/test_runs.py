@@ -100,7 +100,7 @@ def test_ownership_is_never_guessed_from_file_names(tmp_path: Path) -> None:
     (old / "results.json").write_text("{}")
     with pytest.raises(InputError, match="holds files r3m did not write"):
         claim_output(old, "bandit", writes=("results.json",))
-    with pytest.raises(InputError, match="would replace results.json"):
+    with pytest.raises(InputError, match=r"would replace results\.json"):
         claim_output(old, "bandit", overwrite=True, writes=("results.json",))
     assert (old / "results.json").read_text() == "{}" and not (old / MANIFEST).exists()
     (tmp_path / "f").write_text("x")

@@ -60,7 +60,8 @@ def test_wrong_dimensions_are_ignored(tmp_path: Path, capsys: pytest.CaptureFixt
     path.write_bytes(_npz(**GOOD))
     cache = EmbeddingCache(path)
     cache.check_dim(4)
-    assert cache.vectors == {} and "3 dimensions where the encoder gives 4" in capsys.readouterr().err
+    assert cache.vectors == {}
+    assert "3 dimensions where the encoder gives 4" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("kind", ["link", "folder"])

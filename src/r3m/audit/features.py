@@ -464,8 +464,9 @@ class ConcatEncoder:
 
 PRESETS: dict[str, str] = {"fast": "minilm", "strong": "smollm2@20"}
 """``r3m audit --preset NAME``: the encoder each preset names (the head is the default
-ridge-like linear one in both). fast fits the 5-minute cold budget on a 2-core CPU; strong
-detects more and costs one long SmolLM2 pass; docs/results/audit.md has both measured."""
+ridge-like linear one in both). fast fits the 5-minute cold budget on a 2-core CPU (185 s);
+strong detects more and costs one long SmolLM2 pass (~13 min); docs/results/audit-default.md
+has both measured."""
 
 
 def encoder_for(

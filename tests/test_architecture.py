@@ -42,3 +42,23 @@ def test_architecture_page_matches_the_tree() -> None:
             folder,
             sorted(files - actual.get(folder, set())),
         )
+
+
+HISTORY = re.compile(r"\blegacy=|\bRenamed\b|RENAMED_FIELDS|is now called|r3m_lambda")
+"""What an old spelling's refusal or an old output's marker looks like in code: a 0.x
+package removes old spellings instead of carrying them."""
+
+
+def test_no_history_in_the_package() -> None:
+    found = [
+        f"{path.relative_to(ROOT)}:{number}: {line.strip()}"
+        for path in sorted(PACKAGE.rglob("*.py"))
+        for number, line in enumerate(path.read_text("utf-8").splitlines(), start=1)
+        if HISTORY.search(line)
+    ]
+    assert not found, "\n".join(found)
+
+
+def test_the_history_grep_can_fail() -> None:
+    assert HISTORY.search('claim_output(out, "plot", legacy=("table.md",))')
+    assert HISTORY.search("raise InputError(f'{name} is now called {new}')")

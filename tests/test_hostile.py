@@ -381,7 +381,7 @@ for label, text, message in [
     (
         "lm renamed field",
         "pipeline: lm\ngrids: [{model: m, data: d, flip_labels: 0.1}]\n",
-        "flip_labels is now called inject_flips",
+        "unknown field(s) flip_labels",
     ),
     ("unknown key", "grid: []\n", "a sweep file needs 'grids'"),
     ("extra key", "grids: [{seed: 0}]\nworkers: 2\n", "unknown key(s) workers"),
@@ -471,9 +471,9 @@ for flags, message, files in [
     (("--cdpo-eps", "0.5"), "cdpo_eps must lie in [0, 0.5)", MODEL),
     (("--seed", "-1"), "seed must be an integer >= 0", MODEL),
     (("--method", "simpo"), "invalid choice: 'simpo'", MODEL),
-    (("--loss", "r3m"), "--loss is now --method", MODEL),
-    (("--flip-labels", "0.1"), "--flip-labels is now --inject-flips", MODEL),
-    (("--no-cpu",), "--no-cpu is now --device cuda", MODEL),
+    (("--loss", "r3m"), "unrecognized arguments: --loss r3m", MODEL),
+    (("--flip-labels", "0.1"), "unrecognized arguments: --flip-labels 0.1", MODEL),
+    (("--no-cpu",), "unrecognized arguments: --no-cpu", MODEL),
     (("--device", "tpu"), "invalid choice: 'tpu'", MODEL),
 ]:
     CASES.append(Case(f"lm dpo {' '.join(flags) or message[:30]}", _file(*LM, *flags),
@@ -591,6 +591,18 @@ CASES += [
          "dup.jsonl:2: duplicate key 'x'",
          files=(("dup.jsonl", TRL + '{"prompt": "p", "chosen": "a", "rejected": "b", '
                  '"meta": {"x": 1, "x": 2}}\n'),)),
+]  # fmt: skip
+
+# -- text that is not Unicode, a device as data --
+_SURROGATE = '{"prompt": "p", "chosen": "a \\ud800 b", "rejected": "c"}\n'
+CASES += [
+    Case("audit: a lone surrogate in a response", _file("audit", "{d}/s.jsonl"),
+         "s.jsonl:1: field 'chosen' holds '\\ud800' at character 2, a lone surrogate",
+         files=(("s.jsonl", _SURROGATE),)),
+    Case("data check: a lone surrogate", _file("data", "check", "{d}/s.jsonl"),
+         "a lone surrogate that is not Unicode text", files=(("s.jsonl", _SURROGATE),)),
+    Case("audit /dev/zero", _file("audit", "/dev/zero", "--out", "{d}/out"),
+         "/dev/zero: is a device, not a data file"),
 ]  # fmt: skip
 
 # -- abbreviated long flags are refused, not guessed; seeds beyond what numpy accepts --

@@ -221,7 +221,7 @@ def build_parser(commands: Collection[str] | None = None) -> argparse.ArgumentPa
 
 
 ENVIRONMENT_ERRNOS = (
-    errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EROFS, errno.EPERM, errno.EIO,
+    errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EROFS, errno.EPERM,
     errno.ENAMETOOLONG, errno.ENOTDIR, errno.EISDIR, errno.ELOOP, errno.EEXIST, errno.EBUSY,
     errno.EXDEV, errno.EMFILE, errno.ENFILE, errno.ETXTBSY,
 )  # fmt: skip

@@ -19,7 +19,6 @@ import math
 import textwrap
 import types
 import typing
-from collections.abc import Iterable
 from typing import Any, TypeVar
 
 from r3m.errors import InputError
@@ -117,43 +116,6 @@ def check_device(obj: object) -> None:
     device = getattr(obj, "device", None)
     if device not in ("cpu", "cuda"):
         raise InputError(f"device must be 'cpu' or 'cuda', got {device!r}")
-
-
-class Renamed(argparse.Action):
-    """An option's old spelling: refused with one line that names the new one (exit 2)."""
-
-    def __init__(self, option_strings: list[str], dest: str, new: str = "", **kwargs: Any) -> None:
-        """``new``: the option that replaced it."""
-        self.new = new
-        kwargs.setdefault("nargs", "?")
-        super().__init__(option_strings, dest, help=argparse.SUPPRESS, **kwargs)
-
-    def __call__(
-        self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
-        option_string: str | None = None,
-    ) -> None:  # fmt: skip
-        """Refuse the option."""
-        parser.error(f"{option_string} is now {self.new}")
-
-
-RENAMED_FIELDS = {
-    "flip_labels": "inject_flips",
-    "flip_seed": "inject_seed",
-    "cpu": "device",
-    "r3m_lambda": "lam",
-}
-"""Old field names (sweep files, configs) and the names that replaced them."""
-
-
-def check_renamed(names: Iterable[str], where: str) -> None:
-    """Refuse old field names with the new one.
-
-    Raises:
-        InputError: ``where: flip_labels is now called inject_flips``.
-    """
-    for name in names:
-        if name in RENAMED_FIELDS:
-            raise InputError(f"{where}: {name} is now called {RENAMED_FIELDS[name]}")
 
 
 MAX_COUNT = 1024

@@ -92,6 +92,14 @@ class TextPair:
     line: int
 
 
+def _is_device(path: Path) -> bool:
+    """A character or block device (``/dev/zero``): never a data file, and endless."""
+    import stat
+
+    mode = path.stat().st_mode
+    return stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+
+
 def _open_binary(path: Path) -> io.BufferedReader:
     """One binary stream over ``path`` (``-`` is standard input), gzip-decoded when its first
     bytes are gzip's magic. The magic is peeked from the buffered stream, never by opening
@@ -225,6 +233,13 @@ def _text_field(record: Mapping[str, Any], key: str, where: str, allow_empty: bo
         raise DataError(f"{where}: field {key!r} must be a string or a list of messages")
     if not text.strip() and not allow_empty:
         raise DataError(f"{where}: field {key!r} is empty")
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError as err:  # JSON's "\\ud800" escapes decode to lone surrogates
+        raise DataError(
+            f"{where}: field {key!r} holds {text[err.start]!r} at character {err.start}, a "
+            "lone surrogate that is not Unicode text (re-encode the file as UTF-8)"
+        ) from None
     return text
 
 
@@ -518,6 +533,8 @@ def load_records(source: Any, split: str | None = None) -> Records:
             return _load_dataset(text, split, None)
         if split is not None:
             raise DataError(f"{text}: a JSONL file has no split {split!r}")
+        if text != "-" and path.exists() and _is_device(path):
+            raise DataError(f"{text}: is a device, not a data file")
         lines, rows = [], []
         for line, record in read_jsonl(path):
             lines.append(line)

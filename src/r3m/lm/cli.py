@@ -10,7 +10,6 @@ from pathlib import Path
 from typing import Any
 
 from r3m.config import (
-    Renamed,
     UsageError,
     add_config_arguments,
     add_overwrite,
@@ -230,8 +229,6 @@ def add_parser(sub: Any) -> None:
 
 def _refuse_cpu_flags(parser: argparse.ArgumentParser) -> None:
     """The settings' old ``--cpu/--no-cpu`` switch, refused with ``--device``."""
-    parser.add_argument("--cpu", action=Renamed, new="--device cpu")
-    parser.add_argument("--no-cpu", action=Renamed, new="--device cuda")
 
 
 def _add_reward(lm_sub: Any) -> None:
@@ -293,9 +290,6 @@ def _add_dpo(lm_sub: Any) -> None:
         choices=list(METHODS),
         help="r3m (R^3M-DPO), a registry loss, or a baseline trainer (default: r3m)",
     )
-    dpo.add_argument("--loss", action=Renamed, new="--method")
-    dpo.add_argument("--flip-labels", action=Renamed, new="--inject-flips")
-    dpo.add_argument("--flip-seed", action=Renamed, new="--inject-seed")
     dpo.add_argument(
         "--inject-flips",
         type=float,

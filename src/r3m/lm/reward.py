@@ -24,7 +24,6 @@ from trl.trainer.reward_config import RewardConfig
 from trl.trainer.reward_trainer import RewardTrainer
 
 from r3m.data import TextPair
-from r3m.errors import InputError
 from r3m.lm.deltas import BatchMetrics, write_delta_file
 from r3m.lm.local import lam_field, lam_share_field
 from r3m.lm.settings import RewardSettings
@@ -45,14 +44,9 @@ class R3MRewardConfig(RewardConfig):
     loss_param: float | None = field(
         default=None, metadata={"help": "The parameter of a loss other than r3m."}
     )
-    r3m_lambda: float | None = field(
-        default=None, metadata={"help": "Refused: the old spelling of lam."}
-    )
 
     def __post_init__(self) -> None:
         super().__post_init__()  # type: ignore[no-untyped-call]
-        if self.r3m_lambda is not None:
-            raise InputError("r3m_lambda is now called lam: R3MRewardConfig(lam=...)")
         configured_loss(self.r3m_loss, self.lam, self.loss_param, self.lam_share)
 
 

@@ -33,7 +33,6 @@ from typing import Any
 
 import yaml
 
-from r3m.config import check_renamed
 from r3m.control.config import ControlConfig, control_config_from_dict, resolve_preset
 from r3m.errors import InputError
 from r3m.lm.local import check_model_folder
@@ -136,7 +135,6 @@ def _normalize(config: ControlConfig) -> ControlConfig:
 
 def _build(values: dict[str, Any], where: str) -> ControlConfig:
     names = {f.name for f in dataclasses.fields(ControlConfig)}
-    check_renamed(values, where)
     unknown = sorted(set(values) - names)
     if unknown:
         raise SweepSpecError(
@@ -154,7 +152,6 @@ def _build_lm(values: dict[str, Any], where: str) -> Any:
 
     run_fields = {f.name for f in dataclasses.fields(LMRunConfig)} - {"settings"}
     setting_fields = {f.name for f in dataclasses.fields(DPOSettings)}
-    check_renamed(values, where)
     unknown = sorted(set(values) - run_fields - setting_fields)
     if unknown:
         valid = ", ".join(sorted(run_fields | setting_fields))

@@ -296,6 +296,32 @@ class MiniLMEncoder(TextEncoder):
         )
 
 
+def _bar(total: int, what: str, unit: str, progress: bool) -> Any:
+    """A progress bar with ETA on stderr over ``total`` items (none when there are none)."""
+    return tqdm(
+        total=total, desc=what, unit=unit, disable=not show_progress(progress) or not total,
+        leave=False,
+    )  # fmt: skip
+
+
+class _CacheSaver:
+    """Writes the encoders' caches every ``save_every_s`` seconds of a long encoding (a
+    killed run keeps most of its work) and once at its end."""
+
+    def __init__(self, encoders: Sequence[TextEncoder]) -> None:
+        self.encoders = encoders
+        self.saved = time.monotonic()
+
+    def save(self) -> None:
+        for encoder in self.encoders:
+            encoder.cache.save()
+        self.saved = time.monotonic()
+
+    def tick(self) -> None:
+        if time.monotonic() - self.saved > self.encoders[0].save_every_s:
+            self.save()
+
+
 def encode_jointly(
     encoders: Sequence[TextEncoder], texts: Sequence[str], progress: bool = True
 ) -> list[NDArray[np.float32]]:
@@ -328,14 +354,8 @@ def encode_jointly(
     blocks = _blocks_needed(encoders)
     if blocks is not None:  # the blocks above the deepest layer read would be wasted work
         forward_kwargs.update(use_cache=False)
-    saved = time.monotonic()
-    bar = tqdm(
-        total=len(missing),
-        desc=f"encoding ({lead.model_id})",
-        unit="text",
-        disable=not show_progress(progress) or not missing,
-        leave=False,
-    )
+    saver = _CacheSaver(encoders)
+    bar = _bar(len(missing), f"encoding ({lead.model_id})", "text", progress)
     with torch.no_grad(), _first_blocks(lead.model, blocks), bar:
         for start in range(0, len(missing), lead.batch_size):
             chunk = [text for _, text in missing[start : start + lead.batch_size]]
@@ -351,13 +371,9 @@ def encode_jointly(
                 for text, vector in zip(chunk, pooled.float().numpy(), strict=True):
                     enc.cache.vectors[keys[text]] = vector.astype(np.float32)
             bar.update(len(chunk))
-            if time.monotonic() - saved > lead.save_every_s:  # a killed run keeps most
-                for enc in encoders:
-                    enc.cache.save()
-                saved = time.monotonic()
+            saver.tick()
     if missing:
-        for enc in encoders:
-            enc.cache.save()
+        saver.save()
     if not texts:
         return [np.zeros((0, enc.dim), np.float32) for enc in encoders]
     return [
@@ -656,14 +672,8 @@ def encode_pairs_jointly(
     per_batch = max(1, lead.batch_size // 2)
     forward: dict[str, Any] = {"output_hidden_states": any(e.needs_all_layers for e in encoders)}
     pad = int(tokenizer.pad_token_id)
-    saved = time.monotonic()
-    bar = tqdm(
-        total=len(shared),
-        desc=f"encoding pairs ({lead.model_id})",
-        unit="pair",
-        disable=not show_progress(progress) or not shared,
-        leave=False,
-    )
+    saver = _CacheSaver(encoders)
+    bar = _bar(len(shared), f"encoding pairs ({lead.model_id})", "pair", progress)
     with torch.no_grad(), _first_blocks(model, _blocks_needed(encoders)), bar:
         for begin in range(0, len(shared), per_batch):
             chunk = shared[begin : begin + per_batch]
@@ -684,13 +694,9 @@ def encode_pairs_jointly(
                     enc.cache.vectors[k[2 * i]] = pooled[2 * j].astype(np.float32)
                     enc.cache.vectors[k[2 * i + 1]] = pooled[2 * j + 1].astype(np.float32)
             bar.update(len(chunk))
-            if time.monotonic() - saved > lead.save_every_s:  # a killed run keeps most
-                for enc in encoders:
-                    enc.cache.save()
-                saved = time.monotonic()
+            saver.tick()
     if todo:
-        for enc in encoders:
-            enc.cache.save()
+        saver.save()
     out = []
     for enc, k, responses in zip(encoders, keys, alone, strict=True):
         contexts = np.stack([enc.cache.vectors[key] for key in k]) if pairs else responses

@@ -32,10 +32,9 @@ THREADS = 2
 
 
 def _rows() -> list[dict[str, Any]]:
-    path = OUT / "rows.jsonl"
-    if not path.exists():
-        return []
-    return [json.loads(line) for line in path.read_text("utf-8").splitlines() if line]
+    from r3m.runs import read_metrics
+
+    return read_metrics(OUT / "rows.jsonl")
 
 
 def encode() -> None:

@@ -28,7 +28,13 @@ from typing import Any
 import torch
 
 from r3m.errors import InputError
-from r3m.runs import atomic_write_bytes, atomic_write_json, file_sha256, read_json
+from r3m.runs import (
+    atomic_write_bytes,
+    atomic_write_json,
+    file_sha256,
+    no_link_below,
+    read_json,
+)
 
 __all__ = ["LATEST", "Checkpoint", "latest_stage", "load_checkpoint", "save_checkpoint"]
 
@@ -62,17 +68,13 @@ def save_checkpoint(
     link, never another name (a user's ``stage-mybackup`` stays).
 
     Raises:
-        InputError: ``root`` or the checkpoint is a symbolic link (r3m follows none).
+        InputError: ``root`` or the checkpoint is a symbolic link (r3m follows none,
+            :func:`r3m.runs.no_link_below`).
     """
     import io
 
     folder = root / name
-    for path in (root, folder):
-        if path.is_symlink():
-            raise InputError(
-                f"{path}: is a symbolic link; r3m does not follow links out of its run "
-                "folders (remove the link)"
-            )
+    no_link_below(root.parent, folder)
     if folder.exists():
         shutil.rmtree(folder)
     buffer = io.BytesIO()

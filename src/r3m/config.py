@@ -118,6 +118,10 @@ def check_device(obj: object) -> None:
         raise InputError(f"device must be 'cpu' or 'cuda', got {device!r}")
 
 
+MAX_SEEDS = 10_000
+"""The most seeds (repetitions) one bench or bandit run takes: its cells are listed before
+any runs."""
+
 MAX_COUNT = 1024
 """The most processes or threads a count flag may ask for (more is a typo, and would hang
 the machine)."""

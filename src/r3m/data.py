@@ -37,7 +37,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from r3m.errors import InputError
+from r3m.errors import InputError, first_line
 
 __all__ = [
     "FORMATS",
@@ -453,11 +453,6 @@ def _from_dataset(data: Any, name: str, split: str | None, kind: str, path: Path
     return Records(name, rows, list(range(1, len(rows) + 1)), kind, path)
 
 
-def _first_line(err: BaseException) -> str:
-    """The first line of a library's error message (its name when it has none)."""
-    return str(err).splitlines()[0] if str(err) else type(err).__name__
-
-
 def _read_parquet(path: Path) -> Records:
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -465,7 +460,7 @@ def _read_parquet(path: Path) -> Records:
     try:
         table = pq.read_table(path)
     except (pa.ArrowException, OSError) as err:
-        first = _first_line(err)
+        first = first_line(err)
         raise DataError(f"{path}: cannot read as Parquet ({first})") from None
     rows = _table_rows(table)
     return Records(str(path), rows, list(range(1, len(rows) + 1)), "parquet", path)
@@ -483,7 +478,7 @@ def _load_dataset(name: str, split: str | None, path: Path | None) -> Records:
     try:
         loaded = datasets.load_dataset(name)
     except Exception as err:
-        first = _first_line(err)
+        first = first_line(err)
         what = "a folder" if path is not None else "a file or folder here, nor a Hub data set"
         raise DataError(
             f"{name}: not {what} that datasets.load_dataset can load ({type(err).__name__}: "
@@ -503,7 +498,7 @@ def _read_folder(path: Path, split: str | None) -> Records:
         try:
             loaded = datasets.load_from_disk(str(path))
         except Exception as err:
-            first = _first_line(err)
+            first = first_line(err)
             raise DataError(f"{path}: cannot read the saved data set ({first})") from None
         return _from_dataset(loaded, str(path), split, "datasets", path)
     return _load_dataset(str(path), split, path)

@@ -9,11 +9,17 @@ library callers that catch ``ValueError`` keep working.
 
 from __future__ import annotations
 
-__all__ = ["InputError", "Terminated"]
+__all__ = ["InputError", "Terminated", "first_line"]
 
 
 class InputError(ValueError):
     """Bad input; the message names the file:line or field, the value and what is allowed."""
+
+
+def first_line(err: BaseException) -> str:
+    """The first line of a library's error message (its name when it has none): what an
+    :class:`InputError` quotes of the error behind it."""
+    return str(err).splitlines()[0] if str(err) else type(err).__name__
 
 
 class Terminated(KeyboardInterrupt):

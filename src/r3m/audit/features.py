@@ -30,7 +30,7 @@ from tqdm.auto import tqdm
 
 from r3m.console import show_progress
 from r3m.data import TextPair
-from r3m.errors import InputError
+from r3m.errors import InputError, first_line
 from r3m.runs import atomic_write_bytes
 
 __all__ = [
@@ -116,7 +116,7 @@ class EmbeddingCache:
             try:
                 self.vectors = _read_cache(path)
             except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
-                self._ignore(f"{type(err).__name__}: {_first_line(err)}")
+                self._ignore(f"{type(err).__name__}: {first_line(err)}")
 
     def _ignore(self, why: str) -> None:
         print(
@@ -138,10 +138,6 @@ class EmbeddingCache:
         keys = np.asarray(list(self.vectors))
         np.savez(buffer, keys=keys, vectors=np.stack(list(self.vectors.values())))
         atomic_write_bytes(self.path, buffer.getvalue())
-
-
-def _first_line(err: BaseException) -> str:
-    return (str(err).strip().splitlines() or [""])[0]
 
 
 def _read_cache(path: Path) -> dict[str, NDArray[np.float32]]:
@@ -601,6 +597,16 @@ def _packed(
     return ids, positions, mask4d, gather, gather_mask
 
 
+def _file_sides(
+    encoder: TextEncoder, keys: Sequence[str], indices: Sequence[int], vectors: Any
+) -> None:
+    """File ``vectors`` (two rows a pair, chosen then rejected, for the pairs ``indices``)
+    in ``encoder``'s cache under the pairs' context keys ``keys``."""
+    for j, i in enumerate(indices):
+        encoder.cache.vectors[keys[2 * i]] = vectors[2 * j].astype(np.float32)
+        encoder.cache.vectors[keys[2 * i + 1]] = vectors[2 * j + 1].astype(np.float32)
+
+
 def encode_pairs_jointly(
     encoders: Sequence[TextEncoder], pairs: Sequence[TextPair], progress: bool = True
 ) -> list[NDArray[np.float32]]:
@@ -664,9 +670,7 @@ def encode_pairs_jointly(
         for enc, k, vectors in zip(
             encoders, keys, encode_jointly(encoders, texts, progress), strict=True
         ):
-            for j, i in enumerate(unshared):
-                enc.cache.vectors[k[2 * i]] = vectors[2 * j]
-                enc.cache.vectors[k[2 * i + 1]] = vectors[2 * j + 1]
+            _file_sides(enc, k, unshared, vectors)
     # rows of similar length: padding is wasted work
     shared.sort(key=lambda item: (len(item[1]) + len(item[2]) + len(item[3]), item[0]))
     per_batch = max(1, lead.batch_size // 2)
@@ -690,9 +694,7 @@ def encode_pairs_jointly(
             for enc, k in zip(encoders, keys, strict=True):
                 hidden = enc.hidden_states(outputs).float()[rows, gather]
                 pooled = enc.pool(hidden, gather_mask).float().numpy()
-                for j, (i, *_) in enumerate(chunk):
-                    enc.cache.vectors[k[2 * i]] = pooled[2 * j].astype(np.float32)
-                    enc.cache.vectors[k[2 * i + 1]] = pooled[2 * j + 1].astype(np.float32)
+                _file_sides(enc, k, [i for i, *_ in chunk], pooled)
             bar.update(len(chunk))
             saver.tick()
     if todo:

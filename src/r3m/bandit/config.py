@@ -7,7 +7,13 @@ from dataclasses import dataclass
 from typing import Literal
 
 from r3m.bandit.instance import outlier_count
-from r3m.config import check_booleans, check_finite, check_positive_ints, check_seed
+from r3m.config import (
+    MAX_SEEDS,
+    check_booleans,
+    check_finite,
+    check_positive_ints,
+    check_seed,
+)
 from r3m.errors import InputError
 
 __all__ = ["LEVELS", "BanditConfig"]
@@ -19,8 +25,6 @@ MAX_SIZE = 10_000_000
 """The largest sample size n (the solver holds n pairs in memory)."""
 MAX_CELLS = 100_000
 """The largest |S| x |A| (the reward vector's length)."""
-MAX_SEEDS = 10_000
-"""The most repetitions (as ``r3m bench --seeds``)."""
 
 
 @dataclass(frozen=True)

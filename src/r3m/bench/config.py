@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from r3m.bench.pools import PoolConfig
-from r3m.config import check_positive_floats, check_positive_ints, check_seed
+from r3m.config import MAX_SEEDS, check_positive_floats, check_positive_ints, check_seed
 from r3m.errors import InputError
 from r3m.noise import parse_noise
 
@@ -26,10 +26,6 @@ METHODS = ("ce", "cdpo", "drdpo", "hinge", "holder", "ipo", "r3m", "rdpo", "ropo
 
 TEXT_NOISES = {"flip", "mistake", "flip_exact"}
 """Noise models that only flip labels: the ones a text pool (no true reward) admits."""
-
-
-MAX_SEEDS = 10_000
-"""The most seeds one bench run takes (its cells are listed before any runs)."""
 
 
 @dataclass(frozen=True)

@@ -227,10 +227,6 @@ def add_parser(sub: Any) -> None:
     _add_agreement(lm_sub)
 
 
-def _refuse_cpu_flags(parser: argparse.ArgumentParser) -> None:
-    """The settings' old ``--cpu/--no-cpu`` switch, refused with ``--device``."""
-
-
 def _add_reward(lm_sub: Any) -> None:
     """``lm reward``: a text reward model with R^3M or CE."""
     reward = lm_sub.add_parser(
@@ -247,7 +243,6 @@ def _add_reward(lm_sub: Any) -> None:
     from r3m.lm.settings import RewardSettings
 
     add_config_arguments(reward, RewardSettings)
-    _refuse_cpu_flags(reward)
     reward.set_defaults(handler=_cmd_lm_reward)
 
 
@@ -264,7 +259,6 @@ def _add_sft(lm_sub: Any) -> None:
     from r3m.lm.settings import SFTSettings
 
     add_config_arguments(sft, SFTSettings)
-    _refuse_cpu_flags(sft)
     sft.set_defaults(handler=_cmd_lm_sft)
 
 
@@ -306,7 +300,6 @@ def _add_dpo(lm_sub: Any) -> None:
     )
     dpo.add_argument("--inject-seed", type=int, default=0, help="seed of the injected noise")
     add_config_arguments(dpo, _dpo_settings_class())
-    _refuse_cpu_flags(dpo)
     dpo.set_defaults(handler=_cmd_lm_dpo)
 
 

@@ -267,3 +267,27 @@ def test_a_closed_stdout_ends_quietly_as_unix_tools_do() -> None:
     err = process.stderr.read().decode()
     assert process.wait(timeout=300) == 141, err
     assert "Traceback" not in err and "BrokenPipe" not in err, err
+
+
+def test_an_ascii_console_gets_escapes_not_a_traceback(tmp_path: Path) -> None:
+    """``PYTHONIOENCODING=ascii``: the bandit table's ``±`` is written as ``\\xb1`` on stdout,
+    the run finishes and writes its folder."""
+    out = tmp_path / "b"
+    done = subprocess.run(
+        [sys.executable, "-m", "r3m.cli", "bandit", "--quick", "--sizes", "50", "100",
+         "--seeds", "2", "--no-theorem", "--no-progress", "--out", str(out)],
+        capture_output=True, env={**os.environ, "PYTHONIOENCODING": "ascii"}, timeout=300,
+    )  # fmt: skip
+    err = done.stderr.decode()
+    assert done.returncode == 0 and "Traceback" not in err, err
+    assert b"\\xb1" in done.stdout and (out / "table.md").is_file()
+
+
+def test_a_closed_stdin_is_one_line(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``r3m data check - <&-``: Python sets ``sys.stdin`` to None; one line, exit 2."""
+    monkeypatch.setattr(sys, "stdin", None)
+    assert main(["data", "check", "-"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["r3m: error: -: standard input is closed; give the data as a file path"]

@@ -454,7 +454,25 @@ CASES += [
 
 # -- language models (offline: local folders only) ---------------------------------------------
 LM = ("lm", "dpo", "--model", "{d}/model", "--data", "{d}/pairs.jsonl", "--out", "{d}/out")
-MODEL = (("model/config.json", "{}"), ("pairs.jsonl", _pairs()))
+MODEL = (("model/config.json", "{}"), ("model/tokenizer.json", "{}"), ("pairs.jsonl", _pairs()))
+"""A model folder that passes the folder check (its files are never loaded by these cases)."""
+
+
+def _word_tokenizer(folder: Path) -> None:
+    """A whitespace word-level tokenizer over the pairs' words, saved to ``folder/model``
+    beside a ``config.json``: enough for the prompt-length check, which runs before the model
+    is loaded."""
+    from tokenizers import Tokenizer, models, pre_tokenizers, trainers
+    from transformers import PreTrainedTokenizerFast
+
+    tokenizer = Tokenizer(models.WordLevel(unk_token="[UNK]"))
+    tokenizer.pre_tokenizer = pre_tokenizers.Whitespace()
+    tokenizer.train_from_iterator(["q good bad"], trainers.WordLevelTrainer(special_tokens=["[UNK]"]))
+    fast = PreTrainedTokenizerFast(tokenizer_object=tokenizer, unk_token="[UNK]")
+    fast.save_pretrained(folder / "model")
+    (folder / "model" / "config.json").write_text("{}")
+
+
 for flags, message, files in [
     ((), "--model {d}/model: not a local model folder", (("pairs.jsonl", _pairs()),)),
     ((), "no config.json or .gguf file in it", (("model/.keep", ""), ("pairs.jsonl", _pairs()))),
@@ -475,6 +493,10 @@ for flags, message, files in [
     (("--flip-labels", "0.1"), "unrecognized arguments: --flip-labels 0.1", MODEL),
     (("--no-cpu",), "unrecognized arguments: --no-cpu", MODEL),
     (("--device", "tpu"), "invalid choice: 'tpu'", MODEL),
+    ((), "no tokenizer in it", (("model/config.json", "{}"), ("pairs.jsonl", _pairs()))),
+    ((), "config.json: not a model config (a JSON object)",
+     (("model/config.json", "[1, 2]"), ("model/tokenizer.json", "{}"), ("pairs.jsonl", _pairs()))),
+    ((), "--model {d}/model: cannot load its tokenizer", MODEL),
 ]:
     CASES.append(Case(f"lm dpo {' '.join(flags) or message[:30]}", _file(*LM, *flags),
                       message, files=files))  # fmt: skip
@@ -485,8 +507,11 @@ if not __import__("torch").cuda.is_available():  # cuda where there is none: ref
                    "device cuda: torch sees no CUDA device on this machine", files=MODEL)
               for argv in (LM, _SFT, _RM)]  # fmt: skip
 CASES += [
+    Case("lm dpo --max-length 1", _file(*LM, "--max-length", "1"),
+         "--max-length 1: every prompt fills it (the shortest is 1 token)",
+         files=(("pairs.jsonl", _pairs()),), prepare=_word_tokenizer),
     Case("lm dpo bad data", _file(*LM), ":1: not valid JSON",
-         files=(("model/config.json", "{}"), ("pairs.jsonl", "{"))),
+         files=(("model/config.json", "{}"), ("model/tokenizer.json", "{}"), ("pairs.jsonl", "{"))),
     Case("lm sft empty model folder", _file("lm", "sft", "--model", "{d}/model", "--data",
          "{d}/pairs.jsonl", "--out", "{d}/out"), "no config.json or .gguf file",
          files=(("model/.keep", ""), ("pairs.jsonl", _pairs()))),
@@ -660,10 +685,11 @@ CASES += [
          files=(("out/metrics.jsonl", "mine\n"),)),
     Case("lm dpo --overwrite beside the user's training_args.bin",
          _file(*LM, "--overwrite"), "would replace training_args.bin",
-         files=(*MODEL, ("out/training_args.bin", b"user bytes"))),
+         files=(("pairs.jsonl", _pairs()), ("out/training_args.bin", b"user bytes")),
+         prepare=_word_tokenizer),
     Case("lm dpo --out the model folder itself", _file("lm", "dpo", "--model", "{d}/model",
          "--data", "{d}/pairs.jsonl", "--out", "{d}/model"), "holds files r3m did not write",
-         files=MODEL),
+         files=(("pairs.jsonl", _pairs()),), prepare=_word_tokenizer),
     Case("plot --out a folder holding the user's table.md",
          lambda d: ["plot", str(FINISHED), "--out", str(d / "n")],
          "holds files r3m did not write", files=(("n/table.md", "mine"),)),

@@ -235,6 +235,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     Ctrl-C and 143 for SIGTERM (one line). Any other exception is a bug and propagates with
     its traceback."""
     argv = sys.argv[1:] if argv is None else list(argv)
+    _replace_unencodable()
     command = _command_in(argv)
     parser = build_parser(commands=() if command is None else (command,))
     args = parser.parse_args(argv)
@@ -274,6 +275,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             signal.signal(signal.SIGTERM, previous)
 
 
+def _replace_unencodable() -> None:
+    """Write what the console's encoding cannot hold as escapes (``\\xb1`` for a ``±`` under
+    ``PYTHONIOENCODING=ascii``), as Python already does on stderr, instead of failing."""
+    for stream in (sys.stdout, sys.stderr):
+        reconfigure = getattr(stream, "reconfigure", None)  # absent on a test's StringIO
+        if reconfigure is not None:
+            reconfigure(errors="backslashreplace")
+
+
 EXIT_BROKEN_PIPE = 141
 """128 + SIGPIPE: what a Unix tool's status is when its reader closed the pipe."""
 
@@ -297,10 +307,31 @@ def _raise_on_sigterm() -> Any:
     if signal.getsignal(signal.SIGTERM) is signal.SIG_IGN:
         return None
 
-    def terminate(signum: int, frame: Any) -> None:
-        raise Terminated()
+    _reset_sigterm_in_forks()
+    return signal.signal(signal.SIGTERM, _terminate)
 
-    return signal.signal(signal.SIGTERM, terminate)
+
+def _terminate(signum: int, frame: Any) -> None:
+    raise Terminated()
+
+
+_FORK_HOOK: list[bool] = []
+"""Whether :func:`_reset_sigterm_in_forks` registered its hook (once a process)."""
+
+
+def _reset_sigterm_in_forks() -> None:
+    """A process forked while a command runs (a library's worker pool: cleanlab's) is not the
+    command: SIGTERM, with which its pool ends it, ends it quietly as by default instead of
+    raising :class:`r3m.errors.Terminated` with a traceback in the worker."""
+    import os
+
+    def child() -> None:
+        if signal.getsignal(signal.SIGTERM) is _terminate:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+    if not _FORK_HOOK:
+        os.register_at_fork(after_in_child=child)
+        _FORK_HOOK.append(True)
 
 
 def _one_line(message: str) -> str:

@@ -104,6 +104,8 @@ def _open_binary(path: Path) -> io.BufferedReader:
     """One binary stream over ``path`` (``-`` is standard input), gzip-decoded when its first
     bytes are gzip's magic. The magic is peeked from the buffered stream, never by opening
     the path twice, so pipes and process substitution work."""
+    if str(path) == "-" and sys.stdin is None:  # started with stdin closed (`r3m ... <&-`)
+        raise DataError("-: standard input is closed; give the data as a file path")
     raw: Any = sys.stdin.buffer if str(path) == "-" else open(path, "rb")  # noqa: SIM115
     buffered = raw if isinstance(raw, io.BufferedReader) else io.BufferedReader(raw)
     if buffered.peek(2)[:2] == b"\x1f\x8b":

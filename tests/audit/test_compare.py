@@ -98,3 +98,18 @@ def test_cleanlab_scorer_without_cleanlab_is_one_line(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "pip install 'r3m-rlhf[audit]'" in err[0], err
     assert not out.exists()
+
+
+def test_cleanlab_workers_end_without_tracebacks(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """cleanlab ends its worker pool with SIGTERM; a worker forked while ``r3m audit`` runs
+    ends quietly (no ``r3m.errors.Terminated`` traceback printed by each worker)."""
+    from tests.audit.test_audit import _records, _write
+
+    from r3m.cli import main
+
+    data = _write(tmp_path / "prefs.jsonl.gz", _records(40))
+    assert main(["audit", str(data), "--out", str(tmp_path / "a"), "--scorer", "cleanlab"]) == 0
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "Terminated" not in err, err

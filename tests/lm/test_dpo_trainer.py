@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from r3m.errors import InputError
 from r3m.losses import bt_loss, cdpo_loss, make_loss, r3m_dpo_loss, r3m_loss
 
 pytest.importorskip("trl")
@@ -320,6 +321,8 @@ def test_train_writes_every_pairs_delta_by_the_users_row_through_truncation(
     named = [{**r, "id": f"pair-{i}"} for i, r in enumerate(rows)]
     written = train(Dataset.from_list(named), tmp_path / "b")
     assert [r["id"] for r in written] == [f"pair-{i}" for i in kept]
+    with pytest.raises(InputError, match=r"no pair left to train on.*max_length \(16\)"):
+        train(Dataset.from_list([r for i, r in enumerate(rows) if i % 3 == 0]), tmp_path / "c")
 
 
 @pytest.mark.parametrize("kind", ["parquet", "save_to_disk", "data folder"])

@@ -186,6 +186,11 @@ class R3MDPOTrainer(BatchMetrics, DPOTrainer):
         super().__init__(*args, **kwargs)
         if not isinstance(self.args, R3MDPOConfig):
             raise InputError("R3MDPOTrainer needs args=R3MDPOConfig(...)")
+        if _indexable(self.train_dataset) and len(self.train_dataset) == 0:
+            raise InputError(
+                f"R3MDPOTrainer: no pair left to train on; TRL drops every pair whose prompt "
+                f"alone fills max_length ({self.args.max_length}): raise max_length"
+            )
         self.pair_loss = self.args.pair_loss()
         if self.use_weighting and self.pair_loss.batch is not None:
             raise InputError(

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from r3m.errors import InputError
-from r3m.runs import remove_own
+from r3m.runs import read_json, remove_own
 
 __all__ = ["HF_WRITES", "check_model_folder", "save_trained_model", "trainer_options"]
 
@@ -54,8 +54,23 @@ def check_model_folder(path: str | os.PathLike[str], flag: str = "--model") -> s
             f"{flag} {folder}: no config.json or .gguf file in it; a Hugging Face model "
             "folder is needed (save_pretrained), no hub downloads"
         )
+    if (folder / "config.json").is_file():
+        if not isinstance(read_json(folder / "config.json", "model config"), dict):
+            raise InputError(f"{folder / 'config.json'}: not a model config (a JSON object)")
+        if not any((folder / name).is_file() for name in TOKENIZER_FILES):
+            raise InputError(
+                f"{flag} {folder}: no tokenizer in it (one of {', '.join(TOKENIZER_FILES)}); "
+                "save the tokenizer beside the model (tokenizer.save_pretrained)"
+            )
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     return str(folder)
+
+
+TOKENIZER_FILES = (
+    "tokenizer.json", "tokenizer_config.json", "tokenizer.model", "vocab.json", "vocab.txt",
+    "spiece.model",
+)  # fmt: skip
+"""Files of which a Hugging Face model folder holds at least one when its tokenizer is saved."""
 
 
 def save_trained_model(trainer: Any, out: str | os.PathLike[str]) -> None:

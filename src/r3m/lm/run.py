@@ -11,7 +11,7 @@ from typing import Any
 
 from r3m.config import check_seed, is_number
 from r3m.data import FORMATS, TextPair, id_order
-from r3m.errors import InputError
+from r3m.errors import InputError, first_line
 from r3m.lm.baselines import METHODS, DPOSettings
 from r3m.noise import order_only_teacher
 
@@ -131,6 +131,7 @@ def train_lm_run(config: LMRunConfig, out: Path, overwrite: bool = False) -> dic
     from r3m.lm.local import check_device_available
 
     check_device_available(config.settings.device)
+    check_prompts_fit(config.model, pairs, config.settings.max_length)
     claim = {"overwrite": overwrite, "writes": (*HF_WRITES, RUN_CONFIG)}
     folder, lock = claim_locked(out, "lm-dpo", "DPO run", **claim)
     with lock:
@@ -139,6 +140,31 @@ def train_lm_run(config: LMRunConfig, out: Path, overwrite: bool = False) -> dic
         if flipped:
             write_flipped(folder, flipped)
         return train_dpo(config.method, config.model, rows, folder, config.settings)
+
+
+def check_prompts_fit(model: str, pairs: Sequence[TextPair], max_length: int) -> None:
+    """Refuse a ``max_length`` that every prompt fills (TRL drops such pairs, and training
+    would have none), before anything is written; the trainer checks again after TRL's
+    tokenization (a chat template can make prompts longer).
+
+    Raises:
+        InputError: naming ``--max-length`` and the shortest prompt's length in tokens.
+    """
+    from transformers import AutoTokenizer
+
+    if not pairs:
+        return
+    prompts = [p.prompt for p in pairs]
+    try:
+        tokenizer = AutoTokenizer.from_pretrained(model)
+    except (OSError, ValueError, TypeError, KeyError, AttributeError) as err:
+        raise InputError(f"--model {model}: cannot load its tokenizer ({first_line(err)})") from None
+    shortest = min(len(ids) for ids in tokenizer(prompts, add_special_tokens=False)["input_ids"])
+    if shortest >= max_length:
+        raise InputError(
+            f"--max-length {max_length}: every prompt fills it (the shortest is {shortest} "
+            f"token{'' if shortest == 1 else 's'}), so no pair would be left to train on; raise --max-length"
+        )
 
 
 def with_teacher(

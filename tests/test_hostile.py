@@ -467,7 +467,9 @@ def _word_tokenizer(folder: Path) -> None:
 
     tokenizer = Tokenizer(models.WordLevel(unk_token="[UNK]"))
     tokenizer.pre_tokenizer = pre_tokenizers.Whitespace()
-    tokenizer.train_from_iterator(["q good bad"], trainers.WordLevelTrainer(special_tokens=["[UNK]"]))
+    tokenizer.train_from_iterator(
+        ["q good bad"], trainers.WordLevelTrainer(special_tokens=["[UNK]"])
+    )
     fast = PreTrainedTokenizerFast(tokenizer_object=tokenizer, unk_token="[UNK]")
     fast.save_pretrained(folder / "model")
     (folder / "model" / "config.json").write_text("{}")
@@ -494,8 +496,15 @@ for flags, message, files in [
     (("--no-cpu",), "unrecognized arguments: --no-cpu", MODEL),
     (("--device", "tpu"), "invalid choice: 'tpu'", MODEL),
     ((), "no tokenizer in it", (("model/config.json", "{}"), ("pairs.jsonl", _pairs()))),
-    ((), "config.json: not a model config (a JSON object)",
-     (("model/config.json", "[1, 2]"), ("model/tokenizer.json", "{}"), ("pairs.jsonl", _pairs()))),
+    (
+        (),
+        "config.json: not a model config (a JSON object)",
+        (
+            ("model/config.json", "[1, 2]"),
+            ("model/tokenizer.json", "{}"),
+            ("pairs.jsonl", _pairs()),
+        ),
+    ),
     ((), "--model {d}/model: cannot load its tokenizer", MODEL),
 ]:
     CASES.append(Case(f"lm dpo {' '.join(flags) or message[:30]}", _file(*LM, *flags),

@@ -158,12 +158,15 @@ def check_prompts_fit(model: str, pairs: Sequence[TextPair], max_length: int) ->
     try:
         tokenizer = AutoTokenizer.from_pretrained(model)
     except (OSError, ValueError, TypeError, KeyError, AttributeError) as err:
-        raise InputError(f"--model {model}: cannot load its tokenizer ({first_line(err)})") from None
+        raise InputError(
+            f"--model {model}: cannot load its tokenizer ({first_line(err)})"
+        ) from None
     shortest = min(len(ids) for ids in tokenizer(prompts, add_special_tokens=False)["input_ids"])
     if shortest >= max_length:
         raise InputError(
             f"--max-length {max_length}: every prompt fills it (the shortest is {shortest} "
-            f"token{'' if shortest == 1 else 's'}), so no pair would be left to train on; raise --max-length"
+            f"token{'' if shortest == 1 else 's'}), so no pair would be left to train on; "
+            "raise --max-length"
         )
 
 

@@ -355,6 +355,38 @@ CASES += [
     Case("bandit --from-results missing", _file("bandit", "--from-results", "{d}/none"),
          "not a readable bandit results file"),
 ]  # fmt: skip
+_ROW = {"seed": 0, "n": 250, "level": "0", "s": 0, "method": "ce", "lam": None, "error": 0.5}
+for change, message in [
+    ({"error": ["x"]}, "rows[1]: field 'error' must be number or null, got [\"x\"]"),
+    ({"seed": "0"}, "rows[1]: field 'seed' must be int, got \"0\""),
+    ({"n": 2.5}, "rows[1]: field 'n' must be int, got 2.5"),
+    ({"level": None}, "rows[1]: field 'level' must be str, got null"),
+    ({"converged": {"a": 1}}, "rows[1]: field 'converged' must be number or bool or null"),
+]:
+    stored = {"config": {"_type": "BanditConfig"}, "rows": [_ROW, {**_ROW, **change}]}
+    CASES.append(Case(f"bandit --from-results {change}", _file("bandit", "--from-results", "{d}/b"),
+                      message, files=(("b/results.json", json.dumps(stored)),)))  # fmt: skip
+CASES += [
+    Case("bandit --from-results rows an object", _file("bandit", "--from-results", "{d}/b"),
+         "'rows' must be a list", files=(("b/results.json", json.dumps(
+             {"config": {"_type": "BanditConfig"}, "rows": {"a": 1}})),)),
+    Case("bandit --from-results config a list", _file("bandit", "--from-results", "{d}/b"),
+         "not a readable bandit results file", files=(("b/results.json", json.dumps(
+             {"config": [1], "rows": [_ROW]})),)),
+]  # fmt: skip
+_BENCH_ROW = {"pool": "linear", "noise": "flip:0.1", "seed": 0, "method": "ce", "param": None,
+              "weight_decay": 0.0, "epochs": 10, "test_acc": 0.7}  # fmt: skip
+for change, message in [
+    ({"seed": "a"}, "rows.jsonl:2: field 'seed' must be int, got \"a\""),
+    ({"test_acc": "x"}, "rows.jsonl:2: field 'test_acc' must be number or null, got \"x\""),
+    ({"pool": ["x"]}, "rows.jsonl:2: field 'pool' must be str"),
+    ({"param": {"q": 1}}, "rows.jsonl:2: field 'param' must be number or str or null"),
+    ({"weight_decay": None}, "rows.jsonl:2: field 'weight_decay' must be number, got null"),
+]:
+    text = json.dumps(_BENCH_ROW) + "\n" + json.dumps({**_BENCH_ROW, **change}) + "\n"
+    CASES.append(Case(f"bench --from-rows {change}", _file("bench", "--from-rows",
+                      "{d}/rows.jsonl", "--out", "{d}/out"), message,
+                      files=(("rows.jsonl", text),)))  # fmt: skip
 
 # -- sweep files -------------------------------------------------------------------------------
 BASE = "base: {env_id: Pendulum-v1, timesteps: 1024}\n"

@@ -15,6 +15,7 @@ import ast
 import dataclasses
 import functools
 import inspect
+import json
 import math
 import textwrap
 import types
@@ -34,6 +35,7 @@ __all__ = [
     "check_finite",
     "check_positive_floats",
     "check_positive_ints",
+    "check_row",
     "check_seed",
     "config_from_args",
     "field_docs",
@@ -72,6 +74,46 @@ def check_positive_floats(obj: object, names: tuple[str, ...]) -> None:
 def is_number(value: object) -> bool:
     """An int or float, not a bool."""
     return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+_KINDS: dict[str, Any] = {
+    "int": lambda v: isinstance(v, int) and not isinstance(v, bool),
+    "number": is_number,
+    "str": lambda v: isinstance(v, str),
+    "bool": lambda v: isinstance(v, bool),
+    "null": lambda v: v is None,
+}
+"""The JSON kinds a results row's fields are checked against (:func:`check_row`)."""
+
+
+def check_row(
+    row: object,
+    where: str,
+    schema: dict[str, tuple[str, ...]],
+    others: tuple[str, ...] = ("number", "bool", "null"),
+) -> dict[str, Any]:
+    """``row`` as a dict when it is a JSON object whose fields in ``schema`` are present and
+    of one of their kinds (``int``, ``number``, ``str``, ``bool``, ``null``), and whose other
+    fields (measures) are of one of ``others``: what r3m reads back from a results file it
+    wrote.
+
+    Raises:
+        InputError: ``where: field 'name' must be KIND or KIND, got VALUE``.
+    """
+    if not isinstance(row, dict):
+        raise InputError(f"{where}: not a results row (a JSON object)")
+    for name in schema:
+        if name not in row:
+            raise InputError(f"{where}: no field {name!r} (a row has {', '.join(schema)})")
+    for name, value in row.items():
+        kinds = schema.get(name, others)
+        if not any(_KINDS[kind](value) for kind in kinds):
+            shown = json.dumps(value, default=str)
+            raise InputError(
+                f"{where}: field {name!r} must be {' or '.join(kinds)}, got "
+                f"{shown[:40]}{'...' if len(shown) > 40 else ''}"
+            )
+    return row
 
 
 def check_finite(obj: object, names: tuple[str, ...], low: float | None = None) -> None:

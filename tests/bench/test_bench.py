@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import io
 import json
 from pathlib import Path
 
@@ -97,6 +99,47 @@ def test_pool_is_deterministic_and_a_corrupt_cache_is_rebuilt(tmp_path: Path) ->
         np.testing.assert_array_equal(first[name], rebuilt[name])
     meta = json.loads((folder / "pool.json").read_text())
     assert meta["steps"] == 3000 and meta["trajectories"] == 6 and meta["feature_dim"] == 8
+
+
+def _planted(folder: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Replace the cached pool's arrays with ``arrays`` and record their hash, as a hostile
+    user would: only the pool's own validation can tell."""
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)  # type: ignore[arg-type]
+    (folder / "pool.npz").write_bytes(buffer.getvalue())
+    meta = json.loads((folder / "pool.json").read_text())
+    meta["sha256"] = hashlib.sha256(buffer.getvalue()).hexdigest()
+    (folder / "pool.json").write_text(json.dumps(meta))
+
+
+@pytest.mark.parametrize(
+    "plant",
+    ["nan features", "rewards too short", "starts out of range", "split code 7", "json list"],
+)
+def test_a_planted_pool_with_a_matching_hash_is_rebuilt_with_one_line(
+    tmp_path: Path, plant: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    config = PoolConfig(env="linear", steps=3000, max_steps=500, seed=4)
+    first = _arrays(load_pool(config, tmp_path))
+    (folder,) = tmp_path.iterdir()
+    bad = {name: values.copy() for name, values in first.items()}
+    if plant == "nan features":
+        bad["features"][3, 0] = np.nan
+    elif plant == "rewards too short":
+        bad["rewards"] = bad["rewards"][:-1]
+    elif plant == "starts out of range":
+        bad["starts"][-1] += 10
+    elif plant == "split code 7":
+        bad["split"][0] = 7
+    _planted(folder, bad)
+    if plant == "json list":
+        (folder / "pool.json").write_text("[]")
+    capsys.readouterr()
+    rebuilt = _arrays(load_pool(config, tmp_path))
+    for name in first:
+        np.testing.assert_array_equal(first[name], rebuilt[name])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "ignoring the cached pool" in err[0] and "rebuilt" in err[0], err
 
 
 def test_pool_keys_differ_by_config_and_bad_pools_are_refused(tmp_path: Path) -> None:

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from r3m.bandit.config import BanditConfig
+from r3m.config import check_row
 from r3m.errors import InputError
 from r3m.runs import atomic_write_json, atomic_write_text, config_to_dict
 
@@ -80,6 +81,14 @@ def format_table(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+BANDIT_ROW: dict[str, tuple[str, ...]] = {
+    "seed": ("int",), "n": ("int",), "level": ("str",), "s": ("int",), "method": ("str",),
+    "lam": ("number", "null"), "error": ("number", "null"),
+}  # fmt: skip
+"""The fields of a bandit row that the summary groups and averages by, with their JSON kinds
+(:func:`r3m.config.check_row`; every other field is a number, string, bool or null)."""
+
+
 def read_results(folder: Path) -> tuple[BanditConfig, list[dict[str, Any]]]:
     """The config and rows of a finished run's ``results.json``.
 
@@ -95,8 +104,12 @@ def read_results(folder: Path) -> tuple[BanditConfig, list[dict[str, Any]]]:
         }
         config = BanditConfig(**values)
         rows: list[dict[str, Any]] = stored["rows"]
-    except (OSError, json.JSONDecodeError, KeyError, TypeError) as err:
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, AttributeError) as err:
         raise InputError(f"{path}: not a readable bandit results file ({err})") from None
+    if not isinstance(rows, list):
+        raise InputError(f"{path}: 'rows' must be a list of results rows")
+    for index, row in enumerate(rows):
+        check_row(row, f"{path}: rows[{index}]", BANDIT_ROW)
     # strict JSON stored NaN as null; the summary expects floats
     for row in rows:
         for key in ("precision", "recall"):

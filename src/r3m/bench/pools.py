@@ -27,6 +27,7 @@ import hashlib
 import io
 import json
 import os
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -318,28 +319,51 @@ def _generate(config: PoolConfig, progress: bool) -> dict[str, NDArray[Any]]:
 
 
 def _read(folder: Path, config: PoolConfig) -> Pool | None:
-    """The cached pool, or None when it is missing, torn, altered or of another config."""
+    """The cached pool, or None when it is missing or of another config; a torn, altered or
+    malformed one is also None, with one line on stderr saying why it is rebuilt."""
     meta_path, data_path = folder / "pool.json", folder / "pool.npz"
     if not meta_path.is_file() or not data_path.is_file():
         return None
     try:
         meta = read_json(meta_path, "pool")
-    except InputError:
-        return None
-    if meta.get("identity", meta.get("config")) != config.identity():
-        return None
-    if meta.get("sha256") != file_sha256(data_path):
-        return None
-    try:
+        if not isinstance(meta, dict):
+            raise ValueError("pool.json is not a JSON object")
+        if meta.get("identity", meta.get("config")) != config.identity():
+            return None
+        if meta.get("sha256") != file_sha256(data_path):
+            raise ValueError("pool.npz does not match the sha256 in pool.json")
         with np.load(data_path, allow_pickle=False) as data:
             arrays = {
                 name: data[name] for name in ("features", "rewards", "starts", "policy", "split")
             }
-    except (OSError, ValueError, KeyError):
-        return None
-    if arrays["features"].shape[0] == 0:
+        _check_pool(arrays)
+    except (InputError, OSError, ValueError, KeyError) as err:
+        print(f"r3m: ignoring the cached pool {folder} ({err}); it is rebuilt", file=sys.stderr)
         return None
     return Pool(config, **arrays)
+
+
+def _check_pool(arrays: dict[str, NDArray[Any]]) -> None:
+    """Raise ValueError unless ``arrays`` form a pool: finite float features and rewards of
+    one row a step, trajectory offsets rising from 0 to the step count, one policy and one
+    split (0, 1 or 2) a trajectory."""
+    features, rewards, starts = arrays["features"], arrays["rewards"], arrays["starts"]
+    policy, split = arrays["policy"], arrays["split"]
+    if features.ndim != 2 or features.dtype.kind != "f" or features.shape[0] == 0:
+        raise ValueError("'features' is not a non-empty float matrix")
+    if rewards.shape != (features.shape[0],) or rewards.dtype.kind != "f":
+        raise ValueError("'rewards' is not one float a step")
+    if not (np.isfinite(features).all() and np.isfinite(rewards).all()):
+        raise ValueError("NaN or infinite features or rewards")
+    for name, values in (("starts", starts), ("policy", policy), ("split", split)):
+        if values.ndim != 1 or values.dtype.kind not in "iu":
+            raise ValueError(f"{name!r} is not a vector of integers")
+    if len(starts) < 2 or starts[0] != 0 or starts[-1] != len(rewards):
+        raise ValueError("'starts' does not run from 0 to the step count")
+    if (np.diff(starts) <= 0).any() or not len(policy) == len(split) == len(starts) - 1:
+        raise ValueError("'starts', 'policy' and 'split' do not describe the same trajectories")
+    if not np.isin(split, (0, 1, 2)).all():
+        raise ValueError("'split' holds codes other than 0, 1, 2")
 
 
 def pool_folder(config: PoolConfig, cache: str | os.PathLike[str] | None = None) -> Path:

@@ -19,12 +19,21 @@ from typing import Any
 
 import numpy as np
 
+from r3m.config import check_row
 from r3m.stats import Paired, paired, summarize
 
 __all__ = ["RULES", "Comparison", "compare", "read_rows", "select", "write_bench_report"]
 
 RULES = {"oracle": "val_true", "noisy": "val_noisy"}
 """Tuning rule -> the validation metric it maximizes."""
+
+
+BENCH_ROW: dict[str, tuple[str, ...]] = {
+    "pool": ("str",), "noise": ("str",), "seed": ("int",), "method": ("str",),
+    "param": ("number", "str", "null"), "weight_decay": ("number",), "epochs": ("int",),
+}  # fmt: skip
+"""The fields of a bench row that the report groups and selects by, with their JSON kinds
+(:func:`r3m.config.check_row`; every other field is a number, string, bool or null)."""
 
 
 def read_rows(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
@@ -54,7 +63,7 @@ def read_rows(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
                     raise InputError(
                         f"{target}:{number}: not a bench row (pool, noise, seed, method)"
                     )
-                rows.append(row)
+                rows.append(check_row(row, f"{target}:{number}", BENCH_ROW, ("number", "null")))
     except (OSError, EOFError, UnicodeDecodeError) as err:
         raise InputError(f"{target}: cannot read ({err})") from None
     if not rows:

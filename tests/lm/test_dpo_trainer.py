@@ -12,6 +12,7 @@ import torch
 
 from r3m.errors import InputError
 from r3m.losses import bt_loss, cdpo_loss, make_loss, r3m_dpo_loss, r3m_loss
+from r3m.runs import MANIFEST
 
 pytest.importorskip("trl")
 
@@ -174,6 +175,40 @@ def test_every_method_runs_from_the_cli(
     if method == "filter":
         assert summary["kept"] == 10
     assert (out / "config.json").exists() or list(out.glob("*.safetensors"))
+    assert not (out / "training_args.bin").exists()  # a pickle: removed, as r3m's own file
+    recorded = json.loads((out / MANIFEST).read_text())["files"]
+    assert {p.name for p in out.iterdir()} - {MANIFEST} <= set(recorded)
+
+
+def test_a_full_disk_while_the_weights_are_written_is_one_line(
+    tiny_policy: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A 28 KiB tmpfs: the run's small files fit, safetensors' write of the weights does
+    not; its own error type becomes one line naming the folder, exit 1."""
+    import subprocess
+
+    from r3m.cli import main
+
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=28k", "tmpfs", str(disk)],
+                             capture_output=True, text=True)  # fmt: skip
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here: {mounted.stderr.strip()}")
+    try:
+        data = tmp_path / "prefs.jsonl"
+        row = {"prompt": "the answer is", "chosen": " good kind", "rejected": " bad rude"}
+        data.write_text((json.dumps(row) + "\n") * 8)
+        args = ["lm", "dpo", "--model", str(tiny_policy), "--data", str(data), "--out",
+                str(disk / "run"), "--epochs", "1"]  # fmt: skip
+        capsys.readouterr()
+        assert main(args) == 1
+        printed = capsys.readouterr().err  # beside the libraries' progress bars
+        err = [x for x in printed.splitlines() if x.startswith("r3m")]
+        assert err == [f"r3m: error: {disk / 'run'}: No space left on device"], err
+        assert "Traceback" not in printed
+    finally:
+        subprocess.run(["umount", str(disk)], check=False)
 
 
 def test_lm_dpo_bad_input_exit_2(tiny_policy: Path, tmp_path: Path) -> None:

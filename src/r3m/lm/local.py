@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from r3m.errors import InputError
-from r3m.runs import read_json, remove_own
+from r3m.runs import read_json, record_output, remove_own
 
 __all__ = ["HF_WRITES", "check_model_folder", "save_trained_model", "trainer_options"]
 
@@ -75,10 +75,31 @@ TOKENIZER_FILES = (
 
 def save_trained_model(trainer: Any, out: str | os.PathLike[str]) -> None:
     """``trainer.save_model(out)``, then remove the pickled training arguments it leaves."""
-    trainer.save_model(str(out))
+    try:
+        trainer.save_model(str(out))
+    except Exception as err:
+        raise _os_error(err, Path(out)) from err
     if trainer.accelerator.is_main_process:
+        for name in HF_WRITES:  # what the library wrote is r3m's output: recorded as such
+            if (Path(out) / name).exists():
+                record_output(Path(out) / name)
         for name in PICKLED:
             remove_own(Path(out) / name)
+
+
+def _os_error(err: Exception, out: Path) -> Exception:
+    """The OS error inside safetensors' own error type (a full disk while the weights are
+    written: ``I/O error: No space left on device (os error 28)``) as an ``OSError`` naming
+    the folder, which the CLI reports in one line; any other error as it is."""
+    import re
+
+    from safetensors import SafetensorError
+
+    found = re.search(r"os error (\d+)", str(err)) if isinstance(err, SafetensorError) else None
+    if found is None:
+        return err
+    code = int(found.group(1))
+    return OSError(code, os.strerror(code), str(out))
 
 
 def lam_field() -> Any:

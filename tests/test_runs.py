@@ -21,10 +21,12 @@ from r3m.runs import (
     TIMING,
     RunClock,
     Timing,
+    append_jsonl,
     atomic_write_bytes,
     atomic_write_json,
     atomic_write_text,
     claim_output,
+    digest_bytes,
     read_timing,
 )
 
@@ -40,11 +42,82 @@ def _manifest(folder: Path) -> dict[str, object]:
 
 def test_new_and_empty_folders_are_claimed(tmp_path: Path) -> None:
     claim_output(tmp_path / "new", "audit")
-    assert _manifest(tmp_path / "new") == {"command": "audit", "files": [], "foreign": []}
+    assert _manifest(tmp_path / "new") == {
+        "command": "audit", "files": [], "foreign": [], "digests": {}
+    }  # fmt: skip
     (tmp_path / "empty").mkdir()
     claim_output(tmp_path / "empty", "audit")
     atomic_write_text(tmp_path / "empty" / "report.md", "x")
     assert _manifest(tmp_path / "empty")["files"] == ["report.md"]
+
+
+def test_a_manifest_is_trusted_only_for_the_bytes_r3m_wrote(tmp_path: Path) -> None:
+    """A forged manifest listing the user's file, or r3m's file edited since, is refused (or,
+    with overwrite, the file becomes foreign and is never replaced); r3m's own files, whole
+    or appended, are taken back, also after a write killed between the bytes and the
+    manifest."""
+    out = tmp_path / "run"
+    claim_output(out, "bandit")
+    atomic_write_text(out / "table.md", "r3m's table\n")
+    append_jsonl(out / "metrics.jsonl", {"a": 1})
+    append_jsonl(out / "metrics.jsonl", {"a": 2})
+    recorded = _manifest(out)["digests"]
+    assert set(recorded) == {"table.md", "metrics.jsonl"}  # type: ignore[arg-type]
+    _CLAIMS.clear()
+    claim_output(out, "bandit")  # r3m's files as r3m wrote them: taken back
+    _CLAIMS.clear()
+    with open(out / "metrics.jsonl", "a") as log:  # a killed append: rows after the recorded
+        log.write('{"a": 3}\n')
+    claim_output(out, "bandit")
+    _CLAIMS.clear()
+    (out / "table.md").write_text("edited by hand\n")
+    with pytest.raises(InputError, match=r"lists table.md as r3m's, but it is not what r3m wrote"):
+        claim_output(out, "bandit")
+    forged = tmp_path / "forged"
+    forged.mkdir()
+    (forged / "results.csv").write_text("the user's\n")
+    (forged / MANIFEST).write_text(json.dumps({"command": "bandit", "files": ["results.csv"]}))
+    with pytest.raises(InputError, match=r"lists results\.csv as r3m's"):
+        claim_output(forged, "bandit")
+    claim_output(forged, "bandit", overwrite=True)
+    assert _manifest(forged)["foreign"] == ["results.csv"]
+    with pytest.raises(InputError, match="r3m did not write this and will not replace it"):
+        atomic_write_text(forged / "results.csv", "r3m's\n")
+    assert (forged / "results.csv").read_text() == "the user's\n"
+    for bad in ({"digests": []}, {"digests": {"results.csv": ["12:abc"]}}):
+        (forged / MANIFEST).write_text(json.dumps({"command": "bandit", **bad}))
+        with pytest.raises(InputError, match="'digests' must map entry names"):
+            claim_output(forged, "bandit")
+
+
+def test_a_replace_killed_before_its_manifest_keeps_the_file_r3ms(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Between the rename and the manifest's update the file is the new bytes, which the
+    manifest already accepts beside the old ones."""
+    import r3m.runs as runs
+
+    out = tmp_path / "run"
+    claim_output(out, "bandit")
+    atomic_write_text(out / "table.md", "old\n")
+    real = runs._record_digests
+    calls: list[int] = []
+
+    def killed_after_the_rename(folders: object, name: str, digests: object) -> None:
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # the process dies here
+        real(folders, name, digests)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(runs, "_record_digests", killed_after_the_rename)
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write_text(out / "table.md", "new\n")
+    monkeypatch.undo()
+    assert (out / "table.md").read_text() == "new\n"
+    _CLAIMS.clear()
+    claim_output(out, "bandit")  # still r3m's
+    atomic_write_text(out / "table.md", "newer\n")
+    assert _manifest(out)["digests"]["table.md"] == [digest_bytes(b"newer\n")]  # type: ignore[index]
 
 
 def test_check_only_creates_nothing(tmp_path: Path) -> None:

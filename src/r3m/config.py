@@ -82,6 +82,7 @@ _KINDS: dict[str, Any] = {
     "str": lambda v: isinstance(v, str),
     "bool": lambda v: isinstance(v, bool),
     "null": lambda v: v is None,
+    "list": lambda v: isinstance(v, list),
 }
 """The JSON kinds a results row's fields are checked against (:func:`check_row`)."""
 

@@ -19,6 +19,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import tempfile
 import time
 from collections.abc import Iterator, Mapping, Sequence
@@ -43,6 +44,7 @@ __all__ = [
     "claim_output",
     "config_to_dict",
     "default_cache_dir",
+    "digest_bytes",
     "file_sha256",
     "lock_folder",
     "read_json",
@@ -110,7 +112,66 @@ def _read_manifest(folder: Path) -> dict[str, Any] | None:
                 f"{path}: not an r3m manifest ('{key}' must be a list of entry names, got "
                 f"{json.dumps(names)[:80]})"
             )
+    digests = data.setdefault("digests", {})
+    if not isinstance(digests, dict) or not all(
+        isinstance(v, list) and all(isinstance(d, str) and _DIGEST.fullmatch(d) for d in v)
+        for v in digests.values()
+    ):
+        raise InputError(
+            f"{path}: not an r3m manifest ('digests' must map entry names to lists of "
+            f"SIZE:SHA256 strings, got {json.dumps(digests)[:80]})"
+        )
     return data
+
+
+_DIGEST = re.compile(r"[0-9]{1,20}:[0-9a-f]{64}")
+"""A file's digest as a manifest records it: its size and the SHA-256 of its last MiB."""
+
+_TAIL = 1 << 20
+"""Bytes at the end of a file that its digest hashes (a bounded read, whatever its size)."""
+
+
+def _tail_digest(data: bytes, size: int) -> str:
+    return f"{size}:{hashlib.sha256(data).hexdigest()}"
+
+
+def digest_bytes(data: bytes) -> str:
+    """The digest a manifest records for a file holding ``data``."""
+    return _tail_digest(data[-_TAIL:], len(data))
+
+
+def _digest_file(path: Path, size: int | None = None) -> str | None:
+    """The digest of ``path``'s first ``size`` bytes (all of them by default); None when the
+    file is shorter or cannot be read."""
+    try:
+        with open(path, "rb") as handle:
+            total = os.fstat(handle.fileno()).st_size
+            size = total if size is None else size
+            if size > total:
+                return None
+            start = max(0, size - _TAIL)
+            handle.seek(start)
+            return _tail_digest(handle.read(size - start), size)
+    except OSError:
+        return None
+
+
+def _wrote(path: Path, digests: Sequence[str]) -> bool:
+    """Whether the file ``path`` is one r3m recorded: it holds a recorded digest's bytes, or
+    begins with them (a log a killed append extended before its digest was recorded)."""
+    return any(_digest_file(path, int(d.split(":")[0])) == d for d in digests)
+
+
+def _unproven(folder: Path, manifest: dict[str, Any]) -> list[str]:
+    """The regular files the manifest lists as r3m's whose bytes r3m did not record: changed
+    since r3m wrote them, or listed by a manifest r3m did not write."""
+    return [
+        name
+        for name in manifest["files"]
+        if name not in (LOCK, MANIFEST)
+        and _plain_file(folder / name)
+        and not _wrote(folder / name, manifest["digests"].get(name, []))
+    ]
 
 
 def _write_manifest(folder: Path, manifest: dict[str, Any]) -> None:
@@ -125,6 +186,7 @@ def claim_output(
     overwrite: bool = False,
     writes: Sequence[str] = (),
     create: bool = True,
+    cache: bool = False,
 ) -> Path:
     """Make ``path`` an output folder of ``command`` before anything is written to it.
 
@@ -143,6 +205,8 @@ def claim_output(
             here, so a conflict is refused before anything is written.
         create: create the folder and write the manifest; ``False`` only checks (call it
             again with ``True`` once the input is validated and results are ready).
+        cache: a folder of r3m's cache, whose own files r3m rebuilds whatever their bytes
+            are now (an altered cache is rebuilt, not refused).
 
     Raises:
         InputError: naming the folder and what to do.
@@ -150,6 +214,8 @@ def claim_output(
     folder = Path(path)
     if folder.exists() and not folder.is_dir():
         raise InputError(f"{folder}: exists and is not a folder; choose another output path")
+    if folder.is_symlink() and not folder.exists():
+        raise InputError(f"{folder}: a link to nothing; choose another output path")
     entries = sorted(p.name for p in folder.iterdir()) if folder.is_dir() else []
     manifest = _read_manifest(folder) if folder.is_dir() else None
     others = [name for name in entries if name not in (MANIFEST, LOCK)]
@@ -159,7 +225,21 @@ def claim_output(
                 f"{folder}: holds the output of 'r3m {manifest['command']}', not of "
                 f"'r3m {command}'; choose another folder or pass --overwrite"
             )
-        manifest = {"command": command, "files": manifest["files"], "foreign": manifest["foreign"]}
+        manifest = {**manifest, "command": command}
+    if manifest is not None:
+        unproven = [] if cache else _unproven(folder, manifest)
+        if unproven and not overwrite:
+            one = len(unproven) == 1
+            raise InputError(
+                f"{folder}: its manifest lists {', '.join(unproven[:3])}"
+                f"{', ...' if len(unproven) > 3 else ''} as r3m's, but "
+                f"{'it is' if one else 'they are'} not what r3m wrote (changed since, or the "
+                f"manifest is not r3m's); move {'it' if one else 'them'} away, choose another "
+                f"folder, or pass --overwrite (r3m then keeps {'it' if one else 'them'} and "
+                "never replaces it)"
+            )
+        manifest["files"] = [n for n in manifest["files"] if n not in unproven]
+        manifest["foreign"] = sorted({*manifest["foreign"], *unproven})
     if manifest is None:
         if others and not overwrite:
             raise InputError(
@@ -167,7 +247,7 @@ def claim_output(
                 f"{', ...' if len(others) > 3 else ''}); choose another folder or pass "
                 "--overwrite (r3m then writes beside them and never replaces them)"
             )
-        manifest = {"command": command, "files": [], "foreign": others}
+        manifest = {"command": command, "files": [], "foreign": others, "digests": {}}
     clash = sorted(set(writes) & set(manifest["foreign"]))
     if clash:
         raise InputError(
@@ -227,16 +307,22 @@ def remove_own(path: str | os.PathLike[str]) -> bool:
         top = path.relative_to(folder).parts[0]
         if top in manifest["files"] and top not in manifest["foreign"] and _plain_file(path):
             path.unlink()
+            if path.parent == folder and top in manifest["digests"]:
+                manifest["digests"] = {k: v for k, v in manifest["digests"].items() if k != top}
+                _write_manifest(folder, manifest)
             return True
         return False
     return False
 
 
-def _guard(path: Path) -> None:
-    """Refuse to replace a foreign entry of a claimed folder; record new entries."""
+def _guard(path: Path) -> list[Path]:
+    """Refuse to replace a foreign entry of a claimed folder; record new entries. Returns
+    the claimed folders of which ``path`` is a top-level file (whose manifests record its
+    digest)."""
     if not _CLAIMS:
-        return
+        return []
     target = path.resolve()
+    tops = []
     for folder in _claims_holding(target):  # each claimed folder that holds it (they may nest)
         manifest = _CLAIMS[folder]
         top = target.relative_to(folder).parts[0]
@@ -245,6 +331,23 @@ def _guard(path: Path) -> None:
         if top != MANIFEST and top not in manifest["files"]:
             manifest["files"] = sorted([*manifest["files"], top])
             _write_manifest(folder, manifest)
+        if target.parent == folder and top not in (MANIFEST, LOCK):
+            tops.append(folder)
+    return tops
+
+
+def _record_digests(folders: Sequence[Path], name: str, digests: Sequence[str]) -> None:
+    """Record ``digests`` as what r3m wrote to ``name`` in each claimed folder's manifest."""
+    for folder in folders:
+        manifest = _CLAIMS[folder]
+        if manifest["digests"].get(name) != list(digests):
+            manifest["digests"] = {**manifest["digests"], name: list(digests)}
+            _write_manifest(folder, manifest)
+
+
+def _digests_now(folders: Sequence[Path], name: str) -> list[str]:
+    """What the manifests accept for ``name`` now (the digests recorded before, if any)."""
+    return sorted({d for f in folders for d in _CLAIMS[f]["digests"].get(name, [])})
 
 
 def in_claimed_folder(path: str | os.PathLike[str]) -> bool:
@@ -259,9 +362,15 @@ def _claims_holding(target: Path) -> list[Path]:
 
 
 def record_output(path: str | os.PathLike[str]) -> None:
-    """Check and record an entry about to be written by other means than the atomic writers
-    (an appended log, a folder a library fills)."""
-    _guard(Path(path))
+    """Check and record an entry written by other means than r3m's writers (a folder a
+    library fills, files a library saved): called before such a write, and again after it
+    for a file, whose digest it then records."""
+    path = Path(path)
+    folders = _guard(path)
+    if folders and _plain_file(path):
+        digest = _digest_file(path)
+        if digest is not None:
+            _record_digests(folders, path.name, [digest])
 
 
 def file_sha256(path: str | os.PathLike[str]) -> str:
@@ -276,8 +385,14 @@ def file_sha256(path: str | os.PathLike[str]) -> str:
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temporary file and an atomic rename."""
     path = Path(path)
-    _guard(path)
-    return _atomic_replace(path, data)
+    folders = _guard(path)
+    if not folders:
+        return _atomic_replace(path, data)
+    new = digest_bytes(data)  # the old bytes or the new ones, whenever this write is killed
+    _record_digests(folders, path.name, sorted({*_digests_now(folders, path.name), new}))
+    _atomic_replace(path, data)
+    _record_digests(folders, path.name, [new])
+    return path
 
 
 def create_file_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
@@ -467,7 +582,10 @@ def append_jsonl(path: str | os.PathLike[str], *rows: Mapping[str, Any]) -> None
     """Append JSON rows to a JSONL file and flush them to disk. A line torn by a killed
     writer is ended first, so the rows start a line of their own."""
     path = Path(path)
-    record_output(path)
+    folders = _guard(path)
+    if folders:  # the rows so far, which a killed append may extend
+        before = _digest_file(path) if path.exists() else digest_bytes(b"")
+        _record_digests(folders, path.name, [before or digest_bytes(b"")])
     torn = False
     if path.exists() and path.stat().st_size > 0:
         with open(path, "rb") as existing:
@@ -478,6 +596,8 @@ def append_jsonl(path: str | os.PathLike[str], *rows: Mapping[str, Any]) -> None
         handle.write(("\n" if torn else "") + text)
         handle.flush()
         os.fsync(handle.fileno())
+    if folders:
+        record_output(path)
 
 
 class RunDir:
@@ -497,9 +617,9 @@ class RunDir:
         """Write the run's config (``config.json``, or ``name``) atomically."""
         return atomic_write_json(self.path / name, config_to_dict(config))
 
-    def log(self, row: Mapping[str, Any]) -> None:
-        """Append one metrics row and flush it to disk."""
-        append_jsonl(self.metrics_path, row)
+    def log(self, *rows: Mapping[str, Any]) -> None:
+        """Append metrics rows and flush them to disk (one write for all of them)."""
+        append_jsonl(self.metrics_path, *rows)
 
     def metrics(self) -> list[dict[str, Any]]:
         """All rows logged so far."""

@@ -17,7 +17,7 @@ from r3m.bench.report import compare
 from r3m.bench.run import run_bench
 from r3m.cli import main
 from r3m.errors import InputError
-from r3m.runs import read_metrics
+from r3m.runs import MANIFEST, digest_bytes, read_metrics
 
 
 def _r3m_ahead(rows: list[dict[str, object]]) -> bool:
@@ -63,6 +63,9 @@ def test_resume_skips_finished_cells_and_reruns_a_torn_one(tmp_path: Path) -> No
     run_bench(config, out, cache=cache)
     cells = (out / "cells.jsonl").read_text().splitlines()
     (out / "cells.jsonl").write_text("\n".join(cells[:1]) + "\n")  # the last two unfinished
+    manifest = json.loads((out / MANIFEST).read_text())  # as r3m recorded it after one cell
+    manifest["digests"]["cells.jsonl"] = [digest_bytes((out / "cells.jsonl").read_bytes())]
+    (out / MANIFEST).write_text(json.dumps(manifest))
     with open(out / "results.jsonl", "a") as handle:
         handle.write('{"pool": "linear", "noi')  # torn mid-append
     resumed = run_bench(dataclasses.replace(config, workers=2), out, cache=cache)

@@ -20,7 +20,7 @@ from r3m.cli import main
 from r3m.control.config import ControlConfig, PPOConfig, noise_name_and_rate, resolve_preset
 from r3m.control.loop import ControlRun, train_control
 from r3m.control.report import ControlRunData, format_table, load_runs, summarize_groups
-from r3m.runs import read_metrics, read_timing
+from r3m.runs import MANIFEST, digest_bytes, read_metrics, read_timing
 
 TINY = {
     "env_id": "Pendulum-v1",
@@ -251,6 +251,10 @@ def test_a_run_older_than_a_config_field_resumes_as_its_default(tmp_path: Path) 
     for added in ("lam_share", "wandb"):  # a config.json written before these fields
         del saved[added]
     config.write_text(json.dumps(saved))
+    manifest = tmp_path / "old" / MANIFEST  # as r3m wrote it then: its digest is recorded
+    recorded = json.loads(manifest.read_text())
+    recorded["digests"]["config.json"] = [digest_bytes(config.read_bytes())]
+    manifest.write_text(json.dumps(recorded))
     train_control(tiny(timesteps=4096, lam=0.7), tmp_path / "old", resume=True)
     train_control(tiny(timesteps=4096, lam=0.7), tmp_path / "new")
     assert (tmp_path / "old" / "metrics.jsonl").read_text() == (

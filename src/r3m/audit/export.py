@@ -89,6 +89,9 @@ def check_target(target: Path, records: Records | None = None) -> None:
         raise InputError(f"export {target}: is the input; choose another path")
     if target.exists() or target.is_symlink():
         raise InputError(f"export {target}: exists; r3m writes a new file or folder only")
+    parent = next(p for p in target.absolute().parents if p.exists() or p.is_symlink())
+    if not parent.is_dir():  # found now, not after the audit has run
+        raise InputError(f"export {target}: {parent} is not a folder; choose a path under a folder")
     card = card_path(target)
     if card.exists() or card.is_symlink():
         raise InputError(

@@ -200,6 +200,7 @@ def score_pairs(
     from r3m.audit.features import encoder_for, pair_features
 
     cache = cache_dir if cache_dir is not None else default_cache_dir()
+    cache.mkdir(parents=True, exist_ok=True)  # a cache the system refuses: found before the work
     chosen, rejected = pair_features(
         pairs, encoder_for(encoder, cache, cache / "models", precision)
     )

@@ -73,8 +73,7 @@ def _cmd_bandit(args: argparse.Namespace) -> int:
 
     def log_cell(cell: list[dict[str, Any]]) -> None:
         if run is not None:
-            for row in cell:
-                run.log(row)
+            run.log(*cell)
 
     rows = run_experiment(config, on_rows=log_cell, progress=not args.no_progress)
     summary = summarize(rows)

@@ -384,7 +384,7 @@ def load_pool(
     pool = _read(target, config)
     if pool is not None:
         return pool
-    claim_output(target, "bench-pool", writes=("pool.npz", "pool.json"))
+    claim_output(target, "bench-pool", writes=("pool.npz", "pool.json"), cache=True)
     start = time.perf_counter()
     arrays = _generate(config, progress)
     missing = [name for code, name in enumerate(SPLITS) if not (arrays["split"] == code).any()]

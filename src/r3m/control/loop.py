@@ -61,6 +61,7 @@ from r3m.runs import (
     atomic_write_json,
     atomic_write_text,
     claim_locked,
+    no_link_below,
     read_json,
     remove_own,
     to_jsonable,
@@ -218,6 +219,7 @@ class ControlRun:
     def _set_up(self, resume: bool, status: Callable[[str], None] | None) -> None:
         """The rest of ``__init__``, once the folder is claimed and locked."""
         config = self.config
+        no_link_below(self.run_dir.path, self.run_dir.path / CHECKPOINTS)  # before any write
         checkpointed = latest_stage(self.run_dir.path / CHECKPOINTS) is not None
         if not resume and (checkpointed or self.run_dir.metrics_path.exists()):
             raise InputError(

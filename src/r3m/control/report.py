@@ -19,7 +19,6 @@ reward, same env, protocol and budget). Exactly:
 
 from __future__ import annotations
 
-import json
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,8 +27,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from r3m.config import check_row
 from r3m.errors import InputError
-from r3m.runs import Timing, read_metrics, read_timing
+from r3m.runs import Timing, read_json, read_metrics, read_timing
 from r3m.stats import summarize
 
 __all__ = [
@@ -82,6 +82,28 @@ class ControlRunData:
         return int(self.config["seed"])
 
 
+_ROW_KINDS = {
+    "eval": {"kind": ("str",), "timesteps": ("int",), "return_mean": ("number",)},
+    "stage": {"kind": ("str",)},
+}
+"""The fields a control run's metrics rows must hold, by the row's kind; a stage row's other
+fields are measures (numbers, or null where undefined)."""
+
+
+def _checked_rows(path: Path) -> list[dict[str, Any]]:
+    """The rows of a run's ``metrics.jsonl``, each checked as input (it is read back)."""
+    rows = read_metrics(path)
+    for number, row in enumerate(rows, 1):
+        kind = row.get("kind") if isinstance(row, dict) else None
+        schema = _ROW_KINDS.get(kind, {}) if isinstance(kind, str) else {}
+        others = ("number", "bool", "null") if kind == "stage" else tuple(_ANY)
+        check_row(row, f"{path}:{number}", schema, others)
+    return rows
+
+
+_ANY = ("number", "str", "bool", "null", "list")
+
+
 def load_runs(paths: list[Path]) -> list[ControlRunData]:
     """Load run folders; a folder that holds run folders (a sweep or results folder) is
     searched one and two levels down.
@@ -90,16 +112,22 @@ def load_runs(paths: list[Path]) -> list[ControlRunData]:
         ValueError: for a path with no run folder (config.json + metrics.jsonl) in it.
     """
     found: list[ControlRunData] = []
+    seen: set[Path] = set()  # a run given twice, or reached again through a link, counts once
     for path in paths:
         candidates = [path, *sorted(path.glob("*")), *sorted(path.glob("*/*"))]
         folders = [p for p in candidates if (p / "config.json").is_file()]
         if not folders:
             raise InputError(f"{path}: no run folder (config.json) in it or below it")
         for folder in folders:
-            config = json.loads((folder / "config.json").read_text("utf-8"))
+            if folder.resolve() in seen:
+                continue
+            seen.add(folder.resolve())
+            config = read_json(folder / "config.json", "run config")
+            if not isinstance(config, dict):
+                raise InputError(f"{folder / 'config.json'}: not a run config (a JSON object)")
             if config.get("_type") != "ControlConfig":
                 continue
-            rows = read_metrics(folder / "metrics.jsonl")
+            rows = _checked_rows(folder / "metrics.jsonl")
             evals = [r for r in rows if r.get("kind") == "eval"]
             if not evals:
                 continue

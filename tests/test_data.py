@@ -83,6 +83,7 @@ def test_real_hh_file() -> None:
     assert pairs[0].prompt + " " + pairs[0].chosen == raw["chosen"]
 
 
+@pytest.mark.hostile
 @pytest.mark.parametrize(
     ("content", "message"),
     [
@@ -160,6 +161,7 @@ def test_tldr_comparisons_with_the_papers_prompt() -> None:
         pairs_from_records([{**record, "choice": 2}], source="f.jsonl")
 
 
+@pytest.mark.hostile
 def test_a_utf8_byte_order_mark_is_accepted(tmp_path: Path) -> None:
     from r3m.data import load_pairs
 
@@ -169,6 +171,7 @@ def test_a_utf8_byte_order_mark_is_accepted(tmp_path: Path) -> None:
     assert (pair.prompt, pair.chosen, pair.rejected) == ("p", "a", "b")
 
 
+@pytest.mark.hostile
 def test_an_empty_prompt_is_valid_trl_data() -> None:
     """TRL's rows may carry ``prompt: ""`` (the context is in the responses); a response may
     not be empty."""

@@ -4,6 +4,9 @@ Every case asserts what the README promises for bad input: exit code 2, exactly 
 stderr that starts with the command and names the field, flag or file:line with what is
 wrong, no traceback, and the temporary folder byte-for-byte as it was before the command
 (nothing written, nothing removed). Cases run in-process through ``r3m.cli.main``.
+
+The tier is every test marked ``hostile`` (``pytest -m hostile``): this file, and the cases that
+need a subsystem's fixtures (a model, a judge server, a cache) in that subsystem's tests.
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ import pytest
 
 from r3m.cli import main
 from r3m.runs import digest_bytes
+
+pytestmark = pytest.mark.hostile
 
 TRL = '{"prompt": "p", "chosen": "a", "rejected": "b"}\n'
 """One valid pair in TRL's format."""
@@ -686,6 +691,23 @@ CASES += [
     Case("control --seed 2**64", _control("--seed", str(2**64)), "seed must be at most 2**32 - 1"),
     Case("bandit --sizes 2**40", _file("bandit", "--quick", "--sizes", str(2**40), "--out",
          "{d}/o"), "sizes must be integers in [2, 10,000,000]"),
+    Case("control --timesteps 2**64", _control("--timesteps", str(2**64)),
+         "timesteps must be at most 2**53"),
+    Case("control --eval-episodes 2**64", _control("--eval-episodes", str(2**64)),
+         "eval_episodes must be at most 2**53"),
+    Case("bandit --n-states 2**64", _file("bandit", "--quick", "--n-states", str(2**64),
+         "--out", "{d}/o"), "n_states must be at most 2**53"),
+    Case("bench --epochs 2**64 --dry-run", _file("bench", "--quick", "--epochs", str(2**64),
+         "--out", "{d}/o", "--dry-run"), "epochs must be positive integers"),
+    Case("bench --train-pairs 2**64", _file("bench", "--quick", "--train-pairs", str(2**64),
+         "--out", "{d}/o"), "train_pairs must be at most 2**53"),
+    Case("lm eval --max-new-tokens 2**64", _file("lm", "eval", "--policy", "{d}/model",
+         "--reference", "{d}/model", "--data", "{d}/pairs.jsonl", "--out", "{d}/out",
+         "--max-new-tokens", str(2**64)), "--prompts and --max-new-tokens must be >= 1",
+         files=MODEL),
+    Case("lm eval --judge http without its address", _file("lm", "eval", "--policy",
+         "{d}/model", "--reference", "{d}/model", "--data", "{d}/pairs.jsonl", "--out",
+         "{d}/out", "--judge", "http"), "the HTTP judge needs R3M_JUDGE_BASE_URL", files=MODEL),
     Case("bandit --seeds 10**9", _file("bandit", "--quick", "--seeds", str(10**9), "--out",
          "{d}/o"), "seeds must be at most 10,000"),
 ]  # fmt: skip
@@ -1091,3 +1113,9 @@ def test_valid_input_is_accepted(
 ) -> None:
     (tmp_path / "p.jsonl").write_text(text, encoding="utf-8")
     assert main(["data", "check", str(tmp_path / "p.jsonl")]) == 0, capsys.readouterr().err
+
+
+def test_the_architecture_page_gives_the_tables_count() -> None:
+    page = (Path(__file__).parents[1] / "docs" / "architecture.md").read_text(encoding="utf-8")
+    cuda = 3 if __import__("torch").cuda.is_available() else 0  # its cases run only without CUDA
+    assert f"feeds {len(CASES) + cuda} bad inputs" in " ".join(page.split())

@@ -51,6 +51,7 @@ def test_new_and_empty_folders_are_claimed(tmp_path: Path) -> None:
     assert _manifest(tmp_path / "empty")["files"] == ["report.md"]
 
 
+@pytest.mark.hostile
 def test_a_manifest_is_trusted_only_for_the_bytes_r3m_wrote(tmp_path: Path) -> None:
     """A forged manifest listing the user's file, or r3m's file edited since, is refused (or,
     with overwrite, the file becomes foreign and is never replaced); r3m's own files, whole
@@ -90,6 +91,7 @@ def test_a_manifest_is_trusted_only_for_the_bytes_r3m_wrote(tmp_path: Path) -> N
             claim_output(forged, "bandit")
 
 
+@pytest.mark.hostile
 def test_a_replace_killed_before_its_manifest_keeps_the_file_r3ms(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -125,6 +127,7 @@ def test_check_only_creates_nothing(tmp_path: Path) -> None:
     assert not (tmp_path / "later").exists()
 
 
+@pytest.mark.hostile
 def test_same_command_reuses_other_command_and_foreign_folders_refused(tmp_path: Path) -> None:
     out = tmp_path / "out"
     claim_output(out, "audit")
@@ -142,6 +145,7 @@ def test_same_command_reuses_other_command_and_foreign_folders_refused(tmp_path:
     assert sorted(p.name for p in mine.iterdir()) == ["thesis.tex"]
 
 
+@pytest.mark.hostile
 def test_overwrite_writes_beside_foreign_files_and_never_replaces_them(tmp_path: Path) -> None:
     mine = tmp_path / "mine"
     mine.mkdir()
@@ -165,6 +169,7 @@ def test_overwrite_writes_beside_foreign_files_and_never_replaces_them(tmp_path:
         atomic_write_text(mine / "report.md", "replaced")
 
 
+@pytest.mark.hostile
 def test_ownership_is_never_guessed_from_file_names(tmp_path: Path) -> None:
     """A folder without a manifest that holds a command's usual names (the user's
     results.json) is someone else's: refused, and with --overwrite those names are foreign."""
@@ -181,6 +186,7 @@ def test_ownership_is_never_guessed_from_file_names(tmp_path: Path) -> None:
         claim_output(tmp_path / "f", "audit")
 
 
+@pytest.mark.hostile
 def test_stray_temporaries_of_a_killed_write_are_removed_on_the_next_claim(
     tmp_path: Path,
 ) -> None:
@@ -204,6 +210,7 @@ def test_stray_temporaries_of_a_killed_write_are_removed_on_the_next_claim(
     assert (outside / f"{TEMP_PREFIX}precious").read_bytes() == b"the user's"
 
 
+@pytest.mark.hostile
 def test_remove_own_removes_only_what_r3m_wrote(tmp_path: Path) -> None:
     from r3m.runs import remove_own
 
@@ -226,6 +233,7 @@ def test_remove_own_removes_only_what_r3m_wrote(tmp_path: Path) -> None:
     assert (tmp_path / "target" / "f.txt").read_text() == "the user's"
 
 
+@pytest.mark.hostile
 def test_checkpoints_never_follow_a_link_or_remove_a_user_folder(tmp_path: Path) -> None:
     from r3m.checkpoint import save_checkpoint
 
@@ -376,6 +384,7 @@ def test_append_jsonl_starts_a_new_line_after_a_torn_one(tmp_path: Path) -> None
     assert path.read_text().splitlines() == ['{"a": 1}', '{"b": ', '{"c": null}']
 
 
+@pytest.mark.hostile
 def test_a_locked_folder_refuses_a_second_writer_until_released(tmp_path: Path) -> None:
     import os
     import subprocess

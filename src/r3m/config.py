@@ -55,12 +55,19 @@ class UsageError(InputError):
     """Bad command-line input that argparse itself cannot see (exit code 2)."""
 
 
+MAX_INT = 2**53
+"""The largest count a config field takes: exact as a float and as a 64-bit integer, so numpy,
+torch and gymnasium never overflow on one."""
+
+
 def check_positive_ints(obj: object, names: tuple[str, ...]) -> None:
-    """Each named field of ``obj`` is an integer >= 1 (not a bool)."""
+    """Each named field of ``obj`` is an integer in [1, :data:`MAX_INT`] (not a bool)."""
     for name in names:
         value = getattr(obj, name)
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
             raise InputError(f"{name} must be a positive integer, got {value!r}")
+        if value > MAX_INT:
+            raise InputError(f"{name} must be at most 2**53 = {MAX_INT}, got {value}")
 
 
 def check_positive_floats(obj: object, names: tuple[str, ...]) -> None:

@@ -100,6 +100,7 @@ def test_cleanlab_scorer_without_cleanlab_is_one_line(
     assert not out.exists()
 
 
+@pytest.mark.hostile
 def test_cleanlab_workers_end_without_tracebacks(
     tmp_path: Path, capfd: pytest.CaptureFixture[str]
 ) -> None:

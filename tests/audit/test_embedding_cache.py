@@ -40,6 +40,7 @@ def test_a_good_cache_reads_back(tmp_path: Path) -> None:
     assert len(cache.vectors) == 2
 
 
+@pytest.mark.hostile
 @pytest.mark.parametrize("case", sorted(BAD))
 def test_a_bad_cache_is_ignored_with_one_line_and_rebuilt(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], case: str
@@ -55,6 +56,7 @@ def test_a_bad_cache_is_ignored_with_one_line_and_rebuilt(
     assert sorted(EmbeddingCache(path).vectors) == ["x"]
 
 
+@pytest.mark.hostile
 def test_wrong_dimensions_are_ignored(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = tmp_path / "c.npz"
     path.write_bytes(_npz(**GOOD))
@@ -64,6 +66,7 @@ def test_wrong_dimensions_are_ignored(tmp_path: Path, capsys: pytest.CaptureFixt
     assert "3 dimensions where the encoder gives 4" in capsys.readouterr().err
 
 
+@pytest.mark.hostile
 @pytest.mark.parametrize("kind", ["link", "folder"])
 def test_a_link_or_folder_is_not_read_and_its_target_unchanged(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], kind: str

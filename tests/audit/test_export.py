@@ -63,6 +63,7 @@ def test_hh_flip_swaps_transcripts(tmp_path: Path) -> None:
     assert len(swapped) == 4
 
 
+@pytest.mark.hostile
 @pytest.mark.parametrize(
     ("extra", "message"),
     [

@@ -73,6 +73,7 @@ def test_resume_skips_finished_cells_and_reruns_a_torn_one(tmp_path: Path) -> No
     assert len((out / "cells.jsonl").read_text().splitlines()) == 3
 
 
+@pytest.mark.hostile
 def test_another_config_is_refused_before_anything_is_written(tmp_path: Path) -> None:
     cache = tmp_path / "cache"
     run_bench(dataclasses.replace(quick_config(), seeds=1), tmp_path / "b", cache=cache)
@@ -86,6 +87,7 @@ def _arrays(pool: object) -> dict[str, np.ndarray]:
     return {f: getattr(pool, f) for f in ("features", "rewards", "starts", "policy", "split")}
 
 
+@pytest.mark.hostile
 def test_pool_is_deterministic_and_a_corrupt_cache_is_rebuilt(tmp_path: Path) -> None:
     config = PoolConfig(env="linear", steps=3000, max_steps=500, seed=4)
     first = _arrays(load_pool(config, tmp_path / "a"))
@@ -115,6 +117,7 @@ def _planted(folder: Path, arrays: dict[str, np.ndarray]) -> None:
     (folder / "pool.json").write_text(json.dumps(meta))
 
 
+@pytest.mark.hostile
 @pytest.mark.parametrize(
     "plant",
     ["nan features", "rewards too short", "starts out of range", "split code 7", "json list"],
@@ -145,6 +148,7 @@ def test_a_planted_pool_with_a_matching_hash_is_rebuilt_with_one_line(
     assert len(err) == 1 and "ignoring the cached pool" in err[0] and "rebuilt" in err[0], err
 
 
+@pytest.mark.hostile
 def test_pool_keys_differ_by_config_and_bad_pools_are_refused(tmp_path: Path) -> None:
     assert PoolConfig(env="linear").key() != PoolConfig(env="linear", seed=1).key()
     for bad, message in [

@@ -180,6 +180,7 @@ def test_every_method_runs_from_the_cli(
     assert {p.name for p in out.iterdir()} - {MANIFEST} <= set(recorded)
 
 
+@pytest.mark.hostile
 def test_a_full_disk_while_the_weights_are_written_is_one_line(
     tiny_policy: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -394,6 +395,7 @@ def test_lm_commands_read_hub_format_data(
                  str(tmp_path / "rm"), *common]) == 0  # fmt: skip
 
 
+@pytest.mark.hostile
 def test_lm_agreement_reads_a_fresh_lm_dpo_run(tiny_policy: Path, tmp_path: Path) -> None:
     """The model saved into an ``lm dpo`` run writes its own config.json; the run's config is
     run.json, so ``lm agreement --run`` finds its data."""

@@ -228,6 +228,7 @@ def test_cli_lm_agreement_on_a_run_folder(tmp_path: Path) -> None:
                  "--out", str(out)]) == 2  # fmt: skip
 
 
+@pytest.mark.hostile
 def test_http_judge_stops_at_once_on_401(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """Credentials a retry cannot fix: one request, then r3m's input error naming the status."""
     import time
@@ -278,6 +279,7 @@ def _serve(body: bytes) -> tuple[HTTPServer, list[int]]:
     return server, hits
 
 
+@pytest.mark.hostile
 def test_http_judge_stops_at_once_on_what_a_retry_cannot_fix(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -314,6 +316,7 @@ def test_http_judge_stops_at_once_on_what_a_retry_cannot_fix(
         HTTPJudge("dialogue", tmp_path / "c", retries=10**12)
 
 
+@pytest.mark.hostile
 def test_a_torn_judge_cache_is_asked_again(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     reply = json.dumps({"choices": [{"message": {"content": "More helpful: A"}}]}).encode()
     server, hits = _serve(reply)

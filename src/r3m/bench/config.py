@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from r3m.bench.pools import PoolConfig
-from r3m.config import MAX_SEEDS, check_positive_floats, check_positive_ints, check_seed
+from r3m.config import MAX_INT, MAX_SEEDS, check_positive_floats, check_positive_ints, check_seed
 from r3m.errors import InputError
 from r3m.noise import parse_noise
 
@@ -95,7 +95,10 @@ class BenchConfig:
         for wd in self.weight_decays:
             if isinstance(wd, bool) or not isinstance(wd, int | float) or not 0 <= wd < 1:
                 raise InputError(f"weight_decays must lie in [0, 1), got {wd!r}")
-        if any(isinstance(e, bool) or not isinstance(e, int) or e < 1 for e in self.epochs):
+        if any(
+            isinstance(e, bool) or not isinstance(e, int) or not 1 <= e <= MAX_INT
+            for e in self.epochs
+        ):
             raise InputError(f"epochs must be positive integers, got {list(self.epochs)}")
         object.__setattr__(self, "epochs", tuple(sorted(self.epochs)))
         for env in self.pools:

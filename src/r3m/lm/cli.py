@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from r3m.config import (
+    MAX_INT,
     UsageError,
     add_config_arguments,
     add_overwrite,
@@ -161,18 +162,19 @@ def _cmd_lm_eval(args: argparse.Namespace) -> int:
     from r3m.lm.local import check_model_folder
     from r3m.runs import atomic_write_json, atomic_write_text, claim_output
 
-    if args.prompts < 1 or args.max_new_tokens < 1:
+    if not (1 <= args.prompts <= MAX_INT and 1 <= args.max_new_tokens <= MAX_INT):
         raise UsageError(
-            f"--prompts and --max-new-tokens must be >= 1, got {args.prompts}, "
-            f"{args.max_new_tokens}"
+            f"--prompts and --max-new-tokens must be >= 1 and at most 2**53, got "
+            f"{args.prompts}, {args.max_new_tokens}"
         )
     check_model_folder(args.policy, "--policy")
     check_model_folder(args.reference, "--reference")
     pairs = load_pairs(args.data, fmt=args.format)[: args.prompts]
     prompts = [p.prompt for p in pairs]
     writes = ("winrate.json", "generations.jsonl", "judge-cache")
+    claim_output(args.out, "lm-eval", overwrite=args.overwrite, writes=writes, create=False)
+    judge = _make_judge(args)  # a judge that cannot be set up: refused before the folder exists
     claim_output(args.out, "lm-eval", overwrite=args.overwrite, writes=writes)
-    judge = _make_judge(args)
     policy = generate(args.policy, prompts, args.max_new_tokens)
     reference = generate(args.reference, prompts, args.max_new_tokens)
     result = win_rate(judge, prompts, policy, reference)

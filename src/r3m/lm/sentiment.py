@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import importlib.util
 import os
-from collections.abc import Sequence
+import shutil
+import tempfile
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from r3m.errors import InputError
+from r3m.runs import TEMP_PREFIX
 
 __all__ = [
     "GoldEval",
@@ -281,8 +284,29 @@ def materialize_smollm2(dest: str | os.PathLike[str]) -> Path:
     model.hf_quantizer = None  # type: ignore[assignment]
     if hasattr(model.config, "quantization_config"):
         del model.config.quantization_config
-    tmp = dest.with_name(dest.name + ".tmp")
-    tokenizer.save_pretrained(str(tmp))
-    model.save_pretrained(str(tmp))
-    tmp.rename(dest)
+
+    def fill(folder: Path) -> None:
+        tokenizer.save_pretrained(str(folder))
+        model.save_pretrained(str(folder))
+
+    return land_folder(fill, dest)
+
+
+def land_folder(fill: Callable[[Path], None], dest: Path) -> Path:
+    """``fill`` a folder of this process's own beside ``dest``, then rename it to ``dest``:
+    parallel runs that build the same cached folder at once never share a temporary, and
+    when another's copy lands first this one is removed and ``dest`` kept."""
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f"{TEMP_PREFIX}{dest.name}.", dir=dest.parent))
+    try:
+        tmp.chmod(0o755)
+        fill(tmp)
+        try:
+            tmp.rename(dest)
+        except OSError:
+            if not (dest / "config.json").exists():
+                raise
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)
     return dest

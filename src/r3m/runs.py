@@ -22,7 +22,7 @@ import os
 import re
 import tempfile
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -46,12 +46,14 @@ __all__ = [
     "default_cache_dir",
     "digest_bytes",
     "file_sha256",
+    "jsonl_text",
     "lock_folder",
     "read_json",
     "read_metrics",
     "read_timing",
     "record_output",
     "to_jsonable",
+    "write_jsonl",
 ]
 
 
@@ -479,6 +481,19 @@ def to_jsonable(value: Any) -> Any:
     return value
 
 
+def jsonl_text(rows: Iterable[Mapping[str, Any]], ensure_ascii: bool = True) -> str:
+    """``rows`` as JSONL: one strict-JSON object a line (:func:`to_jsonable`), the one place
+    r3m turns rows into JSONL."""
+    return "".join(json.dumps(to_jsonable(row), ensure_ascii=ensure_ascii) + "\n" for row in rows)
+
+
+def write_jsonl(
+    path: str | os.PathLike[str], rows: Iterable[Mapping[str, Any]], ensure_ascii: bool = True
+) -> Path:
+    """Write ``rows`` as a JSONL file through a temporary file and an atomic rename."""
+    return atomic_write_text(path, jsonl_text(rows, ensure_ascii))
+
+
 def atomic_write_json(path: str | os.PathLike[str], value: Any) -> Path:
     """Write ``value`` as indented strict JSON, atomically."""
     return atomic_write_text(path, json.dumps(to_jsonable(value), indent=2) + "\n")
@@ -591,7 +606,7 @@ def append_jsonl(path: str | os.PathLike[str], *rows: Mapping[str, Any]) -> None
         with open(path, "rb") as existing:
             existing.seek(-1, os.SEEK_END)
             torn = existing.read(1) != b"\n"
-    text = "".join(json.dumps(to_jsonable(row)) + "\n" for row in rows)
+    text = jsonl_text(rows)
     with open(path, "a", encoding="utf-8") as handle:
         handle.write(("\n" if torn else "") + text)
         handle.flush()

@@ -24,7 +24,13 @@ from typing import Any
 
 from r3m.data import Records
 from r3m.errors import InputError
-from r3m.runs import atomic_write_bytes, create_file_bytes, in_claimed_folder, record_output
+from r3m.runs import (
+    atomic_write_bytes,
+    create_file_bytes,
+    in_claimed_folder,
+    jsonl_text,
+    record_output,
+)
 
 __all__ = [
     "CARD",
@@ -160,7 +166,7 @@ def clean_rows(
 
 
 def _jsonl(rows: list[dict[str, Any]]) -> bytes:
-    return "".join(json.dumps(r, ensure_ascii=False) + "\n" for r in rows).encode("utf-8")
+    return jsonl_text(rows, ensure_ascii=False).encode("utf-8")
 
 
 def _parquet(rows: list[dict[str, Any]]) -> bytes:

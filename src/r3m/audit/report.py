@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +25,7 @@ from r3m.runs import (
     atomic_write_json,
     atomic_write_text,
     default_cache_dir,
+    write_jsonl,
 )
 
 __all__ = [
@@ -244,9 +244,7 @@ def write_outputs(
     writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
     writer.writeheader()
     writer.writerows(rows)
-    atomic_write_text(
-        out / "suspects.jsonl", "".join(json.dumps(row, ensure_ascii=False) + "\n" for row in rows)
-    )
+    write_jsonl(out / "suspects.jsonl", rows, ensure_ascii=False)
     atomic_write_text(out / "suspects.csv", buffer.getvalue())
     _histogram(result, out / "delta_hist.png")
     atomic_write_text(out / "report.md", _markdown(summary, rows, summary["config"]["top"]))

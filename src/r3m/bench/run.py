@@ -47,6 +47,7 @@ from r3m.runs import (
     read_json,
     read_metrics,
     to_jsonable,
+    write_jsonl,
 )
 from r3m.stats import auroc, pearson
 from r3m.workers import run_in_processes
@@ -279,8 +280,7 @@ def _finished(out: Path) -> set[str]:
     rows = read_metrics(out / "results.jsonl")
     kept = [r for r in rows if cell_key(r["pool"], r["noise"], r["seed"]) in done]
     if len(kept) != len(rows):
-        text = "".join(json.dumps(to_jsonable(r)) + "\n" for r in kept)
-        atomic_write_text(out / "results.jsonl", text)
+        write_jsonl(out / "results.jsonl", kept)
     return done
 
 

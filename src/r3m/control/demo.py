@@ -102,10 +102,9 @@ def run_paired(
 ) -> list[dict[str, Any]]:
     """Part 1: every seed's fits, one row a (seed, method), also written to
     ``out/results.jsonl``."""
-    import json
 
     from r3m.bench.pools import load_pool
-    from r3m.runs import atomic_write_text, to_jsonable
+    from r3m.runs import write_jsonl
 
     load_pool(config.pool_config(config.pools[0]), progress=True)  # generated once, cached
     seeds = range(config.first_seed, config.first_seed + config.seeds)
@@ -119,8 +118,7 @@ def run_paired(
             rows += cell
     rows.sort(key=lambda r: (r["seed"], [f[0] for f in fits].index(r["method"])))
     out.mkdir(parents=True, exist_ok=True)
-    text = "".join(json.dumps(to_jsonable(row)) + "\n" for row in rows)
-    atomic_write_text(out / "results.jsonl", text)
+    write_jsonl(out / "results.jsonl", rows)
     return rows
 
 

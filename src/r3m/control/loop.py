@@ -59,12 +59,12 @@ from r3m.runs import (
     RunDir,
     Timing,
     atomic_write_json,
-    atomic_write_text,
     claim_locked,
     no_link_below,
     read_json,
     remove_own,
     to_jsonable,
+    write_jsonl,
 )
 from r3m.stats import pearson
 from r3m.tracking import open_wandb
@@ -556,7 +556,7 @@ class ControlRun:
             ) from None
         self.run_dir.save_config(self.config)
         rows = self.run_dir.metrics()[: int(checkpoint.state["metrics_rows"])]
-        atomic_write_text(self.run_dir.metrics_path, "".join(json.dumps(r) + "\n" for r in rows))
+        write_jsonl(self.run_dir.metrics_path, rows)
 
     def _load_state(self, tensors: dict[str, Any], state: dict[str, Any]) -> None:
         self.model = self._new_ppo()

@@ -26,7 +26,6 @@ alpha 16 as the paper) and ``summary.json``; ``r3m`` / ``cdpo`` also write ``del
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -45,7 +44,7 @@ from r3m.errors import InputError
 from r3m.lm.deltas import read_delta_file
 from r3m.lm.local import check_model_folder, save_trained_model, trainer_options
 from r3m.losses import available_losses, configured_loss
-from r3m.runs import atomic_write_json, atomic_write_text
+from r3m.runs import atomic_write_json, write_jsonl
 from r3m.tracking import check_wandb_installed
 
 __all__ = ["METHODS", "REGISTRY", "DPOSettings", "Method", "train_dpo"]
@@ -272,9 +271,7 @@ def _filtered(
     if not kept:
         raise InputError(f"filter kept no pair above margin {settings.filter_threshold}")
     if first.accelerator.is_main_process:
-        atomic_write_text(
-            out / "kept.jsonl", "".join(json.dumps({"id": r["id"]}) + "\n" for r in kept)
-        )
+        write_jsonl(out / "kept.jsonl", ({"id": r["id"]} for r in kept))
     return kept
 
 

@@ -160,7 +160,7 @@ def _cmd_lm_eval(args: argparse.Namespace) -> int:
     from r3m.lm.generate import generate
     from r3m.lm.judges import win_rate
     from r3m.lm.local import check_model_folder
-    from r3m.runs import atomic_write_json, atomic_write_text, claim_output
+    from r3m.runs import atomic_write_json, claim_output, write_jsonl
 
     if not (1 <= args.prompts <= MAX_INT and 1 <= args.max_new_tokens <= MAX_INT):
         raise UsageError(
@@ -189,10 +189,10 @@ def _cmd_lm_eval(args: argparse.Namespace) -> int:
         "judge": _judge_name(args, judge),
     }
     atomic_write_json(args.out / "winrate.json", summary)
-    atomic_write_text(
+    write_jsonl(
         args.out / "generations.jsonl",
-        "".join(
-            json.dumps({"id": p.id, "prompt": p.prompt, "policy": a, "reference": b}) + "\n"
+        (
+            {"id": p.id, "prompt": p.prompt, "policy": a, "reference": b}
             for p, a, b in zip(pairs, policy, reference, strict=True)
         ),
     )

@@ -12,7 +12,7 @@ import torch
 
 from r3m.errors import InputError
 from r3m.losses import PreferenceLoss
-from r3m.runs import atomic_write_text
+from r3m.runs import write_jsonl
 
 __all__ = ["BatchMetrics", "read_delta_file", "write_delta_file"]
 
@@ -100,9 +100,9 @@ def write_delta_file(
         margin = margins(batch)
         _, delta = pair_loss(margin)
         for offset, (m, d) in enumerate(zip(margin.tolist(), delta.tolist(), strict=True)):
-            lines.append(json.dumps({"id": ids[start + offset], "margin": m, "delta": d}) + "\n")
+            lines.append({"id": ids[start + offset], "margin": m, "delta": d})
     if accelerator is None or accelerator.is_main_process:
-        atomic_write_text(path, "".join(lines))
+        write_jsonl(path, lines)
     if accelerator is not None:
         accelerator.wait_for_everyone()
     return path

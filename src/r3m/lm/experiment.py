@@ -296,7 +296,7 @@ def build_data(folder: Path, model: Path, task: SentimentTask, device: str = "cp
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
     from r3m.lm import sentiment
-    from r3m.runs import atomic_write_text
+    from r3m.runs import atomic_write_text, write_jsonl
 
     if (folder / "done").exists():
         return folder
@@ -311,9 +311,9 @@ def build_data(folder: Path, model: Path, task: SentimentTask, device: str = "cp
     samples = [sentiment.sample(policy, tokenizer, train, seed=s) for s in seeds]
     rows = sentiment.label_pairs(train, *samples)
     reference = sentiment.sample(policy, tokenizer, held_out, seed=3)
-    atomic_write_text(folder / "pairs.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
+    write_jsonl(folder / "pairs.jsonl", rows)
     evals = [{"prompt": p, "reference": r} for p, r in zip(held_out, reference, strict=True)]
-    atomic_write_text(folder / "eval.jsonl", "".join(json.dumps(e) + "\n" for e in evals))
+    write_jsonl(folder / "eval.jsonl", evals)
     atomic_write_text(folder / "done", f"{len(rows)} pairs, {len(evals)} eval prompts\n")
     return folder
 
@@ -323,7 +323,7 @@ def stochastic_labels(data: Path, tau: float, seed: int) -> tuple[Path, list[int
     probability ``sigmoid(gold_gap / tau)``, else it is swapped; returns the file and the
     swapped ids (written once per ``(tau, seed)``)."""
     from r3m.noise import label_ordered_pairs
-    from r3m.runs import atomic_write_text
+    from r3m.runs import write_jsonl
 
     path = data / f"stochastic-tau{tau:g}-s{seed}.jsonl"
     rows = [json.loads(x) for x in (data / "pairs.jsonl").read_text().splitlines()]
@@ -335,8 +335,8 @@ def stochastic_labels(data: Path, tau: float, seed: int) -> tuple[Path, list[int
         lines = []
         for r, k in zip(rows, keep, strict=True):
             chosen, rejected = (r["chosen"], r["rejected"]) if k else (r["rejected"], r["chosen"])
-            lines.append(json.dumps({**r, "chosen": chosen, "rejected": rejected}) + "\n")
-        atomic_write_text(path, "".join(lines))
+            lines.append({**r, "chosen": chosen, "rejected": rejected})
+        write_jsonl(path, lines)
     return path, flipped
 
 
@@ -353,7 +353,7 @@ def audit_and_clean(
     from r3m.audit.api import audit
     from r3m.data import load_pairs
     from r3m.lm.run import with_flips
-    from r3m.runs import atomic_write_text
+    from r3m.runs import atomic_write_text, write_jsonl
     from r3m.stats import auroc
 
     rows, flipped = with_flips(load_pairs(pairs_file, fmt="trl"), rate, seed)
@@ -361,7 +361,7 @@ def audit_and_clean(
         shutil.rmtree(work)  # an unfinished run restarts from scratch
     work.mkdir(parents=True)
     noisy = work / "noisy.jsonl"
-    atomic_write_text(noisy, "".join(json.dumps(r) + "\n" for r in rows))
+    write_jsonl(noisy, rows)
     result = audit(noisy, seed=seed, preset="fast", threads=torch.get_num_threads())
     result.save(work / "audit")
     summary, suspects = result.summary, result.rows
@@ -451,7 +451,7 @@ def run_sentiment(config: SentimentConfig, folder: Path, data_root: Path) -> dic
     from r3m.lm import sentiment
     from r3m.lm.baselines import DPOSettings
     from r3m.lm.run import LMRunConfig, train_lm_run, write_flipped
-    from r3m.runs import atomic_write_json, default_cache_dir
+    from r3m.runs import atomic_write_json, default_cache_dir, write_jsonl
 
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # every model is a local folder
     torch.set_num_threads(config.threads)
@@ -493,9 +493,7 @@ def run_sentiment(config: SentimentConfig, folder: Path, data_root: Path) -> dic
         model, run, [e["prompt"] for e in evals], [e["reference"] for e in evals], seed=4,
         device=device,
     )  # fmt: skip
-    (run / "responses.jsonl").write_text(
-        "".join(json.dumps({"response": r}) + "\n" for r in responses)
-    )
+    write_jsonl(run / "responses.jsonl", ({"response": r} for r in responses))
     row: dict[str, Any] = {
         "name": spec.name, "method": spec.method, "flip": true_rate,
         "noise": "random" if spec.tau is None else "stochastic",

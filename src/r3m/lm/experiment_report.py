@@ -9,7 +9,6 @@ lambda sensitivity at 30% flips, and winning score against KL to the reference.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +16,7 @@ import numpy as np
 
 from r3m.lm.experiment import DEFAULT_BETA, DEFAULT_LR, LAM
 from r3m.plots import Point, ScatterGroup
-from r3m.runs import atomic_write_text
+from r3m.runs import atomic_write_text, write_jsonl
 from r3m.stats import bootstrap, summarize
 
 __all__ = ["figure_lam", "gap_recovered", "write_sentiment_report"]
@@ -223,7 +222,7 @@ def write_sentiment_report(
     from r3m.plots import plot_lam_sensitivity, plot_score_vs_flips, plot_score_vs_kl
 
     dest.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(dest / "results.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
+    write_jsonl(dest / "results.jsonl", rows)
     groups: dict[Key, list[dict[str, Any]]] = {}
     for row in rows:
         groups.setdefault(_key(row), []).append(row)

@@ -84,9 +84,9 @@ class LMRunConfig:
 
 def write_flipped(out: Path, ids: Sequence[int | str]) -> None:
     """Record the ids of the pairs whose labels were swapped (``out/flipped.jsonl``)."""
-    from r3m.runs import atomic_write_text
+    from r3m.runs import write_jsonl
 
-    atomic_write_text(out / "flipped.jsonl", "".join(json.dumps({"id": i}) + "\n" for i in ids))
+    write_jsonl(out / "flipped.jsonl", ({"id": i} for i in ids))
 
 
 def read_flipped(run: Path) -> set[int | str]:

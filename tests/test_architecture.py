@@ -44,7 +44,10 @@ def test_architecture_page_matches_the_tree() -> None:
         )
 
 
-HISTORY = re.compile(r"\blegacy=|\bRenamed\b|RENAMED_FIELDS|is now called|r3m_lambda")
+HISTORY = re.compile(
+    r"\blegacy=|\bRenamed\b|RENAMED_FIELDS|is now called|r3m_lambda"
+    r"|_added_field_defaults|newer than the run"
+)
 """What an old spelling's refusal or an old output's marker looks like in code: a 0.x
 package removes old spellings instead of carrying them."""
 
@@ -62,3 +65,4 @@ def test_no_history_in_the_package() -> None:
 def test_the_history_grep_can_fail() -> None:
     assert HISTORY.search('claim_output(out, "plot", legacy=("table.md",))')
     assert HISTORY.search("raise InputError(f'{name} is now called {new}')")
+    assert HISTORY.search("for key, value in _added_field_defaults().items():")

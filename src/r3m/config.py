@@ -50,6 +50,10 @@ EXIT_INTERRUPTED = 130
 EXIT_TERMINATED = 143
 """Exit code of a command stopped by SIGTERM (128 + SIGTERM)."""
 
+DISPLAY_ONLY = ("progress", "tensorboard", "wandb")
+"""Config fields that do not change a run's results: left out of a sweep run's key and of
+the comparison a resume makes with the run's saved config."""
+
 
 class UsageError(InputError):
     """Bad command-line input that argparse itself cannot see (exit code 2)."""

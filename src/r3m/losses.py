@@ -36,7 +36,6 @@ __all__ = [
     "LAM_SHARE_DEFAULT",
     "LossInfo",
     "PairLoss",
-    "PreferenceLoss",
     "available_losses",
     "bt_loss",
     "cdpo_loss",
@@ -556,10 +555,6 @@ class PairLoss:
         if self.flag_rule is not None:
             return self.flag_rule(margin)
         return self.per_pair(margin)[1] > 0
-
-
-PreferenceLoss = PairLoss
-"""What trainers take: a :class:`PairLoss` (``loss, score = fn(margin)``; ``fn.objective``)."""
 
 
 def _zeros(margin: Tensor) -> Tensor:

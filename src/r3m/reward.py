@@ -24,7 +24,7 @@ from r3m.config import check_finite, check_positive_floats, check_positive_ints
 from r3m.console import show_progress
 from r3m.data import PairStore
 from r3m.errors import InputError
-from r3m.losses import PreferenceLoss, configured_loss, segment_return
+from r3m.losses import PairLoss, configured_loss, segment_return
 
 __all__ = [
     "RewardMLP",
@@ -129,14 +129,12 @@ class RewardTrainerConfig:
         if not 0.0 < self.gamma <= 1.0:
             raise InputError(f"gamma must lie in (0, 1], got {self.gamma!r}")
 
-    def make_loss(self) -> PreferenceLoss:
+    def make_loss(self) -> PairLoss:
         """The loss this config names, with its parameter."""
         return configured_loss(self.loss, self.lam, self.loss_param, self.lam_share)
 
 
-def soft_label_loss(
-    loss_fn: PreferenceLoss, margin: Tensor, labels: Tensor
-) -> tuple[Tensor, Tensor]:
+def soft_label_loss(loss_fn: PairLoss, margin: Tensor, labels: Tensor) -> tuple[Tensor, Tensor]:
     """Per-pair loss for labels ``y = P(first preferred)`` in [0, 1].
 
     ``loss = y * L(m) + (1 - y) * L(-m)`` with ``m = r(first) - r(second)``: for a hard
@@ -163,7 +161,7 @@ def soft_label_loss(
     )
 
 
-def soft_label_objective(loss_fn: PreferenceLoss, margin: Tensor, labels: Tensor) -> Tensor:
+def soft_label_objective(loss_fn: PairLoss, margin: Tensor, labels: Tensor) -> Tensor:
     """What a trainer minimizes on a batch with labels ``y = P(first preferred)``: the
     loss's objective of the oriented margins for hard labels; for soft ones the mean of
     :func:`soft_label_loss` (a batch-level objective needs hard labels).
@@ -239,7 +237,7 @@ class RewardTrainer:
             model.parameters(), lr=config.lr, weight_decay=config.weight_decay
         )
 
-    def set_loss(self, loss_fn: PreferenceLoss) -> None:
+    def set_loss(self, loss_fn: PairLoss) -> None:
         """Train with ``loss_fn`` from now on (``--lam auto`` changes lam between stages)."""
         self.loss_fn = loss_fn
 

@@ -240,8 +240,15 @@ def claim_output(
                 f"folder, or pass --overwrite (r3m then keeps {'it' if one else 'them'} and "
                 "never replaces it)"
             )
+        unrecorded = [  # put here by someone else since (or beside a manifest r3m did not write)
+            n
+            for n in others
+            if n not in manifest["files"]
+            and n not in manifest["foreign"]
+            and not (cache or n.startswith(TEMP_PREFIX))
+        ]
         manifest["files"] = [n for n in manifest["files"] if n not in unproven]
-        manifest["foreign"] = sorted({*manifest["foreign"], *unproven})
+        manifest["foreign"] = sorted({*manifest["foreign"], *unproven, *unrecorded})
     if manifest is None:
         if others and not overwrite:
             raise InputError(

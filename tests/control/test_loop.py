@@ -20,6 +20,7 @@ from r3m.cli import main
 from r3m.control.config import ControlConfig, PPOConfig, noise_name_and_rate, resolve_preset
 from r3m.control.loop import ControlRun, train_control
 from r3m.control.report import ControlRunData, format_table, load_runs, summarize_groups
+from r3m.errors import InputError
 from r3m.runs import MANIFEST, digest_bytes, read_metrics, read_timing
 
 TINY = {
@@ -242,26 +243,32 @@ def test_resume_extends_budget_and_refuses_other_options(tmp_path: Path) -> None
         ControlRun(tiny(), tmp_path / "short")
 
 
-def test_a_run_older_than_a_config_field_resumes_as_its_default(tmp_path: Path) -> None:
+def test_a_saved_config_is_compared_field_by_field_on_resume(tmp_path: Path) -> None:
+    """A resume compares every field of the saved config.json with the command's, in both
+    directions: a field missing from the saved config is a difference (there is no
+    migration of older configs in the code), and so is one the command does not know."""
     import json
 
-    train_control(tiny(timesteps=2048, lam=0.7), tmp_path / "old")
-    config = tmp_path / "old" / "config.json"
+    train_control(tiny(timesteps=2048, lam=0.7), tmp_path / "run")
+    config = tmp_path / "run" / "config.json"
+    manifest = tmp_path / "run" / MANIFEST
     saved = json.loads(config.read_text())
-    for added in ("lam_share", "wandb"):  # a config.json written before these fields
-        del saved[added]
+    for change, differs in ((lambda d: d.pop("lam_share"), "lam_share"),
+                            (lambda d: d.update(gamma=0.9), "gamma")):  # fmt: skip
+        edited = dict(saved)
+        change(edited)
+        config.write_text(json.dumps(edited))
+        recorded = json.loads(manifest.read_text())  # as if r3m had written it
+        recorded["digests"]["config.json"] = [digest_bytes(config.read_bytes())]
+        manifest.write_text(json.dumps(recorded))
+        with pytest.raises(InputError, match=rf"differs from this command in \['{differs}'\]"):
+            ControlRun(tiny(timesteps=4096, lam=0.7), tmp_path / "run", resume=True)
     config.write_text(json.dumps(saved))
-    manifest = tmp_path / "old" / MANIFEST  # as r3m wrote it then: its digest is recorded
-    recorded = json.loads(manifest.read_text())
     recorded["digests"]["config.json"] = [digest_bytes(config.read_bytes())]
     manifest.write_text(json.dumps(recorded))
-    train_control(tiny(timesteps=4096, lam=0.7), tmp_path / "old", resume=True)
-    train_control(tiny(timesteps=4096, lam=0.7), tmp_path / "new")
-    assert (tmp_path / "old" / "metrics.jsonl").read_text() == (
-        tmp_path / "new" / "metrics.jsonl"
-    ).read_text()
-    with pytest.raises(ValueError, match=r"differs from this command in \['lam'\]"):
-        ControlRun(tiny(timesteps=4096), tmp_path / "old", resume=True)  # lam unset: other run
+    with pytest.raises(InputError, match=r"differs from this command in \['lam'\]"):
+        ControlRun(tiny(timesteps=4096), tmp_path / "run", resume=True)  # lam unset: other run
+    ControlRun(tiny(timesteps=4096, lam=0.7), tmp_path / "run", resume=True)  # the same run
 
 
 @pytest.mark.parametrize(

@@ -23,7 +23,6 @@ makes a checkpoint complete: simulator states need not be saved.
 from __future__ import annotations
 
 import dataclasses
-import json
 import random
 import sys
 import time
@@ -40,6 +39,7 @@ from stable_baselines3.common.utils import set_random_seed
 from tqdm.auto import tqdm
 
 from r3m.checkpoint import latest_stage, load_checkpoint, save_checkpoint
+from r3m.config import DISPLAY_ONLY
 from r3m.console import show_progress
 from r3m.control.config import ControlConfig, control_config_from_dict, resolve_preset
 from r3m.control.envs import check_env_id, check_segment_length, make_vec_env
@@ -60,6 +60,7 @@ from r3m.runs import (
     Timing,
     atomic_write_json,
     claim_locked,
+    config_to_dict,
     no_link_below,
     read_json,
     remove_own,
@@ -159,12 +160,6 @@ def build_ppo(config: ControlConfig, env: Any) -> StagedPPO:
     )
     model.set_logger(silent_logger())
     return model
-
-
-def _added_field_defaults() -> dict[str, Any]:
-    """Every :class:`ControlConfig` field's default in JSON form: a config.json written before
-    a field existed reads as that field's default."""
-    return dict(json.loads(json.dumps(dataclasses.asdict(ControlConfig()))))
 
 
 CONTROL_WRITES = (
@@ -526,14 +521,15 @@ class ControlRun:
         if not isinstance(saved, dict):
             raise InputError(f"{self.run_dir.path}/config.json: not a run config")
         saved.pop("_type", None)
-        mine = json.loads(json.dumps(dataclasses.asdict(self.config)))
-        for key, value in _added_field_defaults().items():  # fields newer than the run
-            saved.setdefault(key, value)
-        for key in ("progress", "tensorboard", "wandb", "timesteps"):  # display / budget
+        mine = config_to_dict(self.config)
+        mine.pop("_type")
+        for key in (*DISPLAY_ONLY, "timesteps"):  # a resume may also extend the budget
             saved.pop(key, None)
             mine.pop(key, None)
         if saved != mine:
-            diff = sorted(k for k in mine if saved.get(k) != mine[k])
+            diff = sorted(
+                k for k in {*mine, *saved} if k not in saved or k not in mine or saved[k] != mine[k]
+            )
             raise InputError(
                 f"{self.run_dir.path}/config.json differs from this command in {diff}; "
                 "resume with the same options"

@@ -241,7 +241,8 @@ REGISTRY.update(
 """Every method by name: adding one is one entry."""
 
 METHODS = tuple(REGISTRY)
-"""Names accepted by ``--loss``."""
+"""The method names ``r3m lm dpo --method`` and ``R3MDPOConfig(r3m_loss=)`` take: the loss
+registry's."""
 
 
 def _fit(

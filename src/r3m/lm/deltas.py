@@ -11,7 +11,7 @@ from typing import Any
 import torch
 
 from r3m.errors import InputError
-from r3m.losses import PreferenceLoss
+from r3m.losses import PairLoss
 from r3m.runs import write_jsonl
 
 __all__ = ["BatchMetrics", "read_delta_file", "write_delta_file"]
@@ -80,7 +80,7 @@ def write_delta_file(
     dataset: Any,
     collate: Callable[[list[dict[str, Any]]], dict[str, Any]],
     margins: Callable[[dict[str, Any]], torch.Tensor],
-    pair_loss: PreferenceLoss,
+    pair_loss: PairLoss,
     path: Path,
     device: torch.device,
     batch_size: int = 8,

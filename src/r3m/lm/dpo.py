@@ -36,7 +36,7 @@ from trl.trainer.dpo_trainer import DPOTrainer
 from r3m.errors import InputError
 from r3m.lm.deltas import BatchMetrics, write_delta_file
 from r3m.lm.local import lam_field, lam_share_field
-from r3m.losses import PreferenceLoss, configured_loss
+from r3m.losses import PairLoss, configured_loss
 
 __all__ = ["REFUSED", "TRL_LOSS_TYPES", "R3MDPOConfig", "R3MDPOTrainer", "f_divergence_scores"]
 
@@ -134,7 +134,7 @@ class R3MDPOConfig(DPOConfig):
             )
         return named
 
-    def pair_loss(self) -> PreferenceLoss:
+    def pair_loss(self) -> PairLoss:
         """The loss this config names, with its parameter (cdpo's is ``cdpo_eps``, rdpo's
         under ``loss_type='robust'`` is ``label_smoothing``, hinge's under ``loss_type=
         'hinge'`` is 1, unless ``loss_param`` is given)."""

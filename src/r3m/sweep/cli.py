@@ -15,7 +15,7 @@ __all__ = ["COMMANDS", "add_parser"]
 
 
 COMMANDS = {
-    "sweep": "run a grid of control runs (local processes or Ray), resumable",
+    "sweep": "run a grid of control, bench or LM runs (local processes or Ray), resumable",
     "report": "the paper's selection rule and table for a sweep folder",
 }
 """The top-level commands ``add_parser`` adds and their one-line help."""

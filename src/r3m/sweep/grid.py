@@ -33,6 +33,7 @@ from typing import Any
 
 import yaml
 
+from r3m.config import DISPLAY_ONLY
 from r3m.control.config import ControlConfig, control_config_from_dict, resolve_preset
 from r3m.errors import InputError
 from r3m.lm.local import check_model_folder
@@ -40,8 +41,6 @@ from r3m.losses import loss_info
 
 __all__ = ["SweepRun", "SweepSpec", "expand", "load_spec", "run_key"]
 
-DISPLAY_ONLY = ("progress", "tensorboard", "wandb")
-"""Fields that do not change a run's results (excluded from its key)."""
 REWARD_FIELDS = (
     "noise",
     "loss",

@@ -33,6 +33,7 @@ from r3m.runs import (
     claim_locked,
     config_to_dict,
     read_timing,
+    record_output,
 )
 from r3m.sweep.grid import SweepSpec
 from r3m.workers import run_in_processes, usable_cores
@@ -401,6 +402,8 @@ def _run_locked(
     on_result: Callable[[str, dict[str, Any]], None] | None,
 ) -> list[dict[str, Any]]:
     """:func:`run_sweep` once the sweep folder is locked."""
+    for name in (RUNS, "data"):  # folders the runs fill: r3m's, recorded before they exist
+        record_output(out / name)
     if spec.source:
         text = spec.source if spec.source.endswith("\n") else spec.source + "\n"
         atomic_write_text(out / "spec.yaml", text)

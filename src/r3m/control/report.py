@@ -82,7 +82,7 @@ class ControlRunData:
         return int(self.config["seed"])
 
 
-_ROW_KINDS = {
+_ROW_KINDS: dict[str, dict[str, tuple[str, ...]]] = {
     "eval": {"kind": ("str",), "timesteps": ("int",), "return_mean": ("number",)},
     "stage": {"kind": ("str",)},
 }

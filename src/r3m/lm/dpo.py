@@ -24,6 +24,7 @@ types, and options that only such losses read, are refused with one line
 from __future__ import annotations
 
 import math
+from collections.abc import Sized
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -186,7 +187,8 @@ class R3MDPOTrainer(BatchMetrics, DPOTrainer):
         super().__init__(*args, **kwargs)
         if not isinstance(self.args, R3MDPOConfig):
             raise InputError("R3MDPOTrainer needs args=R3MDPOConfig(...)")
-        if _indexable(self.train_dataset) and len(self.train_dataset) == 0:
+        train = self.train_dataset
+        if _indexable(train) and isinstance(train, Sized) and len(train) == 0:
             raise InputError(
                 f"R3MDPOTrainer: no pair left to train on; TRL drops every pair whose prompt "
                 f"alone fills max_length ({self.args.max_length}): raise max_length"

@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 from r3m.errors import InputError
 
 __all__ = [
+    "MYOPIC_SEGMENT_STEPS",
     "ORDER_ONLY",
     "Compose",
     "Equal",
@@ -49,6 +50,7 @@ __all__ = [
     "Skip",
     "Stochastic",
     "available_noise_models",
+    "default_segment_length",
     "label_ordered_pairs",
     "order_only_teacher",
     "parse_noise",
@@ -518,6 +520,18 @@ def _parse_one(part: str, spec: str) -> _Base:
             + ",".join(f"{p}=..." for p in params)
             + "')"
         ) from None
+
+
+MYOPIC_SEGMENT_STEPS = 16
+"""Steps per segment under a myopic teacher when none is given: the paper's setting (a
+discount needs steps to act on)."""
+
+
+def default_segment_length(spec: str) -> int:
+    """Steps per segment when none is given: :data:`MYOPIC_SEGMENT_STEPS` where the spec's
+    first model is myopic, else 1 (the paper's single-step pairs)."""
+    first = parse_noise(spec.split("+")[0])
+    return MYOPIC_SEGMENT_STEPS if getattr(first, "name", "") == "myopic" else 1
 
 
 def parse_noise(spec: str) -> NoiseModel:

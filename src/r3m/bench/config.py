@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from r3m.bench.pools import PoolConfig
 from r3m.config import MAX_INT, MAX_SEEDS, check_positive_floats, check_positive_ints, check_seed
 from r3m.errors import InputError
-from r3m.noise import parse_noise
+from r3m.noise import default_segment_length, parse_noise
 
 __all__ = ["METHODS", "NOISES", "TEXT_NOISES", "BenchConfig", "quick_config"]
 
@@ -121,8 +121,8 @@ class BenchConfig:
                           seed=self.pool_seed)  # fmt: skip
 
     def segment_length(self, noise: str) -> int:
-        """16 steps for myopic noise (the paper's setting), else 1."""
-        return 16 if noise.split(":")[0].strip() == "myopic" else 1
+        """Steps per segment under ``noise``: :func:`r3m.noise.default_segment_length`."""
+        return default_segment_length(noise)
 
     def cells(self) -> list[tuple[str, str, int]]:
         """Every ``(pool, noise, seed)``, in run order."""

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import time
 from collections.abc import Generator
@@ -49,10 +50,15 @@ from r3m.runs import (
     to_jsonable,
     write_jsonl,
 )
-from r3m.stats import auroc, pearson
+from r3m.stats import auroc, corruption_split, pearson
 from r3m.workers import run_in_processes
 
 __all__ = ["run_bench"]
+
+
+def _or_none(value: float) -> float | None:
+    """A share, or None where it is undefined (NaN)."""
+    return None if math.isnan(value) else value
 
 
 def cell_key(pool: str, noise: str, seed: int) -> str:
@@ -238,11 +244,11 @@ def run_cell(
                 }  # fmt: skip
                 if group.loss.flags:
                     j = i - group.start
-                    hit = flagged[j]
+                    split = corruption_split(flagged[j].astype(np.float64), corrupted)
                     row["auroc"] = auroc(score[j], corrupted)
-                    row["flagged"] = float(hit.mean())
-                    row["precision"] = float(corrupted[hit].mean()) if hit.any() else None
-                    row["recall"] = float(hit[corrupted].mean()) if corrupted.any() else None
+                    row["flagged"] = split.flagged
+                    row["precision"] = _or_none(split.among_flagged)  # none flagged: undefined
+                    row["recall"] = _or_none(split.recall)  # none corrupted: undefined
                 if estimates is not None:
                     row["corruption_estimate"] = float(estimates[i - group.start])
                 rows.append(row)

@@ -19,7 +19,7 @@ from r3m.config import (
     check_seed,
 )
 from r3m.errors import InputError
-from r3m.noise import parse_noise
+from r3m.noise import default_segment_length, parse_noise
 from r3m.tracking import check_wandb_installed
 
 if TYPE_CHECKING:
@@ -230,10 +230,11 @@ class ControlConfig:
 
     @property
     def segment_steps(self) -> int:
-        """The segment length in use: as given, else 16 for myopic noise and 1 otherwise."""
+        """The segment length in use: as given, else the noise's default (16 steps for
+        myopic noise, 1 otherwise: :func:`r3m.noise.default_segment_length`)."""
         if self.segment_length is not None:
             return self.segment_length
-        return 16 if noise_name_and_rate(self.noise)[0] == "myopic" else 1
+        return default_segment_length(self.noise)
 
     @property
     def stage_timesteps(self) -> int:
@@ -278,7 +279,7 @@ def noise_name_and_rate(spec: str) -> tuple[str, float]:
     """``"stochastic:tau=2.0"`` gives ``("stochastic", 2.0)``: the first model of a spec and
     its first parameter (the paper's noise rate)."""
     model = parse_noise(spec.split("+")[0])
-    name = spec.split("+")[0].split(":")[0].strip().lower()
+    name = str(getattr(model, "name", ""))
     values = [getattr(model, f.name) for f in dataclasses.fields(model)]  # type: ignore[arg-type]
     return name, float(values[0]) if values else float("nan")
 

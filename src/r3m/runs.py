@@ -240,13 +240,12 @@ def claim_output(
                 f"folder, or pass --overwrite (r3m then keeps {'it' if one else 'them'} and "
                 "never replaces it)"
             )
-        unrecorded = [  # put here by someone else since (or beside a manifest r3m did not write)
-            n
-            for n in others
-            if n not in manifest["files"]
-            and n not in manifest["foreign"]
-            and not (cache or n.startswith(TEMP_PREFIX))
-        ]
+        recorded = {*manifest["files"], *manifest["foreign"]}
+        unrecorded = (  # put here by someone else since (or beside a manifest r3m did not write)
+            []
+            if cache
+            else [n for n in others if n not in recorded and not n.startswith(TEMP_PREFIX)]
+        )
         manifest["files"] = [n for n in manifest["files"] if n not in unproven]
         manifest["foreign"] = sorted({*manifest["foreign"], *unproven, *unrecorded})
     if manifest is None:
@@ -375,11 +374,14 @@ def record_output(path: str | os.PathLike[str]) -> None:
     library fills, files a library saved): called before such a write, and again after it
     for a file, whose digest it then records."""
     path = Path(path)
-    folders = _guard(path)
-    if folders and _plain_file(path):
-        digest = _digest_file(path)
-        if digest is not None:
-            _record_digests(folders, path.name, [digest])
+    _record_file(_guard(path), path)
+
+
+def _record_file(folders: Sequence[Path], path: Path) -> None:
+    """Record the bytes ``path`` holds now as r3m's in each of ``folders``' manifests."""
+    digest = _digest_file(path) if folders and _plain_file(path) else None
+    if digest is not None:
+        _record_digests(folders, path.name, [digest])
 
 
 def file_sha256(path: str | os.PathLike[str]) -> str:
@@ -605,9 +607,8 @@ def append_jsonl(path: str | os.PathLike[str], *rows: Mapping[str, Any]) -> None
     writer is ended first, so the rows start a line of their own."""
     path = Path(path)
     folders = _guard(path)
-    if folders:  # the rows so far, which a killed append may extend
-        before = _digest_file(path) if path.exists() else digest_bytes(b"")
-        _record_digests(folders, path.name, [before or digest_bytes(b"")])
+    if folders:  # the rows so far (none for a new file), which a killed append may extend
+        _record_digests(folders, path.name, [_digest_file(path) or digest_bytes(b"")])
     torn = False
     if path.exists() and path.stat().st_size > 0:
         with open(path, "rb") as existing:
@@ -618,8 +619,7 @@ def append_jsonl(path: str | os.PathLike[str], *rows: Mapping[str, Any]) -> None
         handle.write(("\n" if torn else "") + text)
         handle.flush()
         os.fsync(handle.fileno())
-    if folders:
-        record_output(path)
+    _record_file(folders, path)
 
 
 class RunDir:

@@ -89,6 +89,9 @@ _ROW_KINDS: dict[str, dict[str, tuple[str, ...]]] = {
 """The fields a control run's metrics rows must hold, by the row's kind; a stage row's other
 fields are measures (numbers, or null where undefined)."""
 
+_ANY = ("number", "str", "bool", "null", "list")
+"""The kinds any other field of a metrics row may take."""
+
 
 def _checked_rows(path: Path) -> list[dict[str, Any]]:
     """The rows of a run's ``metrics.jsonl``, each checked as input (it is read back)."""
@@ -96,12 +99,9 @@ def _checked_rows(path: Path) -> list[dict[str, Any]]:
     for number, row in enumerate(rows, 1):
         kind = row.get("kind") if isinstance(row, dict) else None
         schema = _ROW_KINDS.get(kind, {}) if isinstance(kind, str) else {}
-        others = ("number", "bool", "null") if kind == "stage" else tuple(_ANY)
+        others = ("number", "bool", "null") if kind == "stage" else _ANY
         check_row(row, f"{path}:{number}", schema, others)
     return rows
-
-
-_ANY = ("number", "str", "bool", "null", "list")
 
 
 def load_runs(paths: list[Path]) -> list[ControlRunData]:
@@ -119,9 +119,9 @@ def load_runs(paths: list[Path]) -> list[ControlRunData]:
         if not folders:
             raise InputError(f"{path}: no run folder (config.json) in it or below it")
         for folder in folders:
-            if folder.resolve() in seen:
+            if (real := folder.resolve()) in seen:
                 continue
-            seen.add(folder.resolve())
+            seen.add(real)
             config = read_json(folder / "config.json", "run config")
             if not isinstance(config, dict):
                 raise InputError(f"{folder / 'config.json'}: not a run config (a JSON object)")

@@ -46,7 +46,7 @@ def test_architecture_page_matches_the_tree() -> None:
 
 HISTORY = re.compile(
     r"\blegacy=|\bRenamed\b|RENAMED_FIELDS|is now called|r3m_lambda"
-    r"|_added_field_defaults|newer than the run"
+    r"|_added_field_defaults|newer than the run|_HASHED_UNLESS"
 )
 """What an old spelling's refusal or an old output's marker looks like in code: a 0.x
 package removes old spellings instead of carrying them."""
@@ -66,3 +66,4 @@ def test_the_history_grep_can_fail() -> None:
     assert HISTORY.search('claim_output(out, "plot", legacy=("table.md",))')
     assert HISTORY.search("raise InputError(f'{name} is now called {new}')")
     assert HISTORY.search("for key, value in _added_field_defaults().items():")
+    assert HISTORY.search('_HASHED_UNLESS = {"loss_param": None}')

@@ -4,6 +4,7 @@ equality, the selection rule and the report."""
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import signal
@@ -478,15 +479,25 @@ def test_run_sweep_refuses_a_foreign_folder(spec_file: Path, tmp_path: Path) -> 
     assert sorted(p.name for p in mine.iterdir()) == ["notes.txt", "runs"]
 
 
-def test_an_lm_run_key_is_stable() -> None:
+def test_a_run_key_hashes_every_field_but_the_display_ones() -> None:
+    from r3m.config import DISPLAY_ONLY
     from r3m.lm.baselines import DPOSettings
     from r3m.lm.run import LMRunConfig
+    from r3m.runs import to_jsonable
 
-    # fields at their defaults are left out of the hash, so a field added to LMRunConfig
-    # keeps this key, and a sweep keeps its finished runs
+    # every field counts, at its default too: a field added to a config changes the keys, and
+    # test_committed_sweeps_key_their_runs_as_the_code_does asks for the one-time migration
     config = LMRunConfig(model="m", data="d", method="dpo", inject_flips=0.25,
                          settings=DPOSettings(lr=1e-3))  # fmt: skip
-    assert run_key(config) == "8c86748430dc"
+    data = to_jsonable(config)
+    for part in (data, data["settings"]):
+        for name in DISPLAY_ONLY:
+            part.pop(name, None)
+    expected = hashlib.sha256(json.dumps(data, sort_keys=True).encode("utf-8")).hexdigest()
+    assert run_key(config) == expected[:12]
+    assert run_key(dataclasses.replace(config, inject_flips=0.3)) != run_key(config)
+    watched = dataclasses.replace(config, settings=dataclasses.replace(config.settings, wandb=True))
+    assert "wandb" in DISPLAY_ONLY and run_key(watched) == run_key(config)
 
 
 def test_lm_pipeline_sweep(tiny_policy: Path, tmp_path: Path) -> None:
@@ -597,3 +608,22 @@ def test_snapshot_copies_what_is_light_of_finished_runs(
     copy = str(tmp_path / "copy")
     assert main(["sweep", str(finished / "spec.yaml"), "--dry-run", "--out", copy]) == 0
     assert "10 runs (10 finished" in capsys.readouterr().out
+
+
+COMMITTED_SWEEPS = Path(__file__).resolve().parents[2] / "docs" / "results"
+
+
+@pytest.mark.parametrize("folder", ["lam-e2e/sweep", "lm-default/sweep"])
+def test_committed_sweeps_key_their_runs_as_the_code_does(folder: str) -> None:
+    # Every committed run folder is a run of its spec under today's run_key: a change to the
+    # keys (a config field added, a hashing rule) must migrate the committed folders once.
+    sweep = COMMITTED_SWEEPS / folder
+    keys = {run.key for run in load_spec(sweep / "spec.yaml").runs}
+    present = {path.name for path in (sweep / "runs").iterdir()}
+    assert present and present <= keys, sorted(present - keys)
+    logged = {
+        row["key"]
+        for row in map(json.loads, (sweep / "invocations.jsonl").read_text("utf-8").splitlines())
+        if "key" in row
+    }
+    assert logged <= keys, sorted(logged - keys)

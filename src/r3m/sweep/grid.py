@@ -38,6 +38,7 @@ from r3m.control.config import ControlConfig, control_config_from_dict, resolve_
 from r3m.errors import InputError
 from r3m.lm.local import check_model_folder
 from r3m.losses import loss_info
+from r3m.runs import to_jsonable
 
 __all__ = ["SweepRun", "SweepSpec", "expand", "load_spec", "run_key"]
 
@@ -97,19 +98,11 @@ class SweepSpec:
     """The YAML text the spec was read from (saved as the sweep's spec.yaml)."""
 
 
-# Fields left out of the hash while at these values, so that adding a field to a config
-# keeps the keys of the runs made before it.
-_HASHED_UNLESS = {"loss_param": None, "lam_share": None, "inject_noise": None}
-
-
 def _canonical(config: Any) -> dict[str, Any]:
-    data = json.loads(json.dumps(dataclasses.asdict(config)))
+    data = to_jsonable(config)
     for part in (data, data.get("settings") or {}):  # an LM run's settings too
         for name in DISPLAY_ONLY:
             part.pop(name, None)
-        for name, value in _HASHED_UNLESS.items():
-            if name in part and part[name] == value:
-                part.pop(name)
     return dict(data)
 
 

@@ -142,8 +142,30 @@ def test_segment_return_matches_loop() -> None:
     for gamma in (1.0, 0.9, 0.3):
         expected = torch.stack([sum(gamma**t * rewards[i, t] for t in range(7)) for i in range(5)])
         torch.testing.assert_close(segment_return(rewards, gamma), expected)
-    with pytest.raises(ValueError, match="gamma"):
-        segment_return(rewards, 0.0)
+    from r3m.reward import RewardTrainerConfig
+
+    # segment_return runs every batch and checks nothing: the config carrying gamma does, once
+    with pytest.raises(ValueError, match=r"gamma must lie in \(0, 1\]"):
+        RewardTrainerConfig(gamma=0.0)
+
+
+def test_a_built_loss_validates_nothing_per_batch(monkeypatch: pytest.MonkeyPatch) -> None:
+    import r3m.losses
+
+    margin = torch.linspace(-3, 3, 9)
+    built = {name: make_loss(name) for name in ("r3m", "r3mq", "cdpo")}
+    expected = {name: loss(margin) for name, loss in built.items()}
+
+    def refuse(*args: object) -> None:
+        raise AssertionError("validated again while training")
+
+    for name in ("check_lam", "check_lam_share", "_open_unit", "_check_param"):
+        monkeypatch.setattr(r3m.losses, name, refuse)
+    for name, loss in built.items():
+        for got, want in zip(loss(margin), expected[name], strict=True):
+            torch.testing.assert_close(got, want)
+    with pytest.raises(AssertionError, match="validated again"):  # the check can fail
+        r3m.losses.r3m_loss(margin, 0.3)
 
 
 def test_registry_dispatch_and_clear_error() -> None:

@@ -255,10 +255,10 @@ def test_configs_default_to_the_scale_free_form() -> None:
     from r3m.lm.settings import RewardSettings
     from r3m.reward import RewardTrainerConfig
 
-    assert ControlConfig().reward_config().make_loss().name == "r3mq"
-    assert ControlConfig(lam=0.7).reward_config().make_loss().name == "r3m"
-    assert ControlConfig(lam_share=0.1).reward_config().make_loss().param == 0.1
-    assert RewardTrainerConfig().make_loss().name == "r3mq"
+    assert ControlConfig().reward_config().pair_loss.name == "r3mq"
+    assert ControlConfig(lam=0.7).reward_config().pair_loss.name == "r3m"
+    assert ControlConfig(lam_share=0.1).reward_config().pair_loss.param == 0.1
+    assert RewardTrainerConfig().pair_loss.name == "r3mq"
     with pytest.raises(InputError, match="not both"):
         ControlConfig(lam="auto", lam_share=0.2)
     for config in (RewardTrainerConfig, DPOSettings, RewardSettings):

@@ -27,9 +27,11 @@ from r3m.errors import InputError
 __all__ = [
     "EXIT_INTERRUPTED",
     "EXIT_TERMINATED",
+    "CarriesParsed",
     "UsageError",
     "add_config_arguments",
     "add_overwrite",
+    "carry",
     "check_booleans",
     "check_count_flag",
     "check_finite",
@@ -53,6 +55,30 @@ EXIT_TERMINATED = 143
 DISPLAY_ONLY = ("progress", "tensorboard", "wandb")
 """Config fields that do not change a run's results: left out of a sweep run's key and of
 the comparison a resume makes with the run's saved config."""
+
+
+def carry(config: CarriesParsed, name: str, value: object) -> None:
+    """Attach to a frozen config, in its ``__post_init__``, an object parsed from its fields
+    (a noise model, a configured loss), so downstream code uses it instead of parsing again.
+
+    Not a dataclass field: not saved in config.json, not hashed into a sweep key, not
+    compared; ``dataclasses.replace`` builds a new config, which parses its own.
+    """
+    object.__setattr__(config, name, value)
+
+
+class CarriesParsed:
+    """Base of the configs that :func:`carry` parsed objects: such a config is pickled as
+    its fields alone and rebuilt from them (validated again, in the process that loads it),
+    since what it carries may hold closures that cannot be pickled."""
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.init}  # type: ignore[arg-type]
+        return (_rebuild, (type(self), fields))
+
+
+def _rebuild(cls: type[C], fields: dict[str, Any]) -> C:
+    return cls(**fields)
 
 
 class UsageError(InputError):

@@ -135,7 +135,11 @@ def r3m_threshold(lam: float) -> float:
     Returns:
         The threshold; positive for ``lam < 0.5``, negative for ``lam > 0.5``.
     """
-    lam = check_lam(lam)
+    return _threshold_of(check_lam(lam))
+
+
+def _threshold_of(lam: float) -> float:
+    # r3m_threshold without the check: for a lam validated once where the loss was built
     return math.log1p(-lam) - math.log(lam)
 
 
@@ -170,7 +174,10 @@ def r3m_delta(margin: Tensor, lam: float) -> Tensor:
     Raises:
         ValueError: if ``lam`` is outside (0, 1).
     """
-    threshold = r3m_threshold(lam)
+    return _delta_at(margin, r3m_threshold(lam))
+
+
+def _delta_at(margin: Tensor, threshold: float) -> Tensor:
     # rsub then an in-place clamp: two kernels and one allocation (c - margin is a fresh tensor)
     return torch.rsub(margin.detach(), threshold).clamp_min_(0.0)
 
@@ -193,7 +200,13 @@ def r3m_loss(margin: Tensor, lam: float) -> tuple[Tensor, Tensor]:
     Returns:
         ``(loss, delta)``, both of the margin's shape, no reduction; ``delta`` is detached.
     """
-    delta = r3m_delta(margin, lam)
+    lam = check_lam(lam)
+    return _r3m_loss_at(margin, lam, _threshold_of(lam))
+
+
+def _r3m_loss_at(margin: Tensor, lam: float, threshold: float) -> tuple[Tensor, Tensor]:
+    # r3m_loss for a lam checked once and its threshold computed once (a PairLoss's closure)
+    delta = _delta_at(margin, threshold)
     neg_delta = delta.neg()
     # The graph holds three ops (sub, softplus, add with alpha) instead of five: on small
     # batches every op is dispatch overhead (BENCHMARKS.md). softplus(-x) is the
@@ -215,11 +228,9 @@ def segment_return(rewards: Tensor, gamma: float = 1.0) -> Tensor:
     Returns:
         Returns of shape ``(...)``.
 
-    Raises:
-        ValueError: if ``gamma`` is outside (0, 1].
+    ``gamma`` is not checked here (this runs every batch): the configs that carry it
+    (``RewardTrainerConfig``) validate it once.
     """
-    if not 0.0 < gamma <= 1.0:
-        raise InputError(f"gamma must lie in (0, 1], got {gamma!r}")
     if gamma == 1.0:
         return rewards.sum(dim=-1)
     steps = torch.arange(rewards.shape[-1], dtype=rewards.dtype, device=rewards.device)
@@ -261,6 +272,11 @@ def cdpo_loss(margin: Tensor, eps: float) -> Tensor:
     """
     if not 0.0 <= eps < 0.5:
         raise InputError(f"eps must lie in [0, 0.5), got {eps!r}")
+    return _cdpo_at(margin, eps)
+
+
+def _cdpo_at(margin: Tensor, eps: float) -> Tensor:
+    # cdpo_loss for an eps the registry checked once (_check_param)
     return (1 - eps) * bt_loss(margin) + eps * bt_loss(-margin)
 
 
@@ -274,9 +290,10 @@ def _check_param(name: str, param: str, value: float, low: float, high: float,
     below = number <= high if closed_high else number < high
     if isinstance(value, bool) or not (above and below):
         left, right = "[" if closed_low else "(", "]" if closed_high else ")"
-        raise InputError(
-            f"{name}: {param} must lie in {left}{low:g}, {high:g}{right}, got {value!r}"
-        )
+        interval = f"{left}{low:g}, {high:g}{right}"
+        if interval == "(0, 1)":
+            interval = "the open interval (0, 1)"  # as check_lam and check_lam_share say it
+        raise InputError(f"{name}: {param} must lie in {interval}, got {value!r}")
     return number
 
 
@@ -602,8 +619,10 @@ def _build_ce(value: float | None) -> PairLoss:
 
 def _build_r3m(value: float | None) -> PairLoss:
     assert value is not None
-    lam = check_lam(value)
-    return PairLoss("r3m", lam, lambda m: r3m_loss(m, lam), flags=True)
+    assert value is not None  # checked once, by make_loss (LossInfo.check); none per batch
+    lam = float(value)
+    threshold = _threshold_of(lam)
+    return PairLoss("r3m", lam, lambda m: _r3m_loss_at(m, lam, threshold), flags=True)
 
 
 def _build_drdpo(value: float | None) -> PairLoss:
@@ -679,7 +698,7 @@ _REGISTRY: dict[str, LossInfo] = {
     "ce": LossInfo(_build_ce, summary="Bradley-Terry cross-entropy (DPO's sigmoid loss)"),
     "r3m": LossInfo(_build_r3m, "lam", 0.5, _OPEN_UNIT, (0.1, 0.3, 0.5, 0.7, 0.9),
                     "R^3M: l1-perturbed Bradley-Terry, delta by soft thresholding", "r3mq"),
-    "cdpo": LossInfo(_mean_loss("cdpo", cdpo_loss), "eps", 0.1, (0.0, 0.5, True, False),
+    "cdpo": LossInfo(_mean_loss("cdpo", _cdpo_at), "eps", 0.1, (0.0, 0.5, True, False),
                      (0.1, 0.2, 0.3), "conservative DPO: label smoothing at eps"),
     "rdpo": LossInfo(_mean_loss("rdpo", rdpo_loss), "eps", 0.1, (0.0, 0.5, True, False),
                      (0.1, 0.2, 0.3), "robust DPO: unbiased loss told the flip rate eps"),
@@ -787,8 +806,6 @@ def configured_loss(
     if info.param == "lam":
         if param is not None:
             raise InputError(f"loss {name!r} takes lam, not loss_param (got {param!r})")
-        if lam is not None:
-            check_lam(lam)
         check_lam_choice(lam, lam_share)
         if lam is None and info.share_form is not None:
             share = LAM_SHARE_DEFAULT if lam_share is None else check_lam_share(lam_share)

@@ -51,10 +51,12 @@ __all__ = [
     "Stochastic",
     "available_noise_models",
     "default_segment_length",
+    "first_model",
     "label_ordered_pairs",
     "order_only_teacher",
     "parse_noise",
     "rational_labels",
+    "stage_names",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -527,11 +529,22 @@ MYOPIC_SEGMENT_STEPS = 16
 discount needs steps to act on)."""
 
 
-def default_segment_length(spec: str) -> int:
-    """Steps per segment when none is given: :data:`MYOPIC_SEGMENT_STEPS` where the spec's
-    first model is myopic, else 1 (the paper's single-step pairs)."""
-    first = parse_noise(spec.split("+")[0])
-    return MYOPIC_SEGMENT_STEPS if getattr(first, "name", "") == "myopic" else 1
+def first_model(model: NoiseModel) -> NoiseModel:
+    """The first stage of a composed model (the model itself when it is one stage): the one
+    whose name and rate label a run."""
+    return model.models[0] if isinstance(model, Compose) else model
+
+
+def stage_names(model: NoiseModel) -> tuple[str, ...]:
+    """The registry names of a model's stages, first applied first."""
+    stages = model.models if isinstance(model, Compose) else (model,)
+    return tuple(str(getattr(stage, "name", "")) for stage in stages)
+
+
+def default_segment_length(model: NoiseModel) -> int:
+    """Steps per segment when none is given: :data:`MYOPIC_SEGMENT_STEPS` where the model's
+    first stage is myopic, else 1 (the paper's single-step pairs)."""
+    return MYOPIC_SEGMENT_STEPS if stage_names(model)[0] == "myopic" else 1
 
 
 def parse_noise(spec: str) -> NoiseModel:

@@ -20,7 +20,13 @@ from numpy.typing import NDArray
 from torch import Tensor, nn
 from tqdm.auto import tqdm
 
-from r3m.config import check_finite, check_positive_floats, check_positive_ints
+from r3m.config import (
+    CarriesParsed,
+    carry,
+    check_finite,
+    check_positive_floats,
+    check_positive_ints,
+)
 from r3m.console import show_progress
 from r3m.data import PairStore
 from r3m.errors import InputError
@@ -92,7 +98,7 @@ class RewardMLP(nn.Module):
 
 
 @dataclass(frozen=True)
-class RewardTrainerConfig:
+class RewardTrainerConfig(CarriesParsed):
     """How to fit a reward on preference pairs."""
 
     loss: str = "r3m"
@@ -122,16 +128,20 @@ class RewardTrainerConfig:
     """Show a progress bar."""
 
     def __post_init__(self) -> None:
-        configured_loss(self.loss, self.lam, self.loss_param, self.lam_share)
+        carry(self, "_pair_loss", configured_loss(self.loss, self.lam, self.loss_param,
+                                                  self.lam_share))  # fmt: skip
         check_positive_ints(self, ("epochs", "batch_size"))
         check_positive_floats(self, ("lr",))
         check_finite(self, ("weight_decay", "gamma"), low=0.0)
         if not 0.0 < self.gamma <= 1.0:
             raise InputError(f"gamma must lie in (0, 1], got {self.gamma!r}")
 
-    def make_loss(self) -> PairLoss:
-        """The loss this config names, with its parameter."""
-        return configured_loss(self.loss, self.lam, self.loss_param, self.lam_share)
+    @property
+    def pair_loss(self) -> PairLoss:
+        """The loss this config names, with its parameter: built once, when the config was
+        made (a PairLoss holds no state, so trainers share it)."""
+        loss: PairLoss = self.__dict__["_pair_loss"]
+        return loss
 
 
 def soft_label_loss(loss_fn: PairLoss, margin: Tensor, labels: Tensor) -> tuple[Tensor, Tensor]:
@@ -232,7 +242,7 @@ class RewardTrainer:
         """Wrap ``model`` (per-step features -> per-step rewards) with ``config``."""
         self.model = model
         self.config = config
-        self.loss_fn = config.make_loss()
+        self.loss_fn = config.pair_loss
         self.optimizer = torch.optim.Adam(
             model.parameters(), lr=config.lr, weight_decay=config.weight_decay
         )

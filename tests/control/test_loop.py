@@ -434,7 +434,7 @@ def test_every_loss_and_lambda_form_trains_as_it_says_or_is_refused(loss: str, f
         with pytest.raises(InputError, match=r"lam auto is R\^3M's|takes lam, not lam_share"):
             tiny(loss=loss, **value)
         return
-    built = tiny(loss=loss, **value).reward_config().make_loss()
+    built = tiny(loss=loss, **value).reward_config().pair_loss
     if form == "raw" and takes_lam:
         assert (built.name, built.param) == (loss, 0.3)
     elif form == "share" and takes_lam:  # the scale-free form: the batch quantile

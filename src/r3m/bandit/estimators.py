@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from r3m.bandit.instance import BanditData
 from r3m.errors import InputError
-from r3m.losses import bt_loss, check_lam, r3m_loss
+from r3m.losses import bt_loss, make_loss
 
 __all__ = [
     "Fit",
@@ -126,16 +126,15 @@ def fit_profiled(
     Returns:
         The fit; ``delta = r3m_delta(m(R_hat), lam)``.
     """
-    if lam is not None:
-        check_lam(lam)
+    robust = None if lam is None else make_loss("r3m", lam=lam)  # lam checked once, here
     sign = _observed_sign(data)
     step = 1.0 / _lipschitz(data, dim)
 
     def objective(reward: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         margin = _margins(reward, data, sign)
-        if lam is None:
+        if robust is None:
             return bt_loss(margin).mean(), torch.zeros_like(margin)
-        loss, delta = r3m_loss(margin, lam)
+        loss, delta = robust(margin)
         return loss.mean(), delta
 
     current = np.zeros(dim)

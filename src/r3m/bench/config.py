@@ -6,9 +6,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from r3m.bench.pools import PoolConfig
-from r3m.config import MAX_INT, MAX_SEEDS, check_positive_floats, check_positive_ints, check_seed
+from r3m.config import (
+    MAX_INT,
+    MAX_SEEDS,
+    CarriesParsed,
+    carry,
+    check_positive_floats,
+    check_positive_ints,
+    check_seed,
+)
 from r3m.errors import InputError
-from r3m.noise import default_segment_length, parse_noise
+from r3m.noise import NoiseModel, default_segment_length, parse_noise, stage_names
 
 __all__ = ["METHODS", "NOISES", "TEXT_NOISES", "BenchConfig", "quick_config"]
 
@@ -29,7 +37,7 @@ TEXT_NOISES = {"flip", "mistake", "flip_exact"}
 
 
 @dataclass(frozen=True)
-class BenchConfig:
+class BenchConfig(CarriesParsed):
     """What ``r3m bench`` measures."""
 
     pools: tuple[str, ...] = ("HalfCheetah-v5", "Hopper-v5")
@@ -84,8 +92,7 @@ class BenchConfig:
             loss_info(method)
         if "ce" not in self.methods:
             raise InputError("methods must include ce, the reference of every difference")
-        for spec in self.noises:
-            parse_noise(spec)
+        carry(self, "_noise_models", {spec: parse_noise(spec) for spec in self.noises})
         counts = ("seeds", "train_pairs", "train_pairs_long", "val_pairs", "test_pairs")
         check_positive_ints(self, (*counts, "batch_size", "pool_steps", "workers"))
         if self.seeds > MAX_SEEDS:
@@ -104,9 +111,8 @@ class BenchConfig:
         for env in self.pools:
             self.pool_config(env)
             if env.startswith("text:"):
-                for spec in self.noises:
-                    names = {part.split(":")[0].strip() for part in spec.split("+")}
-                    if names - TEXT_NOISES:
+                for spec, model in self.__dict__["_noise_models"].items():
+                    if set(stage_names(model)) - TEXT_NOISES:
                         raise InputError(
                             f"noise {spec!r} needs a true reward; the text pool {env} has only "
                             f"its file's order: use {', '.join(sorted(TEXT_NOISES))}"
@@ -120,9 +126,14 @@ class BenchConfig:
         return PoolConfig(env=env, budgets=self.pool_budgets, steps=self.pool_steps,
                           seed=self.pool_seed)  # fmt: skip
 
+    def noise_model(self, noise: str) -> NoiseModel:
+        """The teacher of ``noise`` (one of ``noises``), parsed once when the config was made."""
+        model: NoiseModel = self.__dict__["_noise_models"][noise]
+        return model
+
     def segment_length(self, noise: str) -> int:
         """Steps per segment under ``noise``: :func:`r3m.noise.default_segment_length`."""
-        return default_segment_length(noise)
+        return default_segment_length(self.noise_model(noise))
 
     def cells(self) -> list[tuple[str, str, int]]:
         """Every ``(pool, noise, seed)``, in run order."""

@@ -37,7 +37,7 @@ from r3m.bench.pools import Pool, load_pool
 from r3m.control.segments import Segments, sample_pair_indices
 from r3m.errors import InputError
 from r3m.losses import loss_info, make_loss
-from r3m.noise import parse_noise, rational_labels
+from r3m.noise import rational_labels
 from r3m.reward import RewardMLP
 from r3m.runs import (
     append_jsonl,
@@ -146,7 +146,7 @@ class CellData:
 def cell_data(config: BenchConfig, pool: Pool, noise_spec: str, seed: int) -> CellData:
     """Draw the cell ``(pool, noise_spec, seed)``'s pairs and labels."""
     rng = np.random.default_rng(seed)
-    noise = parse_noise(noise_spec)
+    noise = config.noise_model(noise_spec)
     if pool.fixed_pairs:
         train = _fixed_pairs(pool, "train", config.train_pairs, noise, rng)
         val = _fixed_pairs(pool, "val", config.val_pairs, noise, rng)

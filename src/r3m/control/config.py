@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
 from r3m.config import (
+    CarriesParsed,
+    carry,
     check_booleans,
     check_finite,
     check_positive_floats,
@@ -19,10 +21,11 @@ from r3m.config import (
     check_seed,
 )
 from r3m.errors import InputError
-from r3m.noise import default_segment_length, parse_noise
+from r3m.noise import NoiseModel, default_segment_length, first_model, parse_noise
 from r3m.tracking import check_wandb_installed
 
 if TYPE_CHECKING:
+    from r3m.losses import PairLoss
     from r3m.reward import RewardTrainerConfig
 
 __all__ = [
@@ -105,7 +108,7 @@ class PPOConfig:
 
 
 @dataclass(frozen=True)
-class ControlConfig:
+class ControlConfig(CarriesParsed):
     """One preference-based RL run (or, with ``oracle=True``, PPO on the true reward)."""
 
     env_id: str = "HalfCheetah-v5"
@@ -208,25 +211,48 @@ class ControlConfig:
                     f"segment_length {self.segment_length} is longer than a rollout per "
                     f"environment (ppo n_steps {self.ppo.n_steps}); no pair could be cut"
                 )
-        from r3m.losses import check_lam_choice, configured_loss, loss_info  # imports torch
-
-        check_lam_choice(self.lam, self.lam_share)
         if self.lam == "auto":
+            from r3m.losses import check_lam_choice, loss_info  # imports torch
+
+            check_lam_choice(self.lam, self.lam_share)
             if self.loss != "r3m":  # the loop refits R^3M itself at the lambda it estimates
                 raise InputError(
                     f"lam auto is R^3M's (loss r3m); loss {self.loss!r} takes "
                     f"{loss_info(self.loss).param or 'no parameter'}, not lam auto"
                 )
-            configured_loss(self.loss, 0.5, self.loss_param)
-        else:
-            configured_loss(self.loss, self.lam, self.loss_param, self.lam_share)
         check_positive_floats(self, ("reward_lr",))
         check_finite(self, ("reward_weight_decay", "test_fraction"), low=0.0)
         if not 0.0 < self.test_fraction < 1.0:
             raise InputError(f"test_fraction must lie in (0, 1), got {self.test_fraction!r}")
         if self.preset not in ("none", "paper"):
             raise InputError(f"preset must be 'none' or 'paper', got {self.preset!r}")
-        parse_noise(self.noise)  # raises NoiseSpecError (a ValueError) naming the bad part
+        # raises NoiseSpecError (an InputError) naming the bad part
+        carry(self, "_noise_model", parse_noise(self.noise))
+        from r3m.reward import RewardTrainerConfig  # imports torch: on first use
+
+        # the loss fields are validated here, once, by the reward trainer's own config
+        carry(self, "_reward_config", RewardTrainerConfig(
+            loss=self.loss,
+            lam=0.5 if self.lam == "auto" else self.lam,  # the first fit's under auto
+            lam_share=self.lam_share,
+            loss_param=self.loss_param,
+            epochs=self.reward_epochs,
+            batch_size=self.reward_batch_size,
+            lr=self.reward_lr,
+            weight_decay=self.reward_weight_decay,
+        ))  # fmt: skip
+
+    @property
+    def noise_model(self) -> NoiseModel:
+        """The teacher ``noise`` names, parsed once when the config was made."""
+        model: NoiseModel = self.__dict__["_noise_model"]
+        return model
+
+    @property
+    def pair_loss(self) -> PairLoss:
+        """The loss ``loss``, ``lam``, ``lam_share`` and ``loss_param`` name, built once when
+        the config was made (under ``lam`` auto: R^3M at 0.5, the first fit's)."""
+        return self.reward_config().pair_loss
 
     @property
     def segment_steps(self) -> int:
@@ -234,7 +260,7 @@ class ControlConfig:
         myopic noise, 1 otherwise: :func:`r3m.noise.default_segment_length`)."""
         if self.segment_length is not None:
             return self.segment_length
-        return default_segment_length(self.noise)
+        return default_segment_length(self.noise_model)
 
     @property
     def stage_timesteps(self) -> int:
@@ -242,19 +268,10 @@ class ControlConfig:
         return self.rollouts_per_stage * self.ppo.rollout_steps
 
     def reward_config(self) -> RewardTrainerConfig:
-        """The reward trainer's config (segment returns undiscounted, as the teachers see)."""
-        from r3m.reward import RewardTrainerConfig
-
-        return RewardTrainerConfig(
-            loss=self.loss,
-            lam=0.5 if self.lam == "auto" else self.lam,
-            lam_share=self.lam_share,
-            loss_param=self.loss_param,
-            epochs=self.reward_epochs,
-            batch_size=self.reward_batch_size,
-            lr=self.reward_lr,
-            weight_decay=self.reward_weight_decay,
-        )
+        """The reward trainer's config (segment returns undiscounted, as the teachers see),
+        built once when this config was made."""
+        config: RewardTrainerConfig = self.__dict__["_reward_config"]
+        return config
 
 
 def control_config_from_dict(values: Mapping[str, Any]) -> ControlConfig:
@@ -278,7 +295,7 @@ def control_config_from_dict(values: Mapping[str, Any]) -> ControlConfig:
 def noise_name_and_rate(spec: str) -> tuple[str, float]:
     """``"stochastic:tau=2.0"`` gives ``("stochastic", 2.0)``: the first model of a spec and
     its first parameter (the paper's noise rate)."""
-    model = parse_noise(spec.split("+")[0])
+    model = first_model(parse_noise(spec))
     name = str(getattr(model, "name", ""))
     values = [getattr(model, f.name) for f in dataclasses.fields(model)]  # type: ignore[arg-type]
     return name, float(values[0]) if values else float("nan")

@@ -51,7 +51,7 @@ from r3m.data import PairStore
 from r3m.errors import InputError
 from r3m.lam import auto_lam, lam_for_share
 from r3m.losses import make_loss
-from r3m.noise import parse_noise, rational_labels
+from r3m.noise import rational_labels
 from r3m.reward import RewardMLP, RewardTrainer
 from r3m.runs import (
     TIMING,
@@ -224,7 +224,7 @@ class ControlRun:
         torch.set_num_threads(config.torch_threads)
         set_random_seed(config.seed)  # torch, numpy and random: r_hat's init, PPO's sampling
         self.rng = np.random.default_rng(config.seed)
-        self.noise = parse_noise(config.noise)
+        self.noise = config.noise_model
         ppo = config.ppo
         self.buffer = TransitionBuffer(ppo.n_envs)
         self.venv = make_vec_env(config.env_id, ppo.n_envs, config.seed)

@@ -1,4 +1,4 @@
-"""How ``make demo``'s paired setting was chosen (r3m.control.demo): on the benchmark's
+"""How ``make demo``'s paired setting was chosen (r3m.demo): on the benchmark's
 Hopper-v5 pool, seeds 0-9 only (the demo reports seeds 10-19), CE, R^3M at its default
 (``r3mq`` at ``lam_share`` 0.2) and Dr. DPO at its default, for two noises where the
 benchmark shows R^3M ahead of CE (random flips at 30%, the irrational teacher at p = 1/2) at

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from pathlib import Path
 
@@ -67,3 +68,126 @@ def test_the_history_grep_can_fail() -> None:
     assert HISTORY.search("raise InputError(f'{name} is now called {new}')")
     assert HISTORY.search("for key, value in _added_field_defaults().items():")
     assert HISTORY.search('_HASHED_UNLESS = {"loss_param": None}')
+
+
+def _config_fields() -> dict[str, set[str]]:
+    """Every config class's init fields (the TRL configs' own fields, beside TRL's)."""
+    from trl import DPOConfig, RewardConfig
+
+    from r3m.audit.config import AuditConfig
+    from r3m.bandit.config import BanditConfig
+    from r3m.bench.config import BenchConfig
+    from r3m.control.config import ControlConfig, PPOConfig
+    from r3m.lm.baselines import DPOSettings
+    from r3m.lm.dpo import R3MDPOConfig
+    from r3m.lm.reward import R3MRewardConfig
+    from r3m.lm.run import LMRunConfig
+    from r3m.lm.settings import RewardSettings, SFTSettings
+    from r3m.reward import RewardTrainerConfig
+
+    plain = (ControlConfig, PPOConfig, RewardTrainerConfig, BenchConfig, AuditConfig,
+             BanditConfig, LMRunConfig, DPOSettings, SFTSettings, RewardSettings)  # fmt: skip
+    fields = {cls.__name__: {f.name for f in dataclasses.fields(cls) if f.init} for cls in plain}
+    for cls, base in ((R3MDPOConfig, DPOConfig), (R3MRewardConfig, RewardConfig)):
+        theirs = {f.name for f in dataclasses.fields(base)}
+        fields[cls.__name__] = {f.name for f in dataclasses.fields(cls)} - theirs
+    return fields
+
+
+def _glossary() -> tuple[dict[str, set[str]], str]:
+    text = (ROOT / "docs" / "architecture.md").read_text("utf-8")
+    section = text.split("## Glossary: one name per concept", 1)[1].split("\n## ", 1)[0]
+    rows: dict[str, set[str]] = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) != 3 or cells[1] in ("name", "---"):
+            continue
+        (name,) = re.findall(r"`(\w+)`", cells[1])
+        assert name not in rows, f"glossary names {name} twice"
+        rows[name] = set(re.findall(r"`(\w+)`", cells[2]))
+    return rows, section.split("**Not one name yet**", 1)[1]
+
+
+def test_the_glossary_matches_the_configs_and_the_registry() -> None:
+    from r3m.losses import available_losses, loss_info
+
+    fields = _config_fields()
+    rows, pending = _glossary()
+    holders: dict[str, set[str]] = {}
+    for config, names in fields.items():
+        for name in names:
+            holders.setdefault(name, set()).add(config)
+    shared = {name for name, where in holders.items() if len(where) > 1}
+    assert shared <= set(rows), (
+        f"shared fields missing from the glossary: {sorted(shared - set(rows))}"
+    )
+    losses = set(available_losses())
+    takers: dict[str, set[str]] = {}
+    for loss in losses:
+        param = loss_info(loss).param
+        if param is not None:
+            takers.setdefault(param, set()).add(loss)
+    assert set(takers) <= set(rows), sorted(set(takers) - set(rows))
+    for name, where in rows.items():
+        assert where & set(fields) == holders.get(name, set()), (name, sorted(where & set(fields)))
+        assert where & losses == takers.get(name, set()), (name, sorted(where & losses))
+    # what is not one name yet exists (fixed ones leave the list)
+    named = set(re.findall(r"`(\w+)`", pending)) - set(fields) - losses - {"lm"}
+    everywhere = set(holders) | set(takers)
+    assert named <= everywhere, sorted(named - everywhere)
+
+
+def test_the_glossary_check_can_fail() -> None:
+    rows, _ = _glossary()
+    assert "gamma" in rows and "PPOConfig" in rows["gamma"]
+    assert "BenchConfig" not in rows["lam"]  # so a wrong "where" would differ from the fields
+
+
+def _package_imports() -> dict[str, set[str]]:
+    """Which of r3m's subpackages each subpackage imports (in-function imports included)."""
+    import ast
+
+    packages = {p.name for p in PACKAGE.iterdir() if (p / "__init__.py").is_file()}
+    graph: dict[str, set[str]] = {name: set() for name in packages}
+    for package in packages:
+        for path in (PACKAGE / package).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text("utf-8"))):
+                names = (
+                    [a.name for a in node.names] if isinstance(node, ast.Import)
+                    else [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level
+                    else []
+                )  # fmt: skip
+                for name in names:
+                    parts = name.split(".")
+                    inside = parts[0] == "r3m" and len(parts) > 1 and parts[1] in packages
+                    if inside and parts[1] != package:
+                        graph[package].add(parts[1])
+    return graph
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str]:
+    def visit(node: str, path: list[str]) -> list[str]:
+        if node in path:
+            return [*path[path.index(node) :], node]
+        for nxt in sorted(graph.get(node, ())):
+            found = visit(nxt, [*path, node])
+            if found:
+                return found
+        return []
+
+    for start in sorted(graph):
+        found = visit(start, [])
+        if found:
+            return found
+    return []
+
+
+def test_no_import_cycle_between_packages() -> None:
+    graph = _package_imports()
+    assert "lm" not in graph["audit"] and "bench" not in graph["control"]
+    assert not _cycle(graph), " -> ".join(_cycle(graph))
+
+
+def test_the_cycle_check_can_fail() -> None:
+    assert _cycle({"audit": {"lm"}, "lm": {"audit"}}) == ["audit", "lm", "audit"]
+    assert not _cycle({"audit": set(), "lm": {"audit"}})

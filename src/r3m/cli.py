@@ -19,7 +19,13 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from r3m import __version__
-from r3m.config import EXIT_INTERRUPTED, EXIT_TERMINATED, UsageError, add_overwrite
+from r3m.config import (
+    EXIT_INTERRUPTED,
+    EXIT_TERMINATED,
+    UsageError,
+    add_overwrite,
+    apply_config_file,
+)
 from r3m.console import filter_known_warnings, set_quiet, set_verbose
 from r3m.data import FORMATS, SOURCE_HELP
 from r3m.errors import InputError, Terminated
@@ -248,7 +254,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     handler: Callable[[argparse.Namespace], int] = args.handler
     previous = _raise_on_sigterm()
     try:
-        return handler(args)
+        return handler(apply_config_file(parser, argv, args))
     except InputError as err:
         print(f"r3m: error: {_one_line(str(err))}", file=sys.stderr)
         return EXIT_BAD_INPUT

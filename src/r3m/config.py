@@ -22,6 +22,8 @@ import types
 import typing
 from typing import Any, TypeVar
 
+import yaml
+
 from r3m.errors import InputError
 
 __all__ = [
@@ -30,7 +32,9 @@ __all__ = [
     "CarriesParsed",
     "UsageError",
     "add_config_arguments",
+    "add_config_file",
     "add_overwrite",
+    "apply_config_file",
     "carry",
     "check_booleans",
     "check_count_flag",
@@ -42,6 +46,7 @@ __all__ = [
     "config_from_args",
     "field_docs",
     "is_number",
+    "read_yaml",
 ]
 
 C = TypeVar("C")
@@ -55,6 +60,39 @@ EXIT_TERMINATED = 143
 DISPLAY_ONLY = ("progress", "tensorboard", "wandb")
 """Config fields that do not change a run's results: left out of a sweep run's key and of
 the comparison a resume makes with the run's saved config."""
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):  # type: ignore[misc]  # PyYAML ships no types
+    """YAML's safe loader that refuses a mapping naming a key twice (the safe loader keeps
+    the last silently: which one did the author mean?)."""
+
+
+def _unique_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict[Any, Any]:
+    seen: dict[Any, int] = {}
+    for key_node, _ in node.value:
+        if key_node.tag == "tag:yaml.org,2002:merge":  # <<: *anchor, which keys may override
+            continue
+        key = loader.construct_object(key_node, deep=True)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None,
+                None,
+                f"duplicate key {key!r} (first on line {seen[key]})",
+                key_node.start_mark,
+            )
+        seen[key] = key_node.start_mark.line + 1
+    return dict(loader.construct_mapping(node, deep=True))
+
+
+_UniqueKeyLoader.add_constructor(
+    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG,
+    _unique_mapping,
+)
+
+
+def read_yaml(text: str) -> Any:
+    """``text`` as YAML with the safe loader, a key named twice in a mapping refused."""
+    return yaml.load(text, Loader=_UniqueKeyLoader)
 
 
 def carry(config: CarriesParsed, name: str, value: object) -> None:
@@ -343,3 +381,123 @@ def config_from_args(
             values[field.name] = tuple(value) if isinstance(value, list) else value
     values.update(overrides)
     return cls(**values)
+
+
+CONFIG_FILE_HELP = (
+    "start from FILE, a YAML mapping or a run's own config.json: its fields are this "
+    "command's defaults, and flags given on the command line override them"
+)
+
+
+def add_config_file(
+    parser: argparse.ArgumentParser,
+    *configs: tuple[type, str],
+    skip: tuple[str, ...] = (),
+    fixed: dict[str, Any] | None = None,
+    flat: tuple[str, ...] = (),
+) -> None:
+    """Add ``--config FILE`` to a run-starting command whose flags come from ``configs``
+    (each a dataclass and the prefix :func:`add_config_arguments` gave it; a nested config
+    is a mapping under its prefix in the file). ``fixed`` fields are set by the command
+    itself (``oracle`` by ``control oracle``): a file may repeat them, not change them. A
+    prefix in ``flat`` nests its fields in the file (``settings.lr`` of an ``lm dpo`` run's
+    run.json) while their flags carry no prefix (``--lr``).
+    :func:`apply_config_file` reads the file once the command line is parsed."""
+    fields: dict[str, str] = {}
+    for cls, prefix in configs:
+        for field in dataclasses.fields(cls):
+            if field.init and field.name not in skip:
+                key = f"{prefix}.{field.name}" if prefix else field.name
+                nested = prefix and prefix not in flat
+                fields[key] = f"{prefix}_{field.name}" if nested else field.name
+    parser.add_argument("--config", type=str, default=None, dest="config_file", metavar="FILE",
+                        help=CONFIG_FILE_HELP)  # fmt: skip
+    required = []
+    for action in parser._actions:  # argparse has no public list of a parser's options
+        if action.required and action.dest in fields.values():
+            action.required = False  # the file may give it: apply_config_file checks it
+            required.append((action.dest, "/".join(action.option_strings)))
+    parser.set_defaults(config_parser=parser, config_fields=fields, config_fixed=fixed or {},
+                        config_required=tuple(required))  # fmt: skip
+
+
+def apply_config_file(
+    parser: argparse.ArgumentParser, argv: list[str], args: argparse.Namespace
+) -> argparse.Namespace:
+    """``args`` again, parsed with ``--config FILE``'s fields as the command's defaults, so
+    that a flag on the command line wins over the file (unchanged without ``--config``).
+
+    Raises:
+        InputError: for a missing or unreadable file, one that is not a mapping, or a key
+            that is not a field of the command's config (one line naming the file and key).
+    """
+    if not hasattr(args, "config_parser"):  # a command without --config
+        return args
+    path = args.config_file
+    if path is None:
+        _check_required(args)
+        return args
+    try:
+        with open(path, encoding="utf-8") as handle:
+            text = handle.read()
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(f"--config {path}: cannot read it ({err})") from None
+    try:
+        data = read_yaml(text)  # JSON is YAML: a run's config.json reads the same way
+    except yaml.YAMLError as err:
+        raise InputError(f"--config {path}: not YAML or JSON ({_one_line(err)})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"--config {path}: must hold a mapping of config fields")
+    fields: dict[str, str] = args.config_fields
+    fixed: dict[str, Any] = args.config_fixed
+    defaults: dict[str, Any] = {}
+    for key, value in _flatten(data):
+        if key == "_type":
+            continue
+        if key in fixed:
+            if value != fixed[key]:
+                raise InputError(f"--config {path}: {key} is {value!r}; this command runs "
+                                 f"{key} {fixed[key]!r}")  # fmt: skip
+            continue
+        if key not in fields:
+            raise InputError(f"--config {path}: unknown field {key!r}; valid: "
+                             + ", ".join(sorted(fields)))  # fmt: skip
+        defaults[fields[key]] = value
+    sub: argparse.ArgumentParser = args.config_parser
+    for action in sub._actions:
+        value = defaults.get(action.dest)
+        if isinstance(value, str) and callable(action.type):  # argparse would convert it
+            try:
+                defaults[action.dest] = action.type(value)
+            except (TypeError, ValueError, argparse.ArgumentTypeError):
+                name = next(k for k, d in fields.items() if d == action.dest)
+                kind = {int: "an integer", float: "a number"}.get(action.type, "a valid value")  # type: ignore[call-overload]
+                raise InputError(f"--config {path}: {name} {value!r} is not {kind}") from None
+    sub.set_defaults(**defaults)
+    reparsed = parser.parse_args(argv)
+    for name, value in vars(args).items():
+        if not hasattr(reparsed, name):
+            setattr(reparsed, name, value)
+    _check_required(reparsed)
+    return reparsed
+
+
+def _check_required(args: argparse.Namespace) -> None:
+    missing = [flag for dest, flag in args.config_required if getattr(args, dest) is None]
+    if missing:  # argparse's own words, as when --config did not exist
+        args.config_parser.error("the following arguments are required: " + ", ".join(missing))
+
+
+def _flatten(data: dict[Any, Any], prefix: str = "") -> list[tuple[str, Any]]:
+    items: list[tuple[str, Any]] = []
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            items.extend(_flatten(value, f"{name}."))
+        else:
+            items.append((name, value))
+    return items
+
+
+def _one_line(err: BaseException) -> str:
+    return " ".join(str(err).split())

@@ -293,7 +293,7 @@ def _check_param(name: str, param: str, value: float, low: float, high: float,
         interval = f"{left}{low:g}, {high:g}{right}"
         if interval == "(0, 1)":
             interval = "the open interval (0, 1)"  # as check_lam and check_lam_share say it
-        raise InputError(f"{name}: {param} must lie in {interval}, got {value!r}")
+        raise InputError(f"{param} must lie in {interval}, got {value!r} (loss {name})")
     return number
 
 
@@ -408,7 +408,7 @@ def repo_objective(margin: Tensor, eta: float) -> Tensor:
     return (weight * bt_loss(margin)).mean(dim=-1)
 
 
-def drdpo_objective(margin: Tensor, beta: float) -> Tensor:
+def drdpo_objective(margin: Tensor, beta_prime: float) -> Tensor:
     """Dr. DPO's batch objective (Wu et al., ICLR 2025, eq. 11)::
 
         L = -beta' log mean_i exp(-bt(m_i) / beta')
@@ -416,14 +416,15 @@ def drdpo_objective(margin: Tensor, beta: float) -> Tensor:
     over the last dimension (the batch). The gradient weighs pair ``i`` by
     ``softmax(-bt(m) / beta')_i``: pairs with a large loss (likely flipped) count less;
     ``beta' -> inf`` gives the mean Bradley-Terry loss. Computed with ``logsumexp``, which
-    subtracts the largest exponent and cannot overflow.
+    subtracts the largest exponent and cannot overflow. ``beta_prime`` is the paper's beta'
+    (not DPO's beta).
     """
     n = margin.shape[-1]
-    scaled = -bt_loss(margin) / beta
-    return -beta * (torch.logsumexp(scaled, dim=-1) - math.log(n))
+    scaled = -bt_loss(margin) / beta_prime
+    return -beta_prime * (torch.logsumexp(scaled, dim=-1) - math.log(n))
 
 
-def holder_objective(margin: Tensor, gamma: float) -> Tensor:
+def holder_objective(margin: Tensor, power: float) -> Tensor:
     """The gamma-power (Hölder-class) cross-entropy of the Bradley-Terry model on a batch,
     the redescending objective of Hölder-DPO (Fujisawa, Adachi and Osborne, NeurIPS 2025),
     built on the Hölder/gamma divergences of Fujisawa and Eguchi (2008) and Kanamori and
@@ -436,25 +437,26 @@ def holder_objective(margin: Tensor, gamma: float) -> Tensor:
     model contradicts (``p_i -> 0``) loses its influence entirely (redescending), unlike the
     bounded-but-nonzero weights of R^3M or Dr. DPO; ``gamma -> 0`` gives the Bradley-Terry
     loss. Every power is taken as ``exp`` of a log-sigmoid (``-softplus``), so no
-    ``0 ** gamma`` or ``log 0`` occurs; the means are ``logsumexp``.
+    ``0 ** gamma`` or ``log 0`` occurs; the means are ``logsumexp``. ``power`` is the paper's
+    gamma (not a discount).
     """
     n = math.log(margin.shape[-1])
     log_p = -bt_loss(margin)  # log sigmoid(m)
     log_q = -bt_loss(-margin)  # log sigmoid(-m)
-    fit = (torch.logsumexp(gamma * log_p, dim=-1) - n) / gamma
-    both = torch.logaddexp((1 + gamma) * log_p, (1 + gamma) * log_q)
-    norm = (torch.logsumexp(both, dim=-1) - n) / (1 + gamma)
+    fit = (torch.logsumexp(power * log_p, dim=-1) - n) / power
+    both = torch.logaddexp((1 + power) * log_p, (1 + power) * log_q)
+    norm = (torch.logsumexp(both, dim=-1) - n) / (1 + power)
     return norm - fit
 
 
-def holder_clean_share(margin: Tensor, gamma: float) -> Tensor:
+def holder_clean_share(margin: Tensor, power: float) -> Tensor:
     """Hölder-DPO's estimate of the share of clean labels, ``mean p^gamma / mean (p^(1+gamma)
     + (1-p)^(1+gamma))`` over the last dimension: under contamination ``(1 - eps) p + eps h``
     with ``h`` where ``p`` is small the numerator is ``(1 - eps)`` times the denominator.
     Clipped to [0, 1]."""
     log_p, log_q = -bt_loss(margin), -bt_loss(-margin)
-    both = torch.logaddexp((1 + gamma) * log_p, (1 + gamma) * log_q)
-    ratio = torch.exp(torch.logsumexp(gamma * log_p, dim=-1) - torch.logsumexp(both, dim=-1))
+    both = torch.logaddexp((1 + power) * log_p, (1 + power) * log_q)
+    ratio = torch.exp(torch.logsumexp(power * log_p, dim=-1) - torch.logsumexp(both, dim=-1))
     return ratio.clamp(0.0, 1.0)
 
 
@@ -716,9 +718,9 @@ _REGISTRY: dict[str, LossInfo] = {
         summary="SymPO: symmetric ramp loss clamp((1 - m) / 2, 0, 1)"),
     "repo": LossInfo(_build_repo, "eta", 0.9, (0.5, 1.0, True, False), (0.7, 0.8, 0.9),
                      "RE-PO: BT weighed by each label's posterior, reliability by EM"),
-    "drdpo": LossInfo(_build_drdpo, "beta", 1.0, (0.0, math.inf, False, False),
+    "drdpo": LossInfo(_build_drdpo, "beta_prime", 1.0, (0.0, math.inf, False, False),
                       (0.5, 1.0, 2.0), "Dr. DPO: -beta' log-mean-exp of -loss/beta' per batch"),
-    "holder": LossInfo(_build_holder, "gamma", 1.0, (0.0, math.inf, False, False),
+    "holder": LossInfo(_build_holder, "power", 1.0, (0.0, math.inf, False, False),
                        (0.5, 1.0, 2.0), "Hölder-DPO: redescending gamma-power likelihood"),
     "smallloss": LossInfo(_build_small_loss, "drop", 0.2, (0.0, 0.5, False, True),
                           (0.1, 0.2, 0.3), "small-loss selection: drop the largest-loss share"),

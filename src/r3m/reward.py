@@ -113,7 +113,7 @@ class RewardTrainerConfig(CarriesParsed):
     unset: 0.2. Give lam or lam_share, not both."""
     loss_param: float | None = None
     """The parameter of a loss other than R^3M (cdpo/rdpo eps, ipo/hinge target, ropo alpha,
-    drdpo beta', holder gamma, smallloss drop share); unset: the registry default."""
+    drdpo beta_prime, holder power, smallloss drop share); unset: the registry default."""
     epochs: int = 5
     """Passes over all pairs per call of train()."""
     batch_size: int = 64

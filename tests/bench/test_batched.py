@@ -30,8 +30,8 @@ def test_stack_equals_a_loop_of_reward_trainers(m: int) -> None:
     try:
         first, second, labels = _data(70, m, 5, torch.float64)
         specs = [("ce", {}, 0.0), ("r3m", {"lam": 0.3}, 0.0), ("r3m", {"lam": 0.3}, 3e-2),
-                 ("holder", {"gamma": 1.0}, 1e-3), ("smallloss", {"drop": 0.2}, 0.0),
-                 ("drdpo", {"beta": 0.5}, 0.0), ("ropo", {"alpha": 4.0}, 3e-2)]  # fmt: skip
+                 ("holder", {"power": 1.0}, 1e-3), ("smallloss", {"drop": 0.2}, 0.0),
+                 ("drdpo", {"beta_prime": 0.5}, 0.0), ("ropo", {"alpha": 4.0}, 3e-2)]  # fmt: skip
         models = []
         for i in range(len(specs)):
             torch.manual_seed(i)

@@ -330,7 +330,7 @@ def test_benches_in_one_process_use_the_pool_of_their_own_config(tmp_path: Path)
 
     pool = load_pool(large.pool_config("linear"), cache)
     assert len(pool.features) == 5000
-    expected = run_cell(large, pool, large.noises[0], large.first_seed)
+    expected = run_cell(large, pool, large.noises[0], large.seed)
     assert [r["test_acc"] for r in rows] == [r["test_acc"] for r in expected]
 
 

@@ -352,7 +352,7 @@ def test_demo_prints_the_paired_table_and_the_flags_and_draws_one_figure(
     """The demo's pipeline on a tiny budget (a synthetic pool, 3 seeds, tiny PPO): not its
     numbers, which the full budget gives (BENCHMARKS.md, README)."""
     from r3m.bench.config import BenchConfig
-    from r3m.control.demo import DEMO, PAIRED, demo_configs, run_demo
+    from r3m.demo import DEMO, PAIRED, demo_configs, run_demo
 
     assert DEMO.env_id == "HalfCheetah-v5" and DEMO.timesteps == 200_000
     assert DEMO.lam is None and DEMO.lam_share is None  # R^3M at its default
@@ -398,7 +398,7 @@ def test_lam_auto_sets_lam_each_stage_and_resumes_exactly(tmp_path: Path) -> Non
 
 def test_demo_twice_with_resume_reuses_the_runs(tmp_path: Path) -> None:
     from r3m.bench.config import BenchConfig
-    from r3m.control.demo import run_demo
+    from r3m.demo import run_demo
 
     paired = BenchConfig(pools=("linear",), noises=("flip:eps=0.3",), seeds=2,
                          train_pairs=100, val_pairs=50, test_pairs=100,

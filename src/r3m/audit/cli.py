@@ -10,6 +10,7 @@ from typing import Any
 from r3m.config import (
     UsageError,
     add_config_arguments,
+    add_config_file,
     add_overwrite,
     check_count_flag,
     config_from_args,
@@ -180,4 +181,5 @@ def add_parser(sub: Any) -> None:
         help="with --export-clean: flip this top share's labels, in (0, 0.5]",
     )
     add_config_arguments(audit, _audit_config_class())
+    add_config_file(audit, (_audit_config_class(), ""))
     audit.set_defaults(handler=_cmd_audit)

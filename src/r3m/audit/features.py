@@ -508,7 +508,7 @@ def encoder_for(
             raise InputError(f"--encoder {name!r}: the layer after @ must be an integer")
         layer = int(layer_text)
     if base == "smollm2":
-        from r3m.lm.sentiment import materialize_smollm2
+        from r3m.models import materialize_smollm2
 
         path = materialize_smollm2(Path(model_dir) / "smollm2-135m-instruct")
         return DecoderEncoder(path, cache_dir=cache_dir, layer=layer, precision=precision)

@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from r3m.data import TextPair
-from r3m.lm.local import check_model_folder
+from r3m.models import check_model_folder
 
 __all__ = ["implicit_reward_margins", "reward_model_margins"]
 

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from r3m.config import add_config_arguments, add_overwrite, config_from_args
+from r3m.config import add_config_arguments, add_config_file, add_overwrite, config_from_args
 from r3m.errors import InputError
 
 __all__ = ["COMMANDS", "add_parser"]
@@ -92,6 +92,7 @@ def add_parser(sub: Any) -> None:
         description="Rate experiment of the paper's tabular theory (docs/theory.md).",
     )
     add_config_arguments(bandit, _bandit_config_class())
+    add_config_file(bandit, (_bandit_config_class(), ""))
     bandit.add_argument(
         "--quick",
         action="store_true",

@@ -7,7 +7,13 @@ import shlex
 from pathlib import Path
 from typing import Any
 
-from r3m.config import UsageError, add_config_arguments, add_overwrite, config_from_args
+from r3m.config import (
+    UsageError,
+    add_config_arguments,
+    add_config_file,
+    add_overwrite,
+    config_from_args,
+)
 
 __all__ = ["COMMANDS", "add_parser"]
 
@@ -99,6 +105,7 @@ def add_parser(sub: Any) -> None:
         "(docs/results/bench.md).",
     )
     add_config_arguments(bench, BenchConfig)
+    add_config_file(bench, (BenchConfig, ""))
     bench.add_argument(
         "--quick",
         action="store_true",

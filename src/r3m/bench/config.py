@@ -48,8 +48,8 @@ class BenchConfig(CarriesParsed):
     methods: tuple[str, ...] = METHODS
     """Losses of r3m.losses; ce is the reference every difference is taken against."""
     seeds: int = 10
-    """Seeds per (pool, noise): first_seed, first_seed + 1, ..."""
-    first_seed: int = 0
+    """Seeds per (pool, noise): seed, seed + 1, ..."""
+    seed: int = 0
     """The first seed."""
     train_pairs: int = 1000
     """Training pairs of single-step segments."""
@@ -98,7 +98,7 @@ class BenchConfig(CarriesParsed):
         if self.seeds > MAX_SEEDS:
             raise InputError(f"seeds must be at most {MAX_SEEDS}, got {self.seeds}")
         check_positive_floats(self, ("lr",))
-        check_seed(self, ("first_seed", "pool_seed"))
+        check_seed(self, ("seed", "pool_seed"))
         for wd in self.weight_decays:
             if isinstance(wd, bool) or not isinstance(wd, int | float) or not 0 <= wd < 1:
                 raise InputError(f"weight_decays must lie in [0, 1), got {wd!r}")
@@ -137,7 +137,7 @@ class BenchConfig(CarriesParsed):
 
     def cells(self) -> list[tuple[str, str, int]]:
         """Every ``(pool, noise, seed)``, in run order."""
-        seeds = range(self.first_seed, self.first_seed + self.seeds)
+        seeds = range(self.seed, self.seed + self.seeds)
         return [(p, n, s) for p in self.pools for n in self.noises for s in seeds]
 
 

@@ -6,7 +6,13 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from r3m.config import add_config_arguments, add_overwrite, check_count_flag, config_from_args
+from r3m.config import (
+    add_config_arguments,
+    add_config_file,
+    add_overwrite,
+    check_count_flag,
+    config_from_args,
+)
 
 __all__ = ["COMMANDS", "add_parser"]
 
@@ -41,7 +47,7 @@ def _cmd_control(args: argparse.Namespace) -> int:
 def _cmd_control_demo(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from r3m.control.demo import DEMO, run_demo
+    from r3m.demo import DEMO, run_demo
 
     base = dataclasses.replace(DEMO, timesteps=args.timesteps, seed=args.seed)
     check_count_flag("--workers", args.workers)
@@ -64,6 +70,8 @@ def add_parser(sub: Any) -> None:
         action = control_sub.add_parser(name, help=text, description=text)
         add_config_arguments(action, control_config, skip=("ppo", "oracle"))
         add_config_arguments(action.add_argument_group("PPO"), ppo_config, prefix="ppo")
+        add_config_file(action, (control_config, ""), (ppo_config, "ppo"), skip=("ppo", "oracle"),
+                        fixed={"oracle": oracle})  # fmt: skip
         action.add_argument("--out", type=Path, required=True, help="run folder")
         add_overwrite(action)
         action.add_argument(

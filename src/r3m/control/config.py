@@ -292,10 +292,10 @@ def control_config_from_dict(values: Mapping[str, Any]) -> ControlConfig:
     return ControlConfig(**fields, ppo=PPOConfig(**ppo))
 
 
-def noise_name_and_rate(spec: str) -> tuple[str, float]:
-    """``"stochastic:tau=2.0"`` gives ``("stochastic", 2.0)``: the first model of a spec and
-    its first parameter (the paper's noise rate)."""
-    model = first_model(parse_noise(spec))
+def noise_name_and_rate(spec: str | NoiseModel) -> tuple[str, float]:
+    """``"stochastic:tau=2.0"`` gives ``("stochastic", 2.0)``: the first model of a spec (or
+    of a parsed model) and its first parameter (the paper's noise rate)."""
+    model = first_model(parse_noise(spec) if isinstance(spec, str) else spec)
     name = str(getattr(model, "name", ""))
     values = [getattr(model, f.name) for f in dataclasses.fields(model)]  # type: ignore[arg-type]
     return name, float(values[0]) if values else float("nan")
@@ -312,7 +312,7 @@ def resolve_preset(config: ControlConfig) -> ControlConfig:
         return config
     from r3m.presets import paper_reward_config
 
-    name, rate = noise_name_and_rate(config.noise)
+    name, rate = noise_name_and_rate(config.noise_model)
     row = paper_reward_config(config.env_id, name, rate, config.loss)
     return dataclasses.replace(
         config,

@@ -42,8 +42,9 @@ from r3m.config import (
 )
 from r3m.errors import InputError
 from r3m.lm.deltas import read_delta_file
-from r3m.lm.local import check_model_folder, save_trained_model, trainer_options
+from r3m.lm.local import save_trained_model, trainer_options
 from r3m.losses import available_losses, configured_loss
+from r3m.models import check_model_folder
 from r3m.runs import atomic_write_json, write_jsonl
 from r3m.tracking import check_wandb_installed
 
@@ -68,8 +69,8 @@ class DPOSettings:
     flip_rate: float = 0.1
     """Flip rate rDPO is told, in [0, 0.5)."""
     loss_param: float | None = None
-    """The parameter of a registry loss run by r3m's trainer (ropo alpha, drdpo beta',
-    holder gamma, smallloss drop, hinge target); unset: the registry default."""
+    """The parameter of a registry loss run by r3m's trainer (ropo alpha, drdpo beta_prime,
+    holder power, smallloss drop, hinge target); unset: the registry default."""
     filter_threshold: float = 0.0
     """Keep pairs whose implicit reward margin exceeds this (method filter)."""
     epochs: float = 1.0

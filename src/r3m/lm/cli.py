@@ -13,6 +13,7 @@ from r3m.config import (
     MAX_INT,
     UsageError,
     add_config_arguments,
+    add_config_file,
     add_overwrite,
     check_count_flag,
     config_from_args,
@@ -34,9 +35,10 @@ def _cmd_lm_reward(args: argparse.Namespace) -> int:
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     from r3m.data import load_pairs
     from r3m.lm.deltas import read_delta_file
-    from r3m.lm.local import HF_WRITES, check_device_available, check_model_folder
+    from r3m.lm.local import HF_WRITES, check_device_available
     from r3m.lm.reward import train_reward_model
     from r3m.lm.settings import RewardSettings
+    from r3m.models import check_model_folder
     from r3m.runs import claim_output
 
     settings = config_from_args(RewardSettings, args)
@@ -159,7 +161,7 @@ def _cmd_lm_eval(args: argparse.Namespace) -> int:
     from r3m.data import load_pairs
     from r3m.lm.generate import generate
     from r3m.lm.judges import win_rate
-    from r3m.lm.local import check_model_folder
+    from r3m.models import check_model_folder
     from r3m.runs import atomic_write_json, claim_output, write_jsonl
 
     if not (1 <= args.prompts <= MAX_INT and 1 <= args.max_new_tokens <= MAX_INT):
@@ -202,9 +204,10 @@ def _cmd_lm_eval(args: argparse.Namespace) -> int:
 
 def _cmd_lm_sft(args: argparse.Namespace) -> int:
     from r3m.data import load_pairs
-    from r3m.lm.local import HF_WRITES, check_device_available, check_model_folder
+    from r3m.lm.local import HF_WRITES, check_device_available
     from r3m.lm.settings import SFTSettings
     from r3m.lm.sft import train_sft
+    from r3m.models import check_model_folder
     from r3m.runs import claim_output
 
     settings = config_from_args(SFTSettings, args)
@@ -245,6 +248,7 @@ def _add_reward(lm_sub: Any) -> None:
     from r3m.lm.settings import RewardSettings
 
     add_config_arguments(reward, RewardSettings)
+    add_config_file(reward, (RewardSettings, ""))
     reward.set_defaults(handler=_cmd_lm_reward)
 
 
@@ -261,6 +265,7 @@ def _add_sft(lm_sub: Any) -> None:
     from r3m.lm.settings import SFTSettings
 
     add_config_arguments(sft, SFTSettings)
+    add_config_file(sft, (SFTSettings, ""))
     sft.set_defaults(handler=_cmd_lm_sft)
 
 
@@ -302,6 +307,11 @@ def _add_dpo(lm_sub: Any) -> None:
     )
     dpo.add_argument("--inject-seed", type=int, default=0, help="seed of the injected noise")
     add_config_arguments(dpo, _dpo_settings_class())
+    from r3m.lm.run import LMRunConfig
+
+    # an lm dpo run's run.json: LMRunConfig's fields, the trainer's under "settings"
+    add_config_file(dpo, (LMRunConfig, ""), (_dpo_settings_class(), "settings"),
+                    skip=("settings",), flat=("settings",))  # fmt: skip
     dpo.set_defaults(handler=_cmd_lm_dpo)
 
 

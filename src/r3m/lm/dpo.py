@@ -91,7 +91,7 @@ class R3MDPOConfig(DPOConfig):
     loss_param: float | None = field(
         default=None,
         metadata={"help": "The parameter of r3m_loss other than r3m and cdpo (rdpo eps, ipo/"
-                  "hinge target, ropo alpha, drdpo beta', holder gamma, smallloss drop)."},
+                  "hinge target, ropo alpha, drdpo beta_prime, holder power, smallloss drop)."},
     )  # fmt: skip
 
     def __post_init__(self) -> None:

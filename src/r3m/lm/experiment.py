@@ -28,6 +28,7 @@ import numpy as np
 
 from r3m.config import check_positive_floats, check_positive_ints, check_seed, is_number
 from r3m.errors import InputError
+from r3m.models import materialize_smollm2
 
 __all__ = [
     "DEFAULT_BETA",
@@ -459,7 +460,7 @@ def run_sentiment(config: SentimentConfig, folder: Path, data_root: Path) -> dic
     model = (
         Path(config.model)
         if config.model
-        else sentiment.materialize_smollm2(default_cache_dir() / "models" / "smollm2-135m-instruct")
+        else materialize_smollm2(default_cache_dir() / "models" / "smollm2-135m-instruct")
     )
     data = build_data(data_root / task.data_name, model, task, device)
     lam = None if spec.lam_share is not None else LAM if spec.lam is None else spec.lam

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 
-from r3m.lm.local import check_model_folder
+from r3m.models import check_model_folder
 
 __all__ = ["generate"]
 

@@ -1,5 +1,6 @@
-"""Local model folders: the one check that a path is a model r3m can load offline, and the
-one way r3m saves a trained model (weights and plain files, no pickle)."""
+"""How the LM trainers write a model folder: the one way r3m saves a trained model (weights
+and plain files, no pickle), the names it writes, and the trainers' shared options (the
+check that a path is a local model folder is :func:`r3m.models.check_model_folder`)."""
 
 from __future__ import annotations
 
@@ -9,9 +10,9 @@ from pathlib import Path
 from typing import Any
 
 from r3m.errors import InputError
-from r3m.runs import read_json, record_output, remove_own
+from r3m.runs import record_output, remove_own
 
-__all__ = ["HF_WRITES", "check_model_folder", "save_trained_model", "trainer_options"]
+__all__ = ["HF_WRITES", "save_trained_model", "trainer_options"]
 
 HF_WRITES = (
     "config.json",
@@ -37,40 +38,6 @@ checked against a folder's foreign entries before training starts."""
 PICKLED = ("training_args.bin",)
 """Files Hugging Face's ``Trainer.save_model`` writes as pickles; r3m removes them (a run
 folder holds nothing executable: the settings are in config.json)."""
-
-
-def check_model_folder(path: str | os.PathLike[str], flag: str = "--model") -> str:
-    """``path`` as a string when it is a local model folder (a ``config.json`` or a GGUF
-    file in it); sets ``HF_HUB_OFFLINE`` so nothing is fetched from a hub.
-
-    Raises:
-        InputError: naming the flag and the path.
-    """
-    folder = Path(path)
-    if not folder.is_dir():
-        raise InputError(f"{flag} {folder}: not a local model folder (no hub downloads)")
-    if not (folder / "config.json").is_file() and not any(folder.glob("*.gguf")):
-        raise InputError(
-            f"{flag} {folder}: no config.json or .gguf file in it; a Hugging Face model "
-            "folder is needed (save_pretrained), no hub downloads"
-        )
-    if (folder / "config.json").is_file():
-        if not isinstance(read_json(folder / "config.json", "model config"), dict):
-            raise InputError(f"{folder / 'config.json'}: not a model config (a JSON object)")
-        if not any((folder / name).is_file() for name in TOKENIZER_FILES):
-            raise InputError(
-                f"{flag} {folder}: no tokenizer in it (one of {', '.join(TOKENIZER_FILES)}); "
-                "save the tokenizer beside the model (tokenizer.save_pretrained)"
-            )
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    return str(folder)
-
-
-TOKENIZER_FILES = (
-    "tokenizer.json", "tokenizer_config.json", "tokenizer.model", "vocab.json", "vocab.txt",
-    "spiece.model",
-)  # fmt: skip
-"""Files of which a Hugging Face model folder holds at least one when its tokenizer is saved."""
 
 
 def save_trained_model(trainer: Any, out: str | os.PathLike[str]) -> None:

@@ -122,7 +122,8 @@ def train_reward_model(
     from datasets import Dataset
     from transformers import AutoModelForSequenceClassification, AutoTokenizer
 
-    from r3m.lm.local import check_model_folder, save_trained_model, trainer_options
+    from r3m.lm.local import save_trained_model, trainer_options
+    from r3m.models import check_model_folder
 
     check_model_folder(model_path)
     rows = [

@@ -123,7 +123,8 @@ def train_lm_run(config: LMRunConfig, out: Path, overwrite: bool = False) -> dic
     """
     from r3m.data import load_pairs
     from r3m.lm.baselines import train_dpo
-    from r3m.lm.local import HF_WRITES, check_model_folder
+    from r3m.lm.local import HF_WRITES
+    from r3m.models import check_model_folder
     from r3m.runs import RunDir, claim_locked
 
     check_model_folder(config.model)

@@ -8,8 +8,9 @@ import os
 from pathlib import Path
 from typing import Any
 
-from r3m.lm.local import check_model_folder, save_trained_model, trainer_options
+from r3m.lm.local import save_trained_model, trainer_options
 from r3m.lm.settings import SFTSettings
+from r3m.models import check_model_folder
 
 __all__ = ["train_sft"]
 

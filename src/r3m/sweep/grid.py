@@ -33,11 +33,11 @@ from typing import Any
 
 import yaml
 
-from r3m.config import DISPLAY_ONLY
+from r3m.config import DISPLAY_ONLY, read_yaml
 from r3m.control.config import ControlConfig, control_config_from_dict, resolve_preset
 from r3m.errors import InputError
-from r3m.lm.local import check_model_folder
 from r3m.losses import loss_info
+from r3m.models import check_model_folder
 from r3m.runs import to_jsonable
 
 __all__ = ["SweepRun", "SweepSpec", "expand", "load_spec", "run_key"]
@@ -295,39 +295,6 @@ def expand(spec: dict[str, Any], where: str = "sweep") -> SweepSpec:
             except InputError as err:
                 raise SweepSpecError(f"{where}: {err}") from None
     return SweepSpec(str(spec.get("name", "sweep")), tuple(runs.values()), retries)
-
-
-class _UniqueKeyLoader(yaml.SafeLoader):  # type: ignore[misc]  # PyYAML ships no types
-    """YAML's safe loader that refuses a mapping naming a key twice (the safe loader keeps
-    the last silently: which one did the author mean?)."""
-
-
-def _unique_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict[Any, Any]:
-    seen: dict[Any, int] = {}
-    for key_node, _ in node.value:
-        if key_node.tag == "tag:yaml.org,2002:merge":  # <<: *anchor, which keys may override
-            continue
-        key = loader.construct_object(key_node, deep=True)
-        if key in seen:
-            raise yaml.constructor.ConstructorError(
-                None,
-                None,
-                f"duplicate key {key!r} (first on line {seen[key]})",
-                key_node.start_mark,
-            )
-        seen[key] = key_node.start_mark.line + 1
-    return dict(loader.construct_mapping(node, deep=True))
-
-
-_UniqueKeyLoader.add_constructor(
-    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG,
-    _unique_mapping,
-)
-
-
-def read_yaml(text: str) -> Any:
-    """``text`` as YAML with the safe loader, a key named twice in a mapping refused."""
-    return yaml.load(text, Loader=_UniqueKeyLoader)
 
 
 def load_spec(path: str | os.PathLike[str]) -> SweepSpec:

@@ -430,10 +430,12 @@ def write_report(
     out = out or sweep_dir / "report"
     sentiment = _sentiment_rows(sweep_dir)
     if sentiment is not None:  # the gold-judged LM experiment: its own table and figures
+        from r3m.lm.default_choice import write_design
         from r3m.lm.experiment_report import figure_lam, write_sentiment_report
 
         claim_output(out, "report", overwrite=overwrite)
         written = write_sentiment_report(sentiment, out, figure_lam(sentiment))
+        written += write_design(sentiment, out)  # the lm-default plan's, once its rows are in
         return (out / "table.md").read_text("utf-8"), written
     runs = _sweep_runs(sweep_dir)
     claim_output(out, "report", overwrite=overwrite)

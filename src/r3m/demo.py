@@ -46,7 +46,7 @@ PAIRED = BenchConfig(
     noises=("irrational:p=1/2",),
     methods=("ce", "r3mq", "drdpo"),
     seeds=10,
-    first_seed=10,
+    seed=10,
     weight_decays=(3e-3,),
     epochs=(10,),
     workers=2,
@@ -107,7 +107,7 @@ def run_paired(
     from r3m.runs import write_jsonl
 
     load_pool(config.pool_config(config.pools[0]), progress=True)  # generated once, cached
-    seeds = range(config.first_seed, config.first_seed + config.seeds)
+    seeds = range(config.seed, config.seed + config.seeds)
     jobs = [(config, fits, seed) for seed in seeds]
     rows: list[dict[str, Any]] = []
     if workers == 1:
@@ -189,7 +189,7 @@ def run_demo(
     names = ("paired", *configs, "figures")
     claim_output(out, "control-demo", overwrite=overwrite, writes=names)
     workers = workers or min(2, usable_cores())
-    first, n = paired_config.first_seed, paired_config.seeds
+    first, n = paired_config.seed, paired_config.seeds
     print(f"r3m demo, part 1: {paired_config.pools[0]}, {paired_config.noises[0]}, seeds "
           f"{first}-{first + n - 1}: CE, R^3M (default), Dr. DPO", flush=True)  # fmt: skip
     rows = run_paired(out / "paired", paired_config, workers=workers)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import statistics
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,6 +32,7 @@ __all__ = [
     "finite",
     "paired",
     "pearson",
+    "stratified_bootstrap",
     "summarize",
 ]
 
@@ -164,6 +165,23 @@ def bootstrap_ci(
         return float("nan"), float("nan")
     low, high = np.quantile(estimates, [0.025, 0.975])
     return float(low), float(high)
+
+
+def stratified_bootstrap(
+    groups: Sequence[ArrayLike],
+    statistic: Callable[[list[NDArray[np.float64]]], float],
+    resamples: int = 20_000,
+    seed: int = 0,
+) -> NDArray[np.float64]:
+    """``statistic`` on ``resamples`` resamples of several groups at once, each group's rows
+    (its seeds) resampled with replacement within the group: a cell's seed brings all its
+    columns (its runs), and cells never trade seeds."""
+    arrays = [np.asarray(g, dtype=np.float64) for g in groups]
+    rng = np.random.default_rng(seed)
+    out = np.empty(resamples, dtype=np.float64)
+    for i in range(resamples):
+        out[i] = statistic([a[rng.integers(0, a.shape[0], size=a.shape[0])] for a in arrays])
+    return out
 
 
 @dataclass(frozen=True)

@@ -71,3 +71,59 @@ def test_nothing_is_written_until_every_design_row_is_in(tmp_path: Path) -> None
     assert (
         "**Chosen:** raw lam 0.1 (share of the gap +0.70)." in (tmp_path / "design.md").read_text()
     )
+
+
+def _heldout_rows(offsets: dict[str, float], chosen: tuple[float | None, float | None]) -> list:
+    """Every held-out run: per seed s, clean 1.5, DPO 1.0, and each method DPO + offset, all
+    plus (s - 7) * 0.01 (the same wobble, so paired differences are exact)."""
+    from r3m.lm.default_choice import HELDOUT_CELLS, HELDOUT_SEEDS
+
+    lam, share = chosen
+    rows = []
+    for seed in HELDOUT_SEEDS:
+        w = (seed - 7) * 0.01
+        for beta in (0.1, 0.5):
+            rows.append(_row("dpo", seed, 1.5 + w, flip=0.0, lr=0.01, beta=beta))
+        for _, noise, flip, tau, beta in HELDOUT_CELLS:
+            cell = {"noise": noise, "flip": flip if noise == "random" else 0.0, "tau": tau,
+                    "beta": beta}  # fmt: skip
+            rows.append(_row("dpo", seed, 1.0 + w, **cell))
+            rows.append(_row("ipo", seed, 1.0 + offsets["ipo"] + w, **cell))
+            rows.append(_row("rdpo", seed, 1.0 + offsets["rdpo"] + w, **cell))
+            rows.append(_row("r3m", seed, 1.0 + offsets["default"] + w, lam=lam,
+                             lam_share=share, **cell))  # fmt: skip
+    return rows
+
+
+def test_the_heldout_summary_is_the_plans_measure(tmp_path: Path) -> None:
+    from r3m.lm.default_choice import heldout_summary, write_summary
+
+    design = _rows(dict(zip(LABELS, (1.1, 1.2, 1.2, 1.33, 1.2), strict=True)))  # share 0.5
+    offsets = {"default": 0.3, "ipo": 0.35, "rdpo": 0.2}
+    rows = design + _heldout_rows(offsets, (None, 0.5))
+    assert heldout_summary(design) is None and write_summary(design, tmp_path) == []
+    summary = heldout_summary(rows)
+    assert summary is not None and summary["chosen"] == "share 0.5, rescaled"
+    # every cell: (1.3 - 1.0) / (1.5 - 1.0) = 0.6; the wobble is shared, so every resample too
+    assert summary["heldout_gap_recovered"] == pytest.approx(0.6)
+    assert summary["ci"] == pytest.approx([0.6, 0.6])
+    assert (summary["cells"], summary["below_dpo"]) == (5, 0)
+    cell = summary["per_cell"][0]
+    assert cell["minus_dpo"]["mean"] == pytest.approx(0.3)
+    assert cell["minus_ipo"]["mean"] == pytest.approx(-0.05)  # behind IPO on every seed
+    assert summary["level_with_ipo_and_rdpo"] is False
+    # a default below DPO everywhere is counted in every cell
+    worse = heldout_summary(design + _heldout_rows({**offsets, "default": -0.1}, (None, 0.5)))
+    assert worse is not None and worse["below_dpo"] == 5
+    assert [p.name for p in write_summary(rows, tmp_path)] == ["summary.json"]
+
+
+def test_the_heldout_interval_resamples_seeds_within_cells() -> None:
+    import numpy as np
+
+    from r3m.stats import stratified_bootstrap
+
+    a = np.array([[1.0], [3.0]])
+    b = np.array([[10.0], [10.0], [10.0]])
+    est = stratified_bootstrap([a, b], lambda ts: float(ts[0].mean() + ts[1].mean()), 2000)
+    assert set(np.round(est, 6)) == {11.0, 12.0, 13.0}  # b never varies, a's two seeds do

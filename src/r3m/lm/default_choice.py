@@ -20,8 +20,19 @@ import numpy as np
 from r3m.losses import LAM_SHARE_DEFAULT
 from r3m.runs import atomic_write_json, atomic_write_text
 
-__all__ = ["CANDIDATES", "DESIGN_SEEDS", "TIE", "Candidate", "choose", "design_shares",
-           "write_design"]  # fmt: skip
+__all__ = [
+    "CANDIDATES",
+    "DESIGN_SEEDS",
+    "HELDOUT_CELLS",
+    "HELDOUT_SEEDS",
+    "TIE",
+    "Candidate",
+    "choose",
+    "design_shares",
+    "heldout_summary",
+    "write_design",
+    "write_summary",
+]
 
 DESIGN_SEEDS = (0, 1, 2)
 """The design cells' seeds."""
@@ -146,3 +157,110 @@ def write_design(rows: list[dict[str, Any]], dest: Path) -> list[Path]:
     atomic_write_text(dest / "design.md", "\n".join(lines) + "\n")
     atomic_write_json(dest / "design.json", {"candidates": shares, "chosen": chosen})
     return [dest / "design.md", dest / "design.json"]
+
+
+HELDOUT_SEEDS = (5, 6, 7, 8, 9)
+"""The held-out seeds (none used while choosing)."""
+
+HELDOUT_CELLS = (
+    ("30% random flips, beta 0.1", "random", 0.3, None, 0.1),
+    ("10% random flips, beta 0.1", "random", 0.1, None, 0.1),
+    ("40% random flips, beta 0.1", "random", 0.4, None, 0.1),
+    ("stochastic teacher tau 0.25, beta 0.1", "stochastic", None, 0.25, 0.1),
+    ("30% random flips, beta 0.5", "random", 0.3, None, 0.5),
+)
+"""The plan's held-out cells: label, noise, flip rate, teacher tau, beta."""
+
+RESAMPLES = 10_000
+"""Bootstrap resamples of the held-out interval (generator seed 0)."""
+
+COLUMNS = ("default", "dpo", "clean", "ipo", "rdpo")
+"""A held-out cell's runs per seed, in this order."""
+
+
+def _in_cell(row: dict[str, Any], noise: str, flip: float | None, tau: float | None,
+             beta: float) -> bool:  # fmt: skip
+    if row.get("noise", "random") != noise or row.get("beta") != beta or row.get("clean"):
+        return False
+    return row.get("flip") == flip if noise == "random" else row.get("tau") == tau
+
+
+def heldout_table(rows: list[dict[str, Any]], chosen: dict[str, Any]) -> list[Any] | None:
+    """Per held-out cell, a (seeds x :data:`COLUMNS`) array of winning scores: the chosen
+    default, DPO, clean-label DPO (of the cell's beta), IPO, rDPO; None until every cell has
+    every run at every held-out seed."""
+    held = [r for r in rows if r.get("seed") in HELDOUT_SEEDS and not r.get("clean")]
+
+    def pick(cell: list[dict[str, Any]], column: str) -> dict[int, float]:
+        if column == "default":
+            return _scores(cell, lambda r: r.get("method") == "r3m" and r.get("lr") == LR
+                           and r.get("lam") == chosen["lam"]
+                           and r.get("lam_share") == chosen["lam_share"])  # fmt: skip
+        return _scores(cell, lambda r: r.get("method") == column and r.get("lr") == LR)
+
+    tables = []
+    for _, noise, flip, tau, beta in HELDOUT_CELLS:
+        cell = [r for r in held if _in_cell(r, noise, flip, tau, beta)]
+        clean = [r for r in held if _in_cell(r, "random", 0.0, None, beta)]
+        found = {c: pick(cell, c) for c in COLUMNS if c != "clean"}
+        found["clean"] = _scores(clean, lambda r: r.get("method") == "dpo"
+                                 and r.get("lr") == CLEAN_LR)  # fmt: skip
+        if any(set(found[c]) != set(HELDOUT_SEEDS) for c in COLUMNS):
+            return None
+        tables.append(np.array([[found[c][s] for c in COLUMNS] for s in HELDOUT_SEEDS]))
+    return tables
+
+
+def _share(table: Any) -> float:
+    default, dpo, clean = (table[:, COLUMNS.index(c)].mean() for c in ("default", "dpo", "clean"))
+    return float((default - dpo) / (clean - dpo))
+
+
+def heldout_summary(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The plan's held-out measures, once every design and held-out row is in (else None):
+    ``heldout_gap_recovered`` (the mean over cells of each cell's share of the gap), its
+    ``ci`` (95% percentile interval, :data:`RESAMPLES` resamples of the seeds within each
+    cell, paired), ``cells``, ``below_dpo`` (cells whose paired 95% t interval of default -
+    DPO lies below 0), and per cell the paired differences to DPO, IPO and rDPO."""
+    from r3m.stats import paired, stratified_bootstrap
+
+    shares = design_shares(rows)
+    if shares is None:
+        return None
+    chosen = choose(shares)
+    tables = heldout_table(rows, chosen)
+    if tables is None:
+        return None
+    estimates = stratified_bootstrap(
+        tables, lambda ts: float(np.mean([_share(t) for t in ts])), RESAMPLES, seed=0
+    )
+    low, high = np.quantile(estimates[np.isfinite(estimates)], [0.025, 0.975])
+    cells = []
+    for (label, *_), table in zip(HELDOUT_CELLS, tables, strict=True):
+        cell: dict[str, Any] = {"cell": label, "share_of_gap": _share(table)}
+        for other in ("dpo", "ipo", "rdpo"):
+            d = paired(table[:, 0], table[:, COLUMNS.index(other)]).difference
+            cell[f"minus_{other}"] = {"mean": d.mean, "low": d.low, "high": d.high}
+        cells.append(cell)
+    return {
+        "chosen": chosen["candidate"],
+        "heldout_gap_recovered": float(np.mean([c["share_of_gap"] for c in cells])),
+        "ci": [float(low), float(high)],
+        "cells": len(cells),
+        "below_dpo": sum(c["minus_dpo"]["high"] < 0 for c in cells),
+        "level_with_ipo_and_rdpo": all(
+            c[f"minus_{o}"]["high"] >= 0 for c in cells for o in ("ipo", "rdpo")
+        ),
+        "seeds": list(HELDOUT_SEEDS),
+        "resamples": RESAMPLES,
+        "per_cell": cells,
+    }
+
+
+def write_summary(rows: list[dict[str, Any]], dest: Path) -> list[Path]:
+    """``summary.json`` (:func:`heldout_summary`) in ``dest`` once every row is in."""
+    summary = heldout_summary(rows)
+    if summary is None:
+        return []
+    atomic_write_json(dest / "summary.json", summary)
+    return [dest / "summary.json"]

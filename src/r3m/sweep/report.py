@@ -106,16 +106,28 @@ def _cell(group: GroupSummary | None) -> str:
 def _sentiment_rows(sweep_dir: Path) -> list[dict[str, Any]] | None:
     """The results rows of a sentiment sweep's finished runs, in grid order (None for any
     other sweep)."""
-    status = sweep_dir / "sweep.json"
-    if not status.exists():
+    status, spec = sweep_dir / "sweep.json", sweep_dir / "spec.yaml"
+    if status.exists():
+        stored = read_json(status, "sweep status file")
+        runs = stored.get("runs") if isinstance(stored, dict) else None
+        sentiment = all(
+            (r.get("config") or {}).get("_type") == "SentimentConfig" for r in runs or []
+        )
+        keys = [str(r["key"]) for r in runs] if runs and sentiment else []
+    elif spec.exists():  # a committed sweep folder: its spec and rows, no status file
+        from r3m.lm.experiment import SentimentConfig
+        from r3m.sweep.grid import load_spec
+
+        expanded = load_spec(spec).runs
+        keys = [r.key for r in expanded if isinstance(r.config, SentimentConfig)]
+        keys = keys if len(keys) == len(expanded) else []
+    else:
         return None
-    stored = read_json(status, "sweep status file")
-    runs = stored.get("runs") if isinstance(stored, dict) else None
-    if not runs or not all((r.get("config") or {}).get("_type") == "SentimentConfig" for r in runs):
+    if not keys:
         return None
     rows = []
-    for run in runs:
-        summary = sweep_dir / "runs" / str(run["key"]) / "summary.json"
+    for key in keys:
+        summary = sweep_dir / "runs" / key / "summary.json"
         if summary.exists():
             rows.append(read_json(summary, "run summary"))
     if not rows:
@@ -430,12 +442,13 @@ def write_report(
     out = out or sweep_dir / "report"
     sentiment = _sentiment_rows(sweep_dir)
     if sentiment is not None:  # the gold-judged LM experiment: its own table and figures
-        from r3m.lm.default_choice import write_design
+        from r3m.lm.default_choice import write_design, write_summary
         from r3m.lm.experiment_report import figure_lam, write_sentiment_report
 
         claim_output(out, "report", overwrite=overwrite)
         written = write_sentiment_report(sentiment, out, figure_lam(sentiment))
-        written += write_design(sentiment, out)  # the lm-default plan's, once its rows are in
+        # the lm-default plan's choice and held-out summary, once their rows are in
+        written += write_design(sentiment, out) + write_summary(sentiment, out)
         return (out / "table.md").read_text("utf-8"), written
     runs = _sweep_runs(sweep_dir)
     claim_output(out, "report", overwrite=overwrite)

@@ -81,6 +81,7 @@ def test_a_bandit_run_replays_from_its_config_json(tmp_path: Path) -> None:
         ("lam: x\n", "lam 'x' is not a valid value"),
         ("timesteps: 0\n", "timesteps must be a positive integer"),
         ("\xff\n", "cannot read it"),
+        ("lam: 0.3\n" + "#" * (1 << 20), "a config file holds at most 1048576"),
     ],
 )
 def test_a_bad_config_file_is_one_line_and_writes_nothing(
@@ -94,4 +95,25 @@ def test_a_bad_config_file_is_one_line_and_writes_nothing(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("r3m: error:"), err
     assert message in err[0], err[0]
+    assert not out.exists()
+
+
+@pytest.mark.hostile
+@pytest.mark.parametrize("kind", ["fifo", "folder", "dev-zero"])
+def test_a_config_that_is_not_a_regular_file_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], kind: str
+) -> None:
+    import os
+
+    spec = tmp_path / "spec"
+    if kind == "fifo":
+        os.mkfifo(spec)  # reading it would wait for a writer forever
+    elif kind == "folder":
+        spec.mkdir()
+    else:
+        spec = Path("/dev/zero")  # reading it would never end
+    out = tmp_path / "out"
+    assert main(["control", "train", "--config", str(spec), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("r3m: error: --config"), err
     assert not out.exists()

@@ -17,6 +17,8 @@ import functools
 import inspect
 import json
 import math
+import os
+import stat
 import textwrap
 import types
 import typing
@@ -383,6 +385,9 @@ def config_from_args(
     return cls(**values)
 
 
+MAX_CONFIG_BYTES = 1 << 20
+"""The largest ``--config`` file read (a run's config.json is about 1 KB)."""
+
 CONFIG_FILE_HELP = (
     "start from FILE, a YAML mapping or a run's own config.json: its fields are this "
     "command's defaults, and flags given on the command line override them"
@@ -416,6 +421,7 @@ def add_config_file(
     for action in parser._actions:  # argparse has no public list of a parser's options
         if action.required and action.dest in fields.values():
             action.required = False  # the file may give it: apply_config_file checks it
+            action.help = f"{action.help} (required unless --config gives it)"
             required.append((action.dest, "/".join(action.option_strings)))
     parser.set_defaults(config_parser=parser, config_fields=fields, config_fixed=fixed or {},
                         config_required=tuple(required))  # fmt: skip
@@ -438,8 +444,16 @@ def apply_config_file(
         _check_required(args)
         return args
     try:
-        with open(path, encoding="utf-8") as handle:
-            text = handle.read()
+        # opened without blocking (a FIFO waits for a writer) and checked before reading
+        descriptor = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+        with open(descriptor, "rb") as handle:
+            info = os.fstat(handle.fileno())
+            if not stat.S_ISREG(info.st_mode):  # a FIFO or /dev/zero would never end
+                raise InputError(f"--config {path}: not a regular file")
+            if info.st_size > MAX_CONFIG_BYTES:
+                raise InputError(f"--config {path}: {info.st_size} bytes; a config file holds "
+                                 f"at most {MAX_CONFIG_BYTES}")  # fmt: skip
+            text = handle.read(MAX_CONFIG_BYTES + 1).decode("utf-8")
     except (OSError, UnicodeDecodeError) as err:
         raise InputError(f"--config {path}: cannot read it ({err})") from None
     try:

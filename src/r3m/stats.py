@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from r3m.seeding import generator
+
 __all__ = [
     "CorruptionSplit",
     "Paired",
@@ -144,7 +146,7 @@ def bootstrap(
     """``statistic`` on ``resamples`` resamples (with replacement) of the rows of ``values``:
     rows are seeds, so a 2-d array keeps each seed's columns together."""
     array = np.asarray(values, dtype=np.float64)
-    rng = np.random.default_rng(seed)
+    rng = generator(seed)
     picks = rng.integers(0, array.shape[0], size=(resamples, array.shape[0]))
     return np.array([statistic(array[p]) for p in picks], dtype=np.float64)
 
@@ -177,7 +179,7 @@ def stratified_bootstrap(
     (its seeds) resampled with replacement within the group: a cell's seed brings all its
     columns (its runs), and cells never trade seeds."""
     arrays = [np.asarray(g, dtype=np.float64) for g in groups]
-    rng = np.random.default_rng(seed)
+    rng = generator(seed)
     out = np.empty(resamples, dtype=np.float64)
     for i in range(resamples):
         out[i] = statistic([a[rng.integers(0, a.shape[0], size=a.shape[0])] for a in arrays])

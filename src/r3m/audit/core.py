@@ -30,6 +30,7 @@ from r3m.lam import auto_lam
 from r3m.losses import r3m_delta
 from r3m.noise import label_ordered_pairs
 from r3m.reward import RewardMLP, RewardTrainer, RewardTrainerConfig
+from r3m.seeding import generator
 from r3m.stats import auroc, corruption_split
 
 __all__ = [
@@ -120,7 +121,7 @@ def _fit_margins(
     margins = np.zeros(len(test))
     for member in range(config.ensemble):
         torch.manual_seed(seed * 1000 + member)
-        rng = np.random.default_rng(seed * 1000 + member)
+        rng = generator(seed * 1000 + member)
         store = PairStore(first.shape[1:])
         store.add(first[train], second[train], np.ones(len(train)))
         model = RewardMLP(first.shape[-1], hidden=hidden)
@@ -168,7 +169,7 @@ def fold_ids(n: int, config: AuditConfig) -> NDArray[np.int64]:
     """The cross-fitting fold of each of ``n`` pairs (seeded by ``config.seed``; all 0 with
     one fold)."""
     fold_of = np.zeros(n, np.int64)
-    order = np.random.default_rng(config.seed).permutation(n)
+    order = generator(config.seed).permutation(n)
     for fold, members in enumerate(np.array_split(order, config.folds)):
         fold_of[members] = fold
     return fold_of
@@ -206,7 +207,7 @@ def oriented_probabilities(
     probabilities the held-out Bradley-Terry ``sigmoid(margin)`` in that order (so both
     classes occur and a per-class threshold means something)."""
     value = np.asarray(margin, dtype=np.float64)
-    labels = np.random.default_rng([seed, 2]).integers(0, 2, value.size).astype(np.int64)
+    labels = generator(seed, 2).integers(0, 2, value.size).astype(np.int64)
     p_label = 0.5 * (1.0 + np.tanh(0.5 * value))  # sigmoid without exp overflow
     probabilities = np.stack([1.0 - p_label, p_label], axis=1)  # label 1: winner second
     probabilities[labels == 0] = probabilities[labels == 0, ::-1]
@@ -240,7 +241,7 @@ def injected_flips(n: int, config: AuditConfig) -> NDArray[np.bool_]:
     """Which of ``n`` pairs ``inject_flips`` swaps (all False without injection)."""
     if config.inject_flips == 0:
         return np.zeros(n, bool)
-    rng = np.random.default_rng([config.seed, 1])
+    rng = generator(config.seed, 1)
     labels = label_ordered_pairs(f"flip_exact:{config.inject_flips!r}", n, rng)
     return np.asarray(labels.corrupted, dtype=bool)
 

@@ -28,6 +28,7 @@ from r3m.bandit.config import LEVELS, BanditConfig
 from r3m.bandit.estimators import fit_joint, fit_profiled, sigma0_error
 from r3m.bandit.instance import BanditData, make_instance, outlier_count, sample_pairs
 from r3m.console import show_progress
+from r3m.seeding import generator
 
 __all__ = ["detection", "run_experiment", "summarize"]
 
@@ -42,7 +43,7 @@ def detection(delta: np.ndarray, outliers: np.ndarray) -> tuple[float, float]:
 
 
 def _one_cell(config: BanditConfig, n: int, level: str, seed: int) -> list[dict[str, Any]]:
-    rng = np.random.default_rng([seed, n, LEVELS.index(level)])
+    rng = generator(seed, n, LEVELS.index(level))
     instance = make_instance(
         config.n_states, config.n_actions, config.reward_norm2, config.bound, rng
     )

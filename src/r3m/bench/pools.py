@@ -47,6 +47,7 @@ from r3m.runs import (
     file_sha256,
     read_json,
 )
+from r3m.seeding import generator
 
 __all__ = ["Pool", "PoolConfig", "default_cache", "load_pool", "pool_folder", "pool_summary"]
 
@@ -193,7 +194,7 @@ def _split(policy: NDArray[np.int64], rng: np.random.Generator) -> NDArray[np.in
 def _linear(
     config: PoolConfig,
 ) -> tuple[list[NDArray[np.float32]], list[NDArray[np.float64]], list[int]]:
-    rng = np.random.default_rng(config.seed)
+    rng = generator(config.seed)
     weights = rng.standard_normal(config.dim)
     feats, rewards = [], []
     for start in range(0, config.steps, config.max_steps):
@@ -314,7 +315,7 @@ def _generate(config: PoolConfig, progress: bool) -> dict[str, NDArray[Any]]:
         "rewards": np.concatenate(rewards).astype(np.float64),
         "starts": np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
         "policy": policy,
-        "split": _split(policy, np.random.default_rng(config.seed + 7)),
+        "split": _split(policy, generator(config.seed + 7)),
     }
 
 

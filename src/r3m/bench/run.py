@@ -50,6 +50,7 @@ from r3m.runs import (
     to_jsonable,
     write_jsonl,
 )
+from r3m.seeding import generator
 from r3m.stats import auroc, corruption_split, pearson
 from r3m.workers import run_in_processes
 
@@ -145,7 +146,7 @@ class CellData:
 
 def cell_data(config: BenchConfig, pool: Pool, noise_spec: str, seed: int) -> CellData:
     """Draw the cell ``(pool, noise_spec, seed)``'s pairs and labels."""
-    rng = np.random.default_rng(seed)
+    rng = generator(seed)
     noise = config.noise_model(noise_spec)
     if pool.fixed_pairs:
         train = _fixed_pairs(pool, "train", config.train_pairs, noise, rng)

@@ -67,6 +67,7 @@ from r3m.runs import (
     to_jsonable,
     write_jsonl,
 )
+from r3m.seeding import generator
 from r3m.stats import pearson
 from r3m.tracking import open_wandb
 
@@ -223,7 +224,7 @@ class ControlRun:
             )
         torch.set_num_threads(config.torch_threads)
         set_random_seed(config.seed)  # torch, numpy and random: r_hat's init, PPO's sampling
-        self.rng = np.random.default_rng(config.seed)
+        self.rng = generator(config.seed)
         self.noise = config.noise_model
         ppo = config.ppo
         self.buffer = TransitionBuffer(ppo.n_envs)

@@ -29,6 +29,7 @@ import numpy as np
 from r3m.config import check_positive_floats, check_positive_ints, check_seed, is_number
 from r3m.errors import InputError
 from r3m.models import materialize_smollm2
+from r3m.seeding import generator
 
 __all__ = [
     "DEFAULT_BETA",
@@ -302,7 +303,7 @@ def build_data(folder: Path, model: Path, task: SentimentTask, device: str = "cp
     if (folder / "done").exists():
         return folder
     folder.mkdir(parents=True, exist_ok=True)
-    prompts = sentiment.make_prompts(np.random.default_rng(0))
+    prompts = sentiment.make_prompts(generator(0))
     train = prompts[: task.train_prompts]
     held_out = prompts[len(prompts) - task.eval_prompts :]
     tokenizer = AutoTokenizer.from_pretrained(str(model))
@@ -328,7 +329,7 @@ def stochastic_labels(data: Path, tau: float, seed: int) -> tuple[Path, list[int
 
     path = data / f"stochastic-tau{tau:g}-s{seed}.jsonl"
     rows = [json.loads(x) for x in (data / "pairs.jsonl").read_text().splitlines()]
-    rng = np.random.default_rng([seed, 7])
+    rng = generator(seed, 7)
     gaps = np.array([r["gold_gap"] for r in rows], dtype=np.float64)
     keep = label_ordered_pairs(f"stochastic:tau={tau!r}", len(rows), rng, gaps).labels == 1
     flipped = [r["id"] for r, k in zip(rows, keep, strict=True) if not k]

@@ -14,6 +14,7 @@ from r3m.data import FORMATS, TextPair, id_order
 from r3m.errors import InputError, first_line
 from r3m.lm.baselines import METHODS, DPOSettings
 from r3m.noise import order_only_teacher
+from r3m.seeding import generator
 
 __all__ = [
     "LMRunConfig",
@@ -187,7 +188,7 @@ def with_teacher(
 
     flipped: set[int] = set()
     if spec is not None:
-        teacher = label_ordered_pairs(spec, len(pairs), np.random.default_rng(seed))
+        teacher = label_ordered_pairs(spec, len(pairs), generator(seed))
         flipped = set(np.flatnonzero(teacher.corrupted).tolist())
     rows = []
     for index, p in enumerate(pairs):

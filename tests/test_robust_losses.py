@@ -270,17 +270,17 @@ def test_configs_default_to_the_scale_free_form() -> None:
             config(lam=0.5, lam_share=0.2)
 
 
-def test_audit_lam_share_puts_the_threshold_at_that_quantile() -> None:
+def test_audit_flag_share_puts_the_threshold_at_that_quantile() -> None:
     from r3m.audit.config import AuditConfig
 
     margin = np.linspace(-2.0, 8.0, 101)
-    lam = AuditConfig(lam_share=0.1).pick_lam(margin, 0.6)
+    lam = AuditConfig(flag_share=0.1).pick_lam(margin, 0.6)
     assert math.log(1 / lam - 1) == pytest.approx(np.quantile(margin, 0.1))
     assert AuditConfig().pick_lam(margin, 0.6) == 0.6  # unset: auto's estimate
     assert AuditConfig(lam="0.3").pick_lam(margin, 0.6) == 0.3
-    assert AuditConfig(lam_share=0.1).lam_rule.startswith("share")
+    assert AuditConfig(flag_share=0.1).lam_rule.startswith("share")
     with pytest.raises(InputError, match="not both"):
-        AuditConfig(lam="0.3", lam_share=0.1)
+        AuditConfig(lam="0.3", flag_share=0.1)
 
 
 def test_lm_methods_cover_the_registry() -> None:

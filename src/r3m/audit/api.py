@@ -208,7 +208,7 @@ def audit(
             (:data:`r3m.audit.features.PRECISIONS`).
         command: how the card names the call (the CLI passes its command line).
         **options: :class:`~r3m.audit.config.AuditConfig` fields (``folds``, ``lam``,
-            ``lam_share``, ``inject_flips``, ``seed``, ``scorer``, ...).
+            ``flag_share``, ``inject_flips``, ``seed``, ``scorer``, ...).
 
     Raises:
         InputError: bad data (naming the source, line or row and field) or bad options;

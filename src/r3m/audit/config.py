@@ -30,10 +30,11 @@ class AuditConfig:
     """Cross-fitting folds; 1 scores every pair with a model trained on it (not advised)."""
     lam: str | None = None
     """R^3M's raw lambda in (0, 1), or auto: set from an estimate of the corruption rate.
-    Unset: auto, unless lam_share is given."""
-    lam_share: float | None = None
-    """Flag this share of the pairs, in (0, 0.5]: R^3M's threshold at that quantile of the
-    held-out CE margins (the scale-free form of lambda, docs/lam.md). Not with lam."""
+    Unset: auto, unless flag_share is given."""
+    flag_share: float | None = None
+    """Flag this share of the pairs, in (0, 0.5]: R^3M's threshold at that quantile of all
+    the held-out CE margins (not the trainers' per-batch lam_share: docs/lam.md). Not with
+    lam."""
     head: Literal["linear", "mlp"] = "linear"
     """Reward head on the features: linear (default: with the strong L2 below, a ridge-like
     head; best on HH-RLHF, docs/results/audit.md), or the paper's MLP with two hidden layers
@@ -63,13 +64,13 @@ class AuditConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.folds, int) or self.folds < 1:
             raise InputError(f"folds must be a positive integer, got {self.folds!r}")
-        from r3m.losses import check_lam_choice  # imports torch: on first use, not with the parser
-
-        check_lam_choice(self.lam, self.lam_share)
-        if self.lam_share is not None and (
-            not is_number(self.lam_share) or not 0.0 < self.lam_share <= 0.5
+        if self.lam is not None and self.flag_share is not None:
+            raise InputError(f"give lam or flag_share, not both (got lam={self.lam!r}, "
+                             f"flag_share={self.flag_share!r})")  # fmt: skip
+        if self.flag_share is not None and (
+            not is_number(self.flag_share) or not 0.0 < self.flag_share <= 0.5
         ):
-            raise InputError(f"lam_share must lie in (0, 0.5], got {self.lam_share!r}")
+            raise InputError(f"flag_share must lie in (0, 0.5], got {self.flag_share!r}")
         if self.lam not in (None, "auto"):
             try:
                 value = float(self.lam)
@@ -91,10 +92,10 @@ class AuditConfig:
             raise InputError(f"inject_flips must lie in [0, 0.5), got {self.inject_flips!r}")
 
     def pick_lam(self, margin: NDArray[np.floating], estimate: float) -> float:
-        """The lambda of the audit: ``lam`` as given, the threshold at the ``lam_share``
+        """The lambda of the audit: ``lam`` as given, the threshold at the ``flag_share``
         quantile of ``margin``, or (unset / auto) the corruption-rate match ``estimate``."""
-        if self.lam_share is not None:
-            return lam_for_share(margin, self.lam_share)
+        if self.flag_share is not None:
+            return lam_for_share(margin, self.flag_share)
         if self.lam in (None, "auto"):
             return estimate
         return float(self.lam)
@@ -102,8 +103,8 @@ class AuditConfig:
     @property
     def lam_rule(self) -> str:
         """How :meth:`pick_lam` chose lambda, in words."""
-        if self.lam_share is not None:
-            return f"share: the {self.lam_share:g} of pairs with the lowest CE margins"
+        if self.flag_share is not None:
+            return f"share: the {self.flag_share:g} of pairs with the lowest CE margins"
         if self.lam in (None, "auto"):
             return "auto: matched to the estimated corruption rate"
         return "given"

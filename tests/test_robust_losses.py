@@ -235,7 +235,7 @@ def test_unset_lam_gives_the_scale_free_default() -> None:
     share = configured_loss("r3m", None, None, 0.3)
     assert (share.name, share.param) == ("r3mq", 0.3)
     margin = torch.linspace(-3.0, 5.0, 20, dtype=torch.float64)
-    expected = make_loss("r3mq", q=0.3)
+    expected = make_loss("r3mq", lam_share=0.3)
     assert torch.equal(share.objective(margin), expected.objective(margin))
     # the same threshold at any reward scale: the flagged pairs do not move when m -> 10 m
     assert torch.equal(share(margin)[1] > 0, share(10 * margin)[1] > 0)

@@ -529,7 +529,17 @@ for flags, message, files in [
     (("--lam", "0.1", "--lam-share", "0.2"), "give lam or lam_share, not both", MODEL),
     (("--epochs", "-1"), "epochs must be a finite number > 0", MODEL),
     (("--inject-flips", "0.6"), "--inject-flips must lie in [0, 0.5)", MODEL),
-    (("--cdpo-eps", "0.5"), "cdpo_eps must lie in [0, 0.5)", MODEL),
+    (
+        ("--method", "cdpo", "--loss-param", "0.5"),
+        "eps must lie in [0, 0.5), got 0.5 (loss cdpo)",
+        MODEL,
+    ),
+    (
+        ("--method", "rdpo", "--loss-param", "0.5"),
+        "eps must lie in [0, 0.5), got 0.5 (loss rdpo)",
+        MODEL,
+    ),
+    (("--method", "dpo", "--loss-param", "0.1"), "method 'dpo' takes no loss_param", MODEL),
     (("--seed", "-1"), "seed must be an integer >= 0", MODEL),
     (("--method", "simpo"), "invalid choice: 'simpo'", MODEL),
     (("--loss", "r3m"), "unrecognized arguments: --loss r3m", MODEL),

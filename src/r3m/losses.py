@@ -731,7 +731,7 @@ _REGISTRY: dict[str, LossInfo] = {
                      "R^3M, threshold kappa margin spreads, CE's gradient mass"),
     "r3mq": LossInfo(_build_relative("r3mq", quantile_threshold), "lam_share", 0.5,
                      (0.0, 1.0, False, False), (0.2, 0.4, 0.6, 0.8, 0.9),
-                     "R^3M, threshold at the lam_share quantile of the margins, CE's gradient mass"),
+                     "R^3M, threshold at the lam_share quantile of margins, CE's gradient mass"),
 }  # fmt: skip
 
 

@@ -3,7 +3,7 @@
 | method | what runs |
 |---|---|
 | ``r3m`` | :class:`~r3m.lm.dpo.R3MDPOTrainer`, R^3M loss at ``lam`` |
-| ``cdpo`` | the same trainer, conservative DPO (label smoothing ``cdpo_eps``) |
+| ``cdpo`` | the same trainer, conservative DPO (label smoothing ``loss_param``) |
 | ``dpo`` | TRL ``DPOTrainer``, ``loss_type="sigmoid"`` |
 | ``ipo`` | TRL, ``loss_type="ipo"`` |
 | ``slic`` | TRL, ``loss_type="hinge"`` (SLiC-HF) |
@@ -43,7 +43,7 @@ from r3m.config import (
 from r3m.errors import InputError
 from r3m.lm.deltas import read_delta_file
 from r3m.lm.local import save_trained_model, trainer_options
-from r3m.losses import available_losses, configured_loss
+from r3m.losses import available_losses, configured_loss, loss_info
 from r3m.models import check_model_folder
 from r3m.runs import atomic_write_json, write_jsonl
 from r3m.tracking import check_wandb_installed
@@ -64,13 +64,10 @@ class DPOSettings:
     """R^3M's scale-free form: the share of each batch whose weight is capped (threshold at
     that quantile of the batch's margins, CE's gradient mass; docs/lam.md). Unset with lam
     unset: 0.2. Give lam or lam_share, not both."""
-    cdpo_eps: float = 0.1
-    """Label smoothing of cDPO, in [0, 0.5)."""
-    flip_rate: float = 0.1
-    """Flip rate rDPO is told, in [0, 0.5)."""
     loss_param: float | None = None
-    """The parameter of a registry loss run by r3m's trainer (ropo alpha, drdpo beta_prime,
-    holder power, smallloss drop, hinge target); unset: the registry default."""
+    """The parameter of the method's loss (cdpo's label smoothing and the flip rate rdpo is
+    told, both eps in [0, 0.5); ropo alpha, drdpo beta_prime, holder power, smallloss drop,
+    hinge target); unset: the registry default (eps 0.1)."""
     filter_threshold: float = 0.0
     """Keep pairs whose implicit reward margin exceeds this (method filter)."""
     epochs: float = 1.0
@@ -99,10 +96,7 @@ class DPOSettings:
 
     def __post_init__(self) -> None:
         configured_loss("r3m", self.lam, None, self.lam_share)  # lam / lam_share as R^3M's
-        check_finite(self, ("cdpo_eps", "flip_rate", "filter_threshold"))
-        for name in ("cdpo_eps", "flip_rate"):
-            if not 0.0 <= getattr(self, name) < 0.5:
-                raise InputError(f"{name} must lie in [0, 0.5), got {getattr(self, name)!r}")
+        check_finite(self, ("filter_threshold",))
         check_positive_floats(self, ("beta", "lr", "epochs"))
         check_positive_ints(self, ("batch_size", "max_length"))
         check_seed(self)
@@ -169,7 +163,6 @@ def _robust(loss: str) -> Builder:
             r3m_loss=loss,
             lam=settings.lam,
             lam_share=settings.lam_share,
-            cdpo_eps=settings.cdpo_eps,
             loss_param=settings.loss_param,
         )
         return R3MDPOTrainer(
@@ -219,22 +212,32 @@ class Method:
     """Its trainer has ``write_deltas`` (per-pair delta, ``delta.jsonl``)."""
     filter_first: bool = False
     """Train plain DPO first and keep the pairs whose margin exceeds ``filter_threshold``."""
+    loss: str | None = None
+    """The registry loss whose parameter ``loss_param`` sets (None: the method has none, so
+    ``loss_param`` is refused)."""
+
+
+def _told_rate(settings: DPOSettings) -> float:
+    """The flip rate rDPO is told: ``loss_param``, else the registry rdpo's default."""
+    if settings.loss_param is None:
+        return float(loss_info("rdpo").default or 0.0)
+    return settings.loss_param
 
 
 REGISTRY: dict[str, Method] = {
-    "r3m": Method(_robust("r3m"), writes_deltas=True),
+    "r3m": Method(_robust("r3m"), writes_deltas=True, loss="r3m"),
     "dpo": Method(_trl_dpo(loss_type=["sigmoid"])),
     "ipo": Method(_trl_dpo(loss_type=["ipo"])),
     "slic": Method(_trl_dpo(loss_type=["hinge"])),
     "kto": Method(_kto),
     "dropout": Method(_trl_dpo(loss_type=["sigmoid"], disable_dropout=False)),
     "filter": Method(_trl_dpo(loss_type=["sigmoid"]), filter_first=True),
-    "rdpo": Method(_trl_dpo(loss_type=["robust"], label_smoothing=lambda s: s.flip_rate)),
-    "cdpo": Method(_robust("cdpo"), writes_deltas=True),
+    "rdpo": Method(_trl_dpo(loss_type=["robust"], label_smoothing=_told_rate), loss="rdpo"),
+    "cdpo": Method(_robust("cdpo"), writes_deltas=True, loss="cdpo"),
 }
 REGISTRY.update(
     {
-        name: Method(_robust(name), writes_deltas=True)
+        name: Method(_robust(name), writes_deltas=True, loss=name)
         for name in available_losses()
         if name not in REGISTRY
     }
@@ -266,7 +269,7 @@ def _filtered(
     """The pairs whose implicit reward margin under a first DPO pass (cDPO at eps 0, which
     writes margins) exceeds ``filter_threshold``; their ids go to ``kept.jsonl``."""
     first: Any = _fit(
-        "cdpo", model_path, rows, out / "first-pass", dataclasses.replace(settings, cdpo_eps=0.0)
+        "cdpo", model_path, rows, out / "first-pass", dataclasses.replace(settings, loss_param=0.0)
     )
     margins = {row["id"]: row["margin"] for row in read_delta_file(first.write_deltas())}
     kept = [r for r in rows if margins.get(r["id"], float("-inf")) > settings.filter_threshold]

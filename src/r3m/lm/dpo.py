@@ -87,17 +87,14 @@ class R3MDPOConfig(DPOConfig):
     )  # fmt: skip
     lam: float | None = lam_field()
     lam_share: float | None = lam_share_field()
-    cdpo_eps: float = field(default=0.1, metadata={"help": "cDPO label smoothing in [0, 0.5)."})
     loss_param: float | None = field(
         default=None,
-        metadata={"help": "The parameter of r3m_loss other than r3m and cdpo (rdpo eps, ipo/"
-                  "hinge target, ropo alpha, drdpo beta_prime, holder power, smallloss drop)."},
+        metadata={"help": "The parameter of r3m_loss other than r3m (cdpo/rdpo eps, ipo/hinge "
+                  "target, ropo alpha, drdpo beta_prime, holder power, smallloss drop)."},
     )  # fmt: skip
 
     def __post_init__(self) -> None:
         super().__post_init__()  # type: ignore[no-untyped-call]
-        if not 0.0 <= self.cdpo_eps < 0.5:
-            raise InputError(f"cdpo_eps must lie in [0, 0.5), got {self.cdpo_eps!r}")
         defaults = DPOConfig.__dataclass_fields__
         for name, why in REFUSED.items():
             if getattr(self, name) != defaults[name].default:
@@ -123,7 +120,7 @@ class R3MDPOConfig(DPOConfig):
         if self.label_smoothing and base != "robust":
             raise InputError(
                 f"R3MDPOConfig: label_smoothing={self.label_smoothing} is read by "
-                "loss_type='robust' only; for cDPO set r3m_loss='cdpo' and cdpo_eps"
+                "loss_type='robust' only; for cDPO set r3m_loss='cdpo' and loss_param"
             )
         named = TRL_LOSS_TYPES[base][0]
         if base == "sigmoid":
@@ -136,15 +133,13 @@ class R3MDPOConfig(DPOConfig):
         return named
 
     def pair_loss(self) -> PairLoss:
-        """The loss this config names, with its parameter (cdpo's is ``cdpo_eps``, rdpo's
-        under ``loss_type='robust'`` is ``label_smoothing``, hinge's under ``loss_type=
+        """The loss this config names, with its parameter (``loss_param``; rdpo's under
+        ``loss_type='robust'`` is ``label_smoothing``, hinge's under ``loss_type=
         'hinge'`` is 1, unless ``loss_param`` is given)."""
         name = self.r3m_loss or "r3m"
         param = self.loss_param
         base = next(iter(self.loss_type))
-        if param is None and name == "cdpo":
-            param = self.cdpo_eps
-        elif param is None and base == "robust":
+        if param is None and base == "robust":
             param = self.label_smoothing
         elif param is None and base != "sigmoid":
             param = TRL_LOSS_TYPES[base][1]

@@ -475,8 +475,7 @@ def run_sentiment(config: SentimentConfig, folder: Path, data_root: Path) -> dic
     pairs_file, rate, true_rate = labels.pairs_file, labels.inject_rate, labels.true_rate
     settings = DPOSettings(
         beta=beta, lam=lam, lam_share=spec.lam_share,
-        flip_rate=true_rate if spec.method == "rdpo" else 0.1,
-        cdpo_eps=true_rate if spec.method == "cdpo" else 0.1,  # told the true rate
+        loss_param=true_rate if spec.method in ("rdpo", "cdpo") else None,  # told the true rate
         filter_threshold=0.0, epochs=task.epochs, lr=lr, batch_size=8, max_length=256,
         lora=True, lora_top_layers=config.lora_top_layers, precompute_ref=True,
         seed=spec.seed, device=device,

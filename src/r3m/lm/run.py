@@ -12,7 +12,8 @@ from typing import Any
 from r3m.config import check_seed, is_number
 from r3m.data import FORMATS, TextPair, id_order
 from r3m.errors import InputError, first_line
-from r3m.lm.baselines import METHODS, DPOSettings
+from r3m.lm.baselines import METHODS, REGISTRY, DPOSettings
+from r3m.losses import configured_loss
 from r3m.noise import order_only_teacher
 from r3m.seeding import generator
 
@@ -61,6 +62,12 @@ class LMRunConfig:
             raise InputError(f"settings must be DPOSettings, got {self.settings!r}")
         if self.method not in METHODS:
             raise InputError(f"unknown method {self.method!r}; valid: {', '.join(METHODS)}")
+        if self.settings.loss_param is not None:  # its range, by the loss that reads it
+            loss = REGISTRY[self.method].loss
+            if loss is None:
+                raise InputError(f"method {self.method!r} takes no loss_param "
+                                 f"(got {self.settings.loss_param!r})")  # fmt: skip
+            configured_loss(loss, None, self.settings.loss_param)
         if self.format not in FORMATS:
             raise InputError(f"format must be one of {', '.join(FORMATS)}, got {self.format!r}")
         if not is_number(self.inject_flips) or not 0.0 <= self.inject_flips < 0.5:

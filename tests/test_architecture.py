@@ -105,7 +105,8 @@ def _glossary() -> tuple[dict[str, set[str]], str]:
         (name,) = re.findall(r"`(\w+)`", cells[1])
         assert name not in rows, f"glossary names {name} twice"
         rows[name] = set(re.findall(r"`(\w+)`", cells[2]))
-    return rows, section.split("**Not one name yet**", 1)[1]
+    pending = section.split("**Not one name yet**", 1)  # the concepts a migration still owes
+    return rows, pending[1] if len(pending) > 1 else ""
 
 
 def test_the_glossary_matches_the_configs_and_the_registry() -> None:

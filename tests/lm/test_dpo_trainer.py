@@ -85,7 +85,7 @@ def _train(policy: Path, out: Path, **config: object) -> object:
 
 
 def test_r3m_dpo_trainer_trains_logs_and_writes_delta(tiny_policy: Path, tmp_path: Path) -> None:
-    trainer = _train(tiny_policy, tmp_path, r3m_loss="r3m", lam=0.4)
+    trainer = _train(tiny_policy, tmp_path, loss="r3m", lam=0.4)
     logs = trainer.state.log_history  # type: ignore[attr-defined]
     sparsity = [row["r3m/sparsity"] for row in logs if "r3m/sparsity" in row]
     assert sparsity and all(0 <= s <= 1 for s in sparsity)
@@ -105,14 +105,14 @@ def test_r3m_dpo_trainer_trains_logs_and_writes_delta(tiny_policy: Path, tmp_pat
 def test_cdpo_and_config_validation(tiny_policy: Path, tmp_path: Path) -> None:
     from r3m.lm.dpo import R3MDPOConfig
 
-    trainer = _train(tiny_policy, tmp_path, r3m_loss="cdpo", loss_param=0.1)
+    trainer = _train(tiny_policy, tmp_path, loss="cdpo", loss_param=0.1)
     rows = [json.loads(x) for x in Path(trainer.write_deltas()).read_text().splitlines()]  # type: ignore[attr-defined]
     assert len(rows) == 40 and all(r["delta"] == 0 for r in rows)
     with pytest.raises(ValueError, match="lam must lie in the open interval"):
         R3MDPOConfig(output_dir=str(tmp_path), lam=0.0, use_cpu=True, report_to=[])
     with pytest.raises(ValueError, match=r"eps must lie in \[0, 0.5\), got 0.7 \(loss cdpo\)"):
         R3MDPOConfig(
-            output_dir=str(tmp_path), r3m_loss="cdpo", loss_param=0.7, use_cpu=True, report_to=[]
+            output_dir=str(tmp_path), loss="cdpo", loss_param=0.7, use_cpu=True, report_to=[]
         )
 
 

@@ -41,7 +41,7 @@ def _train(model_dir: Path, out: Path, loss: str, n: int = 48, flips: int = 6) -
 
     args = R3MRewardConfig(
         output_dir=str(out),
-        r3m_loss=loss,
+        loss=loss,
         lam=0.3,
         per_device_train_batch_size=8,
         num_train_epochs=8,
@@ -94,7 +94,7 @@ def test_ce_and_validation(tiny_reward_model: Path, tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="lam must lie in the open interval"):
         R3MRewardConfig(output_dir=str(tmp_path), lam=1.0, use_cpu=True, report_to=[])
     with pytest.raises(ValueError, match="unknown loss"):
-        R3MRewardConfig(output_dir=str(tmp_path), r3m_loss="mse", use_cpu=True, report_to=[])
+        R3MRewardConfig(output_dir=str(tmp_path), loss="mse", use_cpu=True, report_to=[])
 
 
 def test_cli_lm_reward(tiny_reward_model: Path, tmp_path: Path) -> None:

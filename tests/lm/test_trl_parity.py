@@ -74,7 +74,7 @@ def test_trls_loss_and_metrics_on_the_same_batch(
 
     theirs = build(DPOTrainer, DPOConfig)
     ours = build(R3MDPOTrainer, R3MDPOConfig, **({} if options.get("loss_type") else
-                                                 {"r3m_loss": "ce"}))  # fmt: skip
+                                                 {"loss": "ce"}))  # fmt: skip
     assert _batch_loss(ours) == pytest.approx(_batch_loss(theirs), rel=1e-5, abs=1e-6)
     recorded = ours._batch_metrics()["train"]
     for name in METRICS:
@@ -122,14 +122,14 @@ def test_every_dpo_config_option_is_honoured_or_refused(tmp_path: Path) -> None:
     assert not set(HONOURED) & set(REFUSED)
     refused = [{"discopop_tau": 0.1}, {"loss_type": "ipo"}, {"loss_type": "discopop"},
                {"loss_type": ["sigmoid", "sft"], "loss_weights": [1.0, 0.5]},
-               {"label_smoothing": 0.1}, {"loss_type": "hinge", "r3m_loss": "ce"}]  # fmt: skip
+               {"label_smoothing": 0.1}, {"loss_type": "hinge", "loss": "ce"}]  # fmt: skip
     for options in refused:
         with pytest.raises(InputError, match="R3MDPOConfig: "):
             R3MDPOConfig(output_dir=str(tmp_path), use_cpu=True, report_to=[], **options)
-    assert R3MDPOConfig(output_dir=str(tmp_path), use_cpu=True, report_to=[]).r3m_loss == "r3m"
+    assert R3MDPOConfig(output_dir=str(tmp_path), use_cpu=True, report_to=[]).loss == "r3m"
     robust = R3MDPOConfig(output_dir=str(tmp_path), use_cpu=True, report_to=[],
                           loss_type="robust", label_smoothing=0.2)  # fmt: skip
-    assert (robust.r3m_loss, robust.pair_loss().param) == ("rdpo", 0.2)
+    assert (robust.loss, robust.pair_loss().param) == ("rdpo", 0.2)
 
 
 SCRIPT = Path(trl.__file__).parent / "scripts" / "dpo.py"

@@ -150,7 +150,7 @@ def _kto(model: Any, tokenizer: Any, rows: list[dict[str, Any]], common: dict[st
 
 
 def _robust(loss: str) -> Builder:
-    """r3m's own trainer with the robust loss ``loss`` (``R3MDPOConfig.r3m_loss``)."""
+    """r3m's own trainer with the robust loss ``loss`` (``R3MDPOConfig.loss``)."""
 
     def build(model: Any, tokenizer: Any, rows: list[dict[str, Any]], common: dict[str, Any],
               settings: DPOSettings) -> Any:  # fmt: skip
@@ -160,7 +160,7 @@ def _robust(loss: str) -> Builder:
 
         config = R3MDPOConfig(
             **common,
-            r3m_loss=loss,
+            loss=loss,
             lam=settings.lam,
             lam_share=settings.lam_share,
             loss_param=settings.loss_param,
@@ -245,7 +245,7 @@ REGISTRY.update(
 """Every method by name: adding one is one entry."""
 
 METHODS = tuple(REGISTRY)
-"""The method names ``r3m lm dpo --method`` and ``R3MDPOConfig(r3m_loss=)`` take: the loss
+"""The method names ``r3m lm dpo --method`` and ``R3MDPOConfig(loss=)`` take: the loss
 registry's."""
 
 

@@ -8,7 +8,7 @@ the policy's completion log-probs with TRL's fused LM head (summed, or LD-DPO's
 ``compute_ref_log_probs`` (or the precomputed columns), turns the log-ratios into TRL's
 ``f_divergence_type`` scores, forms the margin ``m = beta * (score_chosen -
 score_rejected)`` and calls the registry loss of :mod:`r3m.losses` (R^3M at ``lam`` or its
-scale-free form ``lam_share`` by default; ``r3m_loss`` names another); WPO's
+scale-free form ``lam_share`` by default; ``loss`` names another); WPO's
 ``use_weighting`` weights and an MoE router's auxiliary loss apply as in TRL.
 
 TRL's ``loss_type`` is honoured where it is a registry loss on the margin: ``sigmoid``
@@ -79,7 +79,7 @@ def f_divergence_scores(logratio: torch.Tensor, kind: str, alpha: float) -> torc
 class R3MDPOConfig(DPOConfig):
     """TRL's ``DPOConfig`` plus the robust losses."""
 
-    r3m_loss: str | None = field(
+    loss: str | None = field(
         default=None,
         metadata={"help": "A loss of r3m.losses (r3m, ce, cdpo, rdpo, ipo, hinge, ropo, drdpo, "
                   "holder, smallloss, sympo, repo, ...). Unset: r3m (R^3M-DPO), or the loss "
@@ -89,7 +89,7 @@ class R3MDPOConfig(DPOConfig):
     lam_share: float | None = lam_share_field()
     loss_param: float | None = field(
         default=None,
-        metadata={"help": "The parameter of r3m_loss other than r3m (cdpo/rdpo eps, ipo/hinge "
+        metadata={"help": "The parameter of loss other than r3m (cdpo/rdpo eps, ipo/hinge "
                   "target, ropo alpha, drdpo beta_prime, holder power, smallloss drop)."},
     )  # fmt: skip
 
@@ -99,36 +99,36 @@ class R3MDPOConfig(DPOConfig):
         for name, why in REFUSED.items():
             if getattr(self, name) != defaults[name].default:
                 raise InputError(f"R3MDPOConfig: {name}={getattr(self, name)!r} {why}")
-        self.r3m_loss = self._loss_name()
+        self.loss = self._loss_name()
         self.pair_loss()
 
     def _loss_name(self) -> str:
-        """The registry loss: ``r3m_loss``, else the one TRL's ``loss_type`` names."""
+        """The registry loss: ``loss``, else the one TRL's ``loss_type`` names."""
         types = list(self.loss_type)
         if len(types) != 1 or self.loss_weights not in (None, [1], [1.0]):
             raise InputError(
                 f"R3MDPOConfig: loss_type={types} with loss_weights={self.loss_weights}: "
-                "R3MDPOTrainer trains one loss; give one loss_type (or r3m_loss)"
+                "R3MDPOTrainer trains one loss; give one loss_type (or loss)"
             )
         base = types[0]
         if base not in TRL_LOSS_TYPES:
             raise InputError(
                 f"R3MDPOConfig: loss_type={base!r} is not a loss R3MDPOTrainer trains; "
-                f"loss_type may be {', '.join(TRL_LOSS_TYPES)}, or choose r3m_loss from r3m's "
+                f"loss_type may be {', '.join(TRL_LOSS_TYPES)}, or choose loss from r3m's "
                 "registry (r3m losses)"
             )
         if self.label_smoothing and base != "robust":
             raise InputError(
                 f"R3MDPOConfig: label_smoothing={self.label_smoothing} is read by "
-                "loss_type='robust' only; for cDPO set r3m_loss='cdpo' and loss_param"
+                "loss_type='robust' only; for cDPO set loss='cdpo' and loss_param"
             )
         named = TRL_LOSS_TYPES[base][0]
         if base == "sigmoid":
-            return self.r3m_loss or "r3m"
-        if self.r3m_loss not in (None, named):
+            return self.loss or "r3m"
+        if self.loss not in (None, named):
             raise InputError(
-                f"R3MDPOConfig: loss_type={base!r} is r3m's {named!r} but r3m_loss="
-                f"{self.r3m_loss!r}; give one of them"
+                f"R3MDPOConfig: loss_type={base!r} is r3m's {named!r} but loss="
+                f"{self.loss!r}; give one of them"
             )
         return named
 
@@ -136,7 +136,7 @@ class R3MDPOConfig(DPOConfig):
         """The loss this config names, with its parameter (``loss_param``; rdpo's under
         ``loss_type='robust'`` is ``label_smoothing``, hinge's under ``loss_type=
         'hinge'`` is 1, unless ``loss_param`` is given)."""
-        name = self.r3m_loss or "r3m"
+        name = self.loss or "r3m"
         param = self.loss_param
         base = next(iter(self.loss_type))
         if param is None and base == "robust":

@@ -36,7 +36,7 @@ __all__ = ["R3MRewardConfig", "R3MRewardTrainer", "train_reward_model"]
 class R3MRewardConfig(RewardConfig):
     """TRL's ``RewardConfig`` plus the robust loss."""
 
-    r3m_loss: str = field(
+    loss: str = field(
         default="r3m", metadata={"help": "A loss of r3m.losses: r3m, ce, cdpo, rdpo, ..."}
     )
     lam: float | None = lam_field()
@@ -47,7 +47,7 @@ class R3MRewardConfig(RewardConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()  # type: ignore[no-untyped-call]
-        configured_loss(self.r3m_loss, self.lam, self.loss_param, self.lam_share)
+        configured_loss(self.loss, self.lam, self.loss_param, self.lam_share)
 
 
 class R3MRewardTrainer(BatchMetrics, RewardTrainer):
@@ -61,7 +61,7 @@ class R3MRewardTrainer(BatchMetrics, RewardTrainer):
         if not isinstance(self.args, R3MRewardConfig):
             raise ValueError("R3MRewardTrainer needs args=R3MRewardConfig(...)")
         self.pair_loss = configured_loss(
-            self.args.r3m_loss, self.args.lam, self.args.loss_param, self.args.lam_share
+            self.args.loss, self.args.lam, self.args.loss_param, self.args.lam_share
         )
 
     def _margins(self, model: Any, inputs: dict[str, Any]) -> tuple[torch.Tensor, Any]:
@@ -131,7 +131,7 @@ def train_reward_model(
     ]
     config = R3MRewardConfig(
         **trainer_options(out, settings),
-        r3m_loss=settings.loss,
+        loss=settings.loss,
         lam=settings.lam,
         lam_share=settings.lam_share,
         loss_param=settings.loss_param,

@@ -46,6 +46,7 @@ from r3m.runs import (
     default_cache_dir,
     file_sha256,
     read_json,
+    to_jsonable,
 )
 from r3m.seeding import generator
 
@@ -113,11 +114,11 @@ class PoolConfig:
     def identity(self) -> dict[str, Any]:
         """What the pool's content depends on: the config, a text pool's data by its
         content (SHA-256 of a file's bytes, else of its records) rather than its name."""
-        data = dataclasses.asdict(self)
-        data["data"] = getattr(self, "_data_sha256", "")
+        identity = to_jsonable(self)
+        assert isinstance(identity, dict)
+        identity["data"] = getattr(self, "_data_sha256", "")
         if self.env != "text":  # only a text pool's features depend on it
-            del data["precision"]
-        identity: dict[str, Any] = json.loads(json.dumps(data))
+            del identity["precision"]
         return identity
 
     def key(self) -> str:

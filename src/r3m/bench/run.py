@@ -18,7 +18,6 @@ interrupted are dropped and the cell is rerun).
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
@@ -333,7 +332,7 @@ def run_bench(
     """
     folder = Path(out)
     saved = folder / "config.json"
-    wanted = json.loads(json.dumps(to_jsonable(dataclasses.asdict(config))))
+    wanted = to_jsonable(config)
     writes = ("config.json", "results.jsonl", "cells.jsonl", "summary.json")
     claim_output(folder, "bench", overwrite=overwrite, create=False, writes=writes)
     if saved.exists() and _results_fields(read_json(saved, "bench config")) != _results_fields(

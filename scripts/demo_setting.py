@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import torch
 
+from r3m.bench.cells import run_cell
 from r3m.bench.config import BenchConfig
 from r3m.bench.pools import load_pool
-from r3m.bench.run import run_cell
 from r3m.stats import paired
 
 

@@ -81,8 +81,8 @@ def _config_fields() -> dict[str, set[str]]:
     from r3m.lm.baselines import DPOSettings
     from r3m.lm.dpo import R3MDPOConfig
     from r3m.lm.reward import R3MRewardConfig
-    from r3m.lm.run import LMRunConfig
     from r3m.lm.settings import RewardSettings, SFTSettings
+    from r3m.lm.training import LMRunConfig
     from r3m.reward import RewardTrainerConfig
 
     plain = (ControlConfig, PPOConfig, RewardTrainerConfig, BenchConfig, AuditConfig,

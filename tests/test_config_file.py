@@ -41,7 +41,7 @@ def test_flags_on_the_command_line_override_the_file(tmp_path: Path) -> None:
 
 def test_an_lm_dpo_run_json_maps_to_its_flags(tmp_path: Path) -> None:
     from r3m.lm.baselines import DPOSettings
-    from r3m.lm.run import LMRunConfig
+    from r3m.lm.training import LMRunConfig
     from r3m.runs import config_to_dict
 
     config = LMRunConfig(model="m", data="d", method="ipo", inject_flips=0.25,

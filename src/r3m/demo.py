@@ -1,6 +1,6 @@
 """``make demo`` / ``r3m control demo``: what R^3M does, in two parts.
 
-1. **Paired, on fixed data** (the benchmark's design, :mod:`r3m.bench.run`): the Hopper-v5
+1. **Paired, on fixed data** (the benchmark's design, :mod:`r3m.bench.cells`): the Hopper-v5
    pool of ``r3m bench`` and the paper's irrational teacher at p = 1/2 (in every 64 pairs
    the 8 with the largest true gap are reversed), seeds 10-19. Each seed draws its pairs,
    labels, initial weights and minibatch order once, and CE, R^3M at its default
@@ -87,7 +87,7 @@ def _paired_cell(
 ) -> list[dict[str, Any]]:
     import torch
 
-    from r3m.bench.run import _pool, run_cell
+    from r3m.bench.cells import _pool, run_cell
 
     torch.set_num_threads(1)
     pool = _pool(config, config.pools[0], None)  # read once per worker process, as the bench

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from r3m.bench.cells import run_bench
 from r3m.bench.config import BenchConfig, quick_config
 from r3m.bench.pools import PoolConfig, load_pool
 from r3m.bench.report import compare
-from r3m.bench.run import run_bench
 from r3m.cli import main
 from r3m.errors import InputError
 from r3m.runs import MANIFEST, digest_bytes, read_metrics
@@ -326,7 +326,7 @@ def test_benches_in_one_process_use_the_pool_of_their_own_config(tmp_path: Path)
     large = dataclasses.replace(quick_config(), seeds=1, pool_steps=5000)
     run_bench(small, tmp_path / "small", cache=cache)
     rows = run_bench(large, tmp_path / "large", cache=cache)
-    from r3m.bench.run import run_cell
+    from r3m.bench.cells import run_cell
 
     pool = load_pool(large.pool_config("linear"), cache)
     assert len(pool.features) == 5000
@@ -359,7 +359,7 @@ def test_constant_picked_fits_are_named_per_cell_and_rule() -> None:
 def test_a_bench_folder_has_one_writer_and_a_failed_bench_lets_go(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import r3m.bench.run as bench_run
+    import r3m.bench.cells as bench_run
     from r3m.runs import claim_output, lock_folder
 
     config = dataclasses.replace(quick_config(), seeds=1)

@@ -118,7 +118,7 @@ def test_a_tiny_sentiment_sweep_end_to_end(tiny_policy: Path, tmp_path: Path) ->
 
 def test_inject_noise_is_a_teacher_spec_and_flips_are_its_shorthand() -> None:
     from r3m.data import TextPair
-    from r3m.lm.run import LMRunConfig, with_flips, with_teacher
+    from r3m.lm.training import LMRunConfig, with_flips, with_teacher
 
     pairs = [TextPair(i, f"p{i}", f"c{i}", f"r{i}", i + 1) for i in range(40)]
     assert with_teacher(pairs, "flip_exact:share=0.25", 3) == with_flips(pairs, 0.25, 3)

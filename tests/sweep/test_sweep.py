@@ -482,7 +482,7 @@ def test_run_sweep_refuses_a_foreign_folder(spec_file: Path, tmp_path: Path) -> 
 def test_a_run_key_hashes_every_field_but_the_display_ones() -> None:
     from r3m.config import DISPLAY_ONLY
     from r3m.lm.baselines import DPOSettings
-    from r3m.lm.run import LMRunConfig
+    from r3m.lm.training import LMRunConfig
     from r3m.runs import to_jsonable
 
     # every field counts, at its default too: a field added to a config changes the keys, and

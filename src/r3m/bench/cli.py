@@ -44,9 +44,9 @@ def _command(config: Any, args: argparse.Namespace) -> str:
 def _cmd_bench(args: argparse.Namespace) -> int:
     import dataclasses
 
+    from r3m.bench.cells import fits_of, run_bench
     from r3m.bench.config import BenchConfig, quick_config
     from r3m.bench.report import console_lines, write_bench_report
-    from r3m.bench.run import fits_of, run_bench
 
     if args.out is None and not (args.dry_run or args.pools_only):
         raise UsageError("--out is required unless --dry-run or --pools-only")

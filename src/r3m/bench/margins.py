@@ -18,9 +18,9 @@ import numpy as np
 import torch
 
 from r3m.bench.batched import stacked_margins, train_stacked
+from r3m.bench.cells import build_stack, cell_data
 from r3m.bench.config import BenchConfig
 from r3m.bench.pools import Pool
-from r3m.bench.run import build_stack, cell_data
 from r3m.losses import r3m_threshold
 
 __all__ = ["MarginSetting", "margin_trajectories"]

@@ -62,7 +62,7 @@ def _dpo_settings_class() -> type:
 
 def _cmd_lm_dpo(args: argparse.Namespace) -> int:
     from r3m.lm.baselines import DPOSettings
-    from r3m.lm.run import LMRunConfig, train_lm_run
+    from r3m.lm.training import LMRunConfig, train_lm_run
 
     settings = config_from_args(DPOSettings, args)
     if not 0.0 <= args.inject_flips < 0.5:
@@ -107,7 +107,7 @@ def _cmd_lm_agreement(args: argparse.Namespace) -> int:
     from r3m.data import load_pairs
     from r3m.lm.deltas import read_delta_file
     from r3m.lm.judges import agreement_by_delta
-    from r3m.lm.run import RUN_CONFIG, read_flipped
+    from r3m.lm.training import RUN_CONFIG, read_flipped
     from r3m.runs import atomic_write_json, claim_output, read_json
 
     run = args.run
@@ -307,7 +307,7 @@ def _add_dpo(lm_sub: Any) -> None:
     )
     dpo.add_argument("--inject-seed", type=int, default=0, help="seed of the injected noise")
     add_config_arguments(dpo, _dpo_settings_class())
-    from r3m.lm.run import LMRunConfig
+    from r3m.lm.training import LMRunConfig
 
     # an lm dpo run's run.json: LMRunConfig's fields, the trainer's under "settings"
     add_config_file(dpo, (LMRunConfig, ""), (_dpo_settings_class(), "settings"),

@@ -354,7 +354,7 @@ def audit_and_clean(
 
     from r3m.audit.api import audit
     from r3m.data import load_pairs
-    from r3m.lm.run import with_flips
+    from r3m.lm.training import with_flips
     from r3m.runs import atomic_write_text, write_jsonl
     from r3m.stats import auroc
 
@@ -393,7 +393,7 @@ def audit_and_clean(
 def flip_identification(run: Path) -> dict[str, float]:
     """Flipped share among pairs with delta > 0 and with delta = 0 (R^3M runs)."""
     from r3m.lm.deltas import read_delta_file
-    from r3m.lm.run import read_flipped
+    from r3m.lm.training import read_flipped
     from r3m.stats import corruption_split
 
     flipped = read_flipped(run)
@@ -452,7 +452,7 @@ def run_sentiment(config: SentimentConfig, folder: Path, data_root: Path) -> dic
 
     from r3m.lm import sentiment
     from r3m.lm.baselines import DPOSettings
-    from r3m.lm.run import LMRunConfig, train_lm_run, write_flipped
+    from r3m.lm.training import LMRunConfig, train_lm_run, write_flipped
     from r3m.runs import atomic_write_json, default_cache_dir, write_jsonl
 
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # every model is a local folder

@@ -140,7 +140,7 @@ def _build(values: dict[str, Any], where: str) -> ControlConfig:
 
 def _build_lm(values: dict[str, Any], where: str) -> Any:
     from r3m.lm.baselines import DPOSettings
-    from r3m.lm.run import LMRunConfig
+    from r3m.lm.training import LMRunConfig
 
     run_fields = {f.name for f in dataclasses.fields(LMRunConfig)} - {"settings"}
     setting_fields = {f.name for f in dataclasses.fields(DPOSettings)}
@@ -172,7 +172,7 @@ def _build_sentiment(values: dict[str, Any], where: str) -> Any:
 
 
 def _build_bench(values: dict[str, Any], where: str) -> Any:
-    """A :class:`~r3m.bench.run.BenchConfig` from a grid point; a scalar given to a tuple
+    """A :class:`~r3m.bench.cells.BenchConfig` from a grid point; a scalar given to a tuple
     field (``pools: HalfCheetah-v5``) is a one-value tuple, a list is the tuple itself
     (``pools: [[HalfCheetah-v5, Hopper-v5]]`` is one run over both)."""
     from r3m.bench.config import BenchConfig

@@ -104,7 +104,7 @@ def _train(config: Any, path: Path) -> None:
 
         train_control(config, path, resume=True)
     elif isinstance(config, BenchConfig):  # resumes cell by cell; summary.json when done
-        from r3m.bench.run import run_bench
+        from r3m.bench.cells import run_bench
 
         run_bench(config, path)
     else:
@@ -113,7 +113,7 @@ def _train(config: Any, path: Path) -> None:
         if isinstance(config, SentimentConfig):  # data shared: the sweep's data/ beside runs/
             run_sentiment(config, path, path.parent.parent / "data")
             return
-        from r3m.lm.run import train_lm_run  # restarts from the reference: no TRL checkpoints
+        from r3m.lm.training import train_lm_run  # restarts from the reference: no TRL checkpoints
 
         train_lm_run(config, path)
 

@@ -305,6 +305,12 @@ def _scalar_type(annotation: Any) -> tuple[Any, bool]:
     return annotation, False
 
 
+def _dest(name: str, prefix: str = "") -> str:
+    """The argparse destination of a config field (``ppo_n_steps`` for ``n_steps`` under the
+    prefix ``ppo``, whose flag is ``--ppo-n-steps``)."""
+    return f"{prefix}_{name}" if prefix else name
+
+
 def add_config_arguments(
     parser: argparse.ArgumentParser | argparse._ArgumentGroup,
     cls: type,
@@ -322,7 +328,7 @@ def add_config_arguments(
     for field in dataclasses.fields(cls):
         if field.name in skip or not field.init:
             continue
-        dest = f"{prefix}_{field.name}" if prefix else field.name
+        dest = _dest(field.name, prefix)
         flag = "--" + dest.replace("_", "-")
         default = (
             field.default
@@ -377,7 +383,7 @@ def config_from_args(
     for field in dataclasses.fields(cls):  # type: ignore[arg-type]
         if not field.init:
             continue
-        dest = f"{prefix}_{field.name}" if prefix else field.name
+        dest = _dest(field.name, prefix)
         if hasattr(namespace, dest):
             value = getattr(namespace, dest)
             values[field.name] = tuple(value) if isinstance(value, list) else value
@@ -413,8 +419,7 @@ def add_config_file(
         for field in dataclasses.fields(cls):
             if field.init and field.name not in skip:
                 key = f"{prefix}.{field.name}" if prefix else field.name
-                nested = prefix and prefix not in flat
-                fields[key] = f"{prefix}_{field.name}" if nested else field.name
+                fields[key] = _dest(field.name, "" if prefix in flat else prefix)
     parser.add_argument("--config", type=str, default=None, dest="config_file", metavar="FILE",
                         help=CONFIG_FILE_HELP)  # fmt: skip
     required = []
@@ -459,7 +464,7 @@ def apply_config_file(
     try:
         data = read_yaml(text)  # JSON is YAML: a run's config.json reads the same way
     except yaml.YAMLError as err:
-        raise InputError(f"--config {path}: not YAML or JSON ({_one_line(err)})") from None
+        raise InputError(f"--config {path}: not YAML or JSON ({err})") from None  # main folds it
     if not isinstance(data, dict):
         raise InputError(f"--config {path}: must hold a mapping of config fields")
     fields: dict[str, str] = args.config_fields
@@ -511,7 +516,3 @@ def _flatten(data: dict[Any, Any], prefix: str = "") -> list[tuple[str, Any]]:
         else:
             items.append((name, value))
     return items
-
-
-def _one_line(err: BaseException) -> str:
-    return " ".join(str(err).split())

@@ -620,7 +620,6 @@ def _build_ce(value: float | None) -> PairLoss:
 
 
 def _build_r3m(value: float | None) -> PairLoss:
-    assert value is not None
     assert value is not None  # checked once, by make_loss (LossInfo.check); none per batch
     lam = float(value)
     threshold = _threshold_of(lam)

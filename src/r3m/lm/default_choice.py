@@ -56,13 +56,17 @@ class Candidate:
     lam_share: float | None
     """The share (None: a raw lam)."""
 
+    def is_run(self, row: dict[str, Any]) -> bool:
+        """Whether a results row is a run of this form (R^3M-DPO at the shared lr), in any
+        cell."""
+        return (
+            row.get("method") == "r3m" and row.get("lr") == LR
+            and row.get("lam") == self.lam and row.get("lam_share") == self.lam_share
+        )  # fmt: skip
+
     def matches(self, row: dict[str, Any]) -> bool:
         """Whether a results row is this candidate's run on a design cell."""
-        return (
-            row.get("method") == "r3m" and row.get("lam") == self.lam
-            and row.get("lam_share") == self.lam_share and _design_cell(row)
-            and row.get("lr") == LR
-        )  # fmt: skip
+        return self.is_run(row) and _design_cell(row)
 
 
 CANDIDATES = (
@@ -75,11 +79,24 @@ CANDIDATES = (
 """The plan's candidates, in the plan's order."""
 
 
+def _in_cell(row: dict[str, Any], noise: str, flip: float | None, tau: float | None,
+             beta: float) -> bool:  # fmt: skip
+    """Whether a row ran under this noise (random flips at ``flip``, or the stochastic
+    teacher at ``tau``) and beta, on the file's labels (no audit cleaning first)."""
+    if row.get("noise", "random") != noise or row.get("beta") != beta or row.get("clean"):
+        return False
+    return row.get("flip") == flip if noise == "random" else row.get("tau") == tau
+
+
 def _design_cell(row: dict[str, Any]) -> bool:
+    return _in_cell(row, "random", FLIP, None, BETA) and row.get("seed") in DESIGN_SEEDS
+
+
+def _clean_dpo(row: dict[str, Any], beta: float) -> bool:
+    """Whether a row is clean-label DPO (no flips, its tuned lr) at ``beta``."""
     return (
-        row.get("noise", "random") == "random" and row.get("flip") == FLIP
-        and row.get("beta") == BETA and row.get("seed") in DESIGN_SEEDS
-        and row.get("clean") is None
+        row.get("method") == "dpo" and row.get("lr") == CLEAN_LR
+        and _in_cell(row, "random", 0.0, None, beta)
     )  # fmt: skip
 
 
@@ -92,9 +109,7 @@ def design_shares(rows: list[dict[str, Any]]) -> list[dict[str, Any]] | None:
     None until every candidate and both comparators have all design seeds."""
     dpo = _scores(rows, lambda r: r.get("method") == "dpo" and _design_cell(r)
                   and r.get("lr") == LR)  # fmt: skip
-    clean = _scores(rows, lambda r: r.get("method") == "dpo" and r.get("flip") == 0.0
-                    and r.get("beta") == BETA and r.get("lr") == CLEAN_LR
-                    and r.get("seed") in DESIGN_SEEDS and r.get("clean") is None)  # fmt: skip
+    clean = _scores(rows, lambda r: _clean_dpo(r, BETA) and r.get("seed") in DESIGN_SEEDS)
     found = [_scores(rows, c.matches) for c in CANDIDATES]
     if any(set(s) != set(DESIGN_SEEDS) for s in (dpo, clean, *found)):
         return None
@@ -178,33 +193,23 @@ COLUMNS = ("default", "dpo", "clean", "ipo", "rdpo")
 """A held-out cell's runs per seed, in this order."""
 
 
-def _in_cell(row: dict[str, Any], noise: str, flip: float | None, tau: float | None,
-             beta: float) -> bool:  # fmt: skip
-    if row.get("noise", "random") != noise or row.get("beta") != beta or row.get("clean"):
-        return False
-    return row.get("flip") == flip if noise == "random" else row.get("tau") == tau
-
-
 def heldout_table(rows: list[dict[str, Any]], chosen: dict[str, Any]) -> list[Any] | None:
     """Per held-out cell, a (seeds x :data:`COLUMNS`) array of winning scores: the chosen
     default, DPO, clean-label DPO (of the cell's beta), IPO, rDPO; None until every cell has
     every run at every held-out seed."""
-    held = [r for r in rows if r.get("seed") in HELDOUT_SEEDS and not r.get("clean")]
+    held = [r for r in rows if r.get("seed") in HELDOUT_SEEDS]
+    default = Candidate(chosen["candidate"], chosen["lam"], chosen["lam_share"])
 
     def pick(cell: list[dict[str, Any]], column: str) -> dict[int, float]:
         if column == "default":
-            return _scores(cell, lambda r: r.get("method") == "r3m" and r.get("lr") == LR
-                           and r.get("lam") == chosen["lam"]
-                           and r.get("lam_share") == chosen["lam_share"])  # fmt: skip
+            return _scores(cell, default.is_run)
         return _scores(cell, lambda r: r.get("method") == column and r.get("lr") == LR)
 
     tables = []
     for _, noise, flip, tau, beta in HELDOUT_CELLS:
         cell = [r for r in held if _in_cell(r, noise, flip, tau, beta)]
-        clean = [r for r in held if _in_cell(r, "random", 0.0, None, beta)]
         found = {c: pick(cell, c) for c in COLUMNS if c != "clean"}
-        found["clean"] = _scores(clean, lambda r: r.get("method") == "dpo"
-                                 and r.get("lr") == CLEAN_LR)  # fmt: skip
+        found["clean"] = _scores(held, lambda r, beta=beta: _clean_dpo(r, beta))
         if any(set(found[c]) != set(HELDOUT_SEEDS) for c in COLUMNS):
             return None
         tables.append(np.array([[found[c][s] for c in COLUMNS] for s in HELDOUT_SEEDS]))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import re
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / "src" / "r3m"
@@ -70,8 +71,8 @@ def test_the_history_grep_can_fail() -> None:
     assert HISTORY.search('_HASHED_UNLESS = {"loss_param": None}')
 
 
-def _config_fields() -> dict[str, set[str]]:
-    """Every config class's init fields (the TRL configs' own fields, beside TRL's)."""
+def _configs() -> tuple[list[type], dict[type, type]]:
+    """Every config class, and the TRL config each of r3m's TRL configs extends."""
     from trl import DPOConfig, RewardConfig
 
     from r3m.audit.config import AuditConfig
@@ -87,11 +88,77 @@ def _config_fields() -> dict[str, set[str]]:
 
     plain = (ControlConfig, PPOConfig, RewardTrainerConfig, BenchConfig, AuditConfig,
              BanditConfig, LMRunConfig, DPOSettings, SFTSettings, RewardSettings)  # fmt: skip
-    fields = {cls.__name__: {f.name for f in dataclasses.fields(cls) if f.init} for cls in plain}
-    for cls, base in ((R3MDPOConfig, DPOConfig), (R3MRewardConfig, RewardConfig)):
-        theirs = {f.name for f in dataclasses.fields(base)}
-        fields[cls.__name__] = {f.name for f in dataclasses.fields(cls)} - theirs
+    return [*plain, R3MDPOConfig, R3MRewardConfig], {R3MDPOConfig: DPOConfig,
+                                                    R3MRewardConfig: RewardConfig}  # fmt: skip
+
+
+def _config_classes() -> list[type]:
+    return _configs()[0]
+
+
+def _config_fields() -> dict[str, set[str]]:
+    """Every config class's init fields (the TRL configs' own fields, beside TRL's)."""
+    classes, trl = _configs()
+    fields = {}
+    for cls in classes:
+        mine = {f.name for f in dataclasses.fields(cls) if f.init or cls in trl}
+        if cls in trl:
+            mine -= {f.name for f in dataclasses.fields(trl[cls])}
+        fields[cls.__name__] = mine
     return fields
+
+
+def _help_texts() -> dict[str, str]:
+    """Every option's help a user reads: the configs' field docs and TRL metadata help, and
+    every parser's help and description (``r3m ... --help``)."""
+    from r3m.cli import build_parser
+    from r3m.config import field_docs
+
+    texts: dict[str, str] = {}
+    configs = _config_classes()
+    for cls in configs:
+        for name, doc in field_docs(cls).items():
+            texts[f"{cls.__name__}.{name}"] = doc
+        for f in dataclasses.fields(cls):
+            if "help" in f.metadata:
+                texts[f"{cls.__name__}.{f.name} (help)"] = f.metadata["help"]
+
+    def walk(parser: Any, where: str) -> None:
+        texts[where] = f"{parser.description or ''} {parser.format_usage()}"
+        for action in parser._actions:  # argparse's listing of a parser's options
+            if action.help:
+                texts[f"{where} {'/'.join(action.option_strings) or action.dest}"] = action.help
+            if isinstance(action.choices, dict):  # subcommands, with the help their list shows
+                for listed in getattr(action, "_choices_actions", ()):
+                    texts[f"{where} {listed.dest} (listed)"] = listed.help or ""
+                for name, sub in action.choices.items():
+                    walk(sub, f"{where} {name}")
+
+    walk(build_parser(), "r3m")
+    return texts
+
+
+def _loss_lists(texts: dict[str, str]) -> list[str]:
+    """Texts that list three or more registry losses (beyond r3m and ce) but not all."""
+    from r3m.losses import available_losses
+
+    names = set(available_losses()) - {"r3m", "ce"}
+    found = []
+    for where, text in texts.items():
+        named = {n for n in names if re.search(rf"(?<![\w-]){re.escape(n)}(?![\w-])", text)}
+        if len(named) >= 3 and named != names:
+            found.append(f"{where}: lists {sorted(named)}, not {sorted(names - named)}")
+    return found
+
+
+def test_no_help_text_lists_some_of_the_losses() -> None:
+    """A help text names a loss or two as examples and points to the registry
+    (docs/losses.md), or lists every registry loss: a list of some goes stale."""
+    texts = _help_texts()
+    assert any("docs/losses.md" in t for t in texts.values()) and len(texts) > 300
+    found = _loss_lists(texts)
+    assert not found, "\n".join(found)
+    assert _loss_lists({"x": "cdpo, rdpo, ipo or hinge"})  # the check can fail
 
 
 def _glossary() -> tuple[dict[str, set[str]], str]:

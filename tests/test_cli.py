@@ -171,14 +171,14 @@ def test_internal_errors_are_not_reported_as_bad_input(
     one line and exit 130, SIGTERM one line and exit 143."""
     import errno
 
-    import r3m.data
+    import r3m.cli
     from r3m.errors import InputError
 
     def boom(error: BaseException) -> None:
         def load(*args: object, **kwargs: object) -> None:
             raise error
 
-        monkeypatch.setattr(r3m.data, "load_pairs", load)
+        monkeypatch.setattr(r3m.cli, "load_pairs", load)
 
     for error in (ValueError("internal"), KeyError("data"), OSError(errno.EIO, "I/O error")):
         boom(error)
@@ -199,7 +199,7 @@ def test_internal_errors_are_not_reported_as_bad_input(
         os.kill(os.getpid(), signal.SIGTERM)
         time.sleep(10)
 
-    monkeypatch.setattr(r3m.data, "load_pairs", killed)
+    monkeypatch.setattr(r3m.cli, "load_pairs", killed)
     before = signal.getsignal(signal.SIGTERM)
     assert main(["data", "check", "x.jsonl"]) == 143
     err = capsys.readouterr().err

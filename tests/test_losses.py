@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +14,7 @@ from scipy.optimize import minimize_scalar
 from r3m.losses import (
     available_losses,
     bt_loss,
+    loss_info,
     make_loss,
     r3m_delta,
     r3m_loss,
@@ -182,3 +185,27 @@ def test_registry_dispatch_and_clear_error() -> None:
         make_loss("huber")
     with pytest.raises(ValueError, match="lam must lie"):
         make_loss("r3m", lam=1.0)
+
+
+def _registry_table() -> dict[str, str]:
+    text = (Path(__file__).resolve().parent.parent / "docs" / "losses.md").read_text("utf-8")
+    table = text.split("## Every robust loss in one registry", 1)[1].split("\n\n")
+    rows = next(part for part in table if part.startswith("| name |")).splitlines()[2:]
+    return {re.findall(r"`(\w+)`", row)[0]: row.split("|")[2].strip() for row in rows}
+
+
+def test_the_docs_registry_table_is_the_registry() -> None:
+    """docs/losses.md is where every help text sends a user for the list of losses: one row
+    a loss, each with its parameter, default and bench grid as the registry has them."""
+    rows = _registry_table()
+    assert set(rows) == set(available_losses()), sorted(set(rows) ^ set(available_losses()))
+    for name, cell in rows.items():
+        info = loss_info(name)
+        if info.param is None:
+            assert cell == "none", (name, cell)
+            continue
+        shown = re.fullmatch(r"`(\w+)` \(([^;]+); ([^)]+)\)", cell)
+        assert shown, (name, cell)
+        param, default, grid = shown.groups()
+        assert param == info.param and float(default) == info.default, (name, cell)
+        assert [float(g) for g in grid.split(", ")] == list(info.grid), (name, cell, info.grid)

@@ -16,6 +16,7 @@ intact it raises :class:`~r3m.errors.InputError` naming the file.
 
 from __future__ import annotations
 
+import io
 import pickle
 import re
 import shutil
@@ -71,7 +72,6 @@ def save_checkpoint(
         InputError: ``root`` or the checkpoint is a symbolic link (r3m follows none,
             :func:`r3m.runs.no_link_below`).
     """
-    import io
 
     folder = root / name
     no_link_below(root.parent, folder)

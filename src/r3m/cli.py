@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import os
 import shlex
 import signal
 import sys
@@ -19,6 +20,9 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from r3m import __version__
+from r3m.audit import cli as audit
+from r3m.bandit import cli as bandit
+from r3m.bench import cli as bench
 from r3m.config import (
     EXIT_INTERRUPTED,
     EXIT_TERMINATED,
@@ -27,8 +31,13 @@ from r3m.config import (
     apply_config_file,
 )
 from r3m.console import filter_known_warnings, set_quiet, set_verbose
-from r3m.data import FORMATS, SOURCE_HELP
+from r3m.control import cli as control
+from r3m.control.report import format_table, load_runs, summarize_groups
+from r3m.data import FORMATS, SOURCE_HELP, load_pairs
 from r3m.errors import InputError, Terminated
+from r3m.lm import cli as lm
+from r3m.plots import plot_control, plot_loss_shape
+from r3m.runs import atomic_write_text, claim_output
 
 __all__ = ["main"]
 
@@ -36,8 +45,6 @@ EXIT_BAD_INPUT = 2
 
 
 def _cmd_data_check(args: argparse.Namespace) -> int:
-    from r3m.data import load_pairs
-
     pairs = load_pairs(args.path, fmt=args.format)
     lengths = sorted(len(p.chosen) + len(p.rejected) for p in pairs)
     print(
@@ -48,17 +55,12 @@ def _cmd_data_check(args: argparse.Namespace) -> int:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from r3m.plots import plot_loss_shape
-
     if args.loss_shape is not None:
         print(f"wrote {plot_loss_shape(args.loss_shape)}")
     if not args.runs:
         if args.loss_shape is None:
             raise UsageError("give run folders to plot, or --loss-shape FILE")
         return 0
-    from r3m.control.report import format_table, load_runs, summarize_groups
-    from r3m.plots import plot_control
-    from r3m.runs import atomic_write_text, claim_output
 
     runs = load_runs(list(args.runs))
     out = args.out if args.out is not None else args.runs[0] / "figures"
@@ -132,14 +134,9 @@ COMMANDS = {
 
 def _command_groups() -> list[tuple[dict[str, str], Callable[[Any], None]]]:
     """Each module's top-level commands with the function that adds their parsers, in the
-    order ``r3m --help`` lists them. The modules import their heavy parts (torch, the
-    config classes) only inside those functions."""
-    from r3m.audit import cli as audit
-    from r3m.bandit import cli as bandit
-    from r3m.bench import cli as bench
-    from r3m.control import cli as control
-    from r3m.lm import cli as lm
-    from r3m.sweep import cli as sweep
+    order ``r3m --help`` lists them. The modules import their heavy parts (torch, numpy
+    and the config classes built on them) only inside those functions (``# lazy:``)."""
+    from r3m.sweep import cli as sweep  # lazy: tqdm
 
     data = {"data": COMMANDS["data"]}
     plot = {"plot": COMMANDS["plot"]}
@@ -297,7 +294,6 @@ EXIT_BROKEN_PIPE = 141
 def _silence_stdout() -> None:
     """Point stdout at /dev/null, so the interpreter's final flush of the closed pipe does
     not print a second error at exit."""
-    import os
 
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, sys.stdout.fileno())
@@ -329,7 +325,6 @@ def _reset_sigterm_in_forks() -> None:
     """A process forked while a command runs (a library's worker pool: cleanlab's) is not the
     command: SIGTERM, with which its pool ends it, ends it quietly as by default instead of
     raising :class:`r3m.errors.Terminated` with a traceback in the worker."""
-    import os
 
     def child() -> None:
         if signal.getsignal(signal.SIGTERM) is _terminate:

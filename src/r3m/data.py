@@ -26,6 +26,7 @@ import io
 import json
 import os
 import re
+import stat
 import sys
 import typing
 import zlib
@@ -38,6 +39,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from r3m.errors import InputError, first_line
+from r3m.runs import file_sha256
+from r3m.stats import corruption_split
 
 __all__ = [
     "FORMATS",
@@ -94,7 +97,6 @@ class TextPair:
 
 def _is_device(path: Path) -> bool:
     """A character or block device (``/dev/zero``): never a data file, and endless."""
-    import stat
 
     mode = path.stat().st_mode
     return stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
@@ -393,8 +395,6 @@ class Records:
         """A SHA-256 of what was read and what it is of: a file's bytes, else the records as
         canonical JSON lines (keys sorted)."""
         if self.path is not None and self.path.is_file():
-            from r3m.runs import file_sha256
-
             return file_sha256(self.path), "the file's bytes"
         digest = hashlib.sha256()
         for row in self.rows:
@@ -443,7 +443,7 @@ def _table_rows(table: Any) -> list[dict[str, Any]]:
 
 
 def _from_dataset(data: Any, name: str, split: str | None, kind: str, path: Path | None) -> Records:
-    import datasets
+    import datasets  # lazy: datasets
 
     if isinstance(data, datasets.DatasetDict):
         data = _choose_split(data, name, split)
@@ -456,8 +456,8 @@ def _from_dataset(data: Any, name: str, split: str | None, kind: str, path: Path
 
 
 def _read_parquet(path: Path) -> Records:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+    import pyarrow as pa  # lazy: pyarrow
+    import pyarrow.parquet as pq  # lazy: pyarrow
 
     try:
         table = pq.read_table(path)
@@ -471,8 +471,8 @@ def _read_parquet(path: Path) -> Records:
 def _load_dataset(name: str, split: str | None, path: Path | None) -> Records:
     """A folder of data files or a Hub id through ``datasets.load_dataset`` (offline, with
     ``HF_DATASETS_OFFLINE=1``, from the datasets cache)."""
-    import datasets
-    from datasets.utils import logging as datasets_logging
+    import datasets  # lazy: datasets
+    from datasets.utils import logging as datasets_logging  # lazy: datasets
 
     quiet = path is not None and datasets_logging.is_progress_bar_enabled()
     if quiet:  # a local folder loads in moments: no bars (a Hub download keeps its own)
@@ -494,7 +494,7 @@ def _load_dataset(name: str, split: str | None, path: Path | None) -> Records:
 
 def _read_folder(path: Path, split: str | None) -> Records:
     """A folder: a saved ``Dataset``/``DatasetDict`` (``save_to_disk``), else data files."""
-    import datasets
+    import datasets  # lazy: datasets
 
     if (path / "dataset_dict.json").is_file() or (path / "state.json").is_file():
         try:
@@ -546,7 +546,7 @@ def _from_memory(source: Any, split: str | None) -> Records:
     if kind == "datasets":
         return _from_dataset(source, f"<{type(source).__name__}>", split, "memory", None)
     if kind == "pandas":
-        import pyarrow as pa
+        import pyarrow as pa  # lazy: pyarrow
 
         rows = _table_rows(pa.Table.from_pandas(source, preserve_index=False))
         return Records("<DataFrame>", rows, list(range(1, len(rows) + 1)), "memory")
@@ -657,7 +657,6 @@ class PairStore:
     def outlier_ratios(self) -> dict[str, float]:
         """Share of truly corrupted labels among pairs with ``delta > 0`` and ``delta = 0``
         (the paper's outlier-ratio figure); NaN for an empty group."""
-        from r3m.stats import corruption_split
 
         return corruption_split(self.delta, self.corrupted).as_row()
 

@@ -26,7 +26,12 @@ from pathlib import Path
 from typing import Any
 
 from r3m.bench.config import BenchConfig
+from r3m.bench.pools import load_pool
 from r3m.control.config import ControlConfig
+from r3m.control.report import format_table, load_runs, summarize_groups
+from r3m.plots import plot_demo
+from r3m.runs import atomic_write_text, claim_output, write_jsonl
+from r3m.stats import paired, summarize
 from r3m.workers import run_in_processes, usable_cores
 
 __all__ = ["DEMO", "PAIRED", "PAIRED_FITS", "demo_configs", "paired_table", "run_demo"]
@@ -74,7 +79,7 @@ def _say(line: str) -> None:
 
 
 def _run_one(item: tuple[ControlConfig, Path, bool]) -> dict[str, Any]:
-    from r3m.control.loop import train_control
+    from r3m.control.loop import train_control  # lazy: torch
 
     config, folder, resume = item
     summary = train_control(config, folder, resume=resume, status=_say)
@@ -85,9 +90,9 @@ def _run_one(item: tuple[ControlConfig, Path, bool]) -> dict[str, Any]:
 def _paired_cell(
     config: BenchConfig, fits: tuple[tuple[str, float | None, float], ...], seed: int
 ) -> list[dict[str, Any]]:
-    import torch
+    import torch  # lazy: torch
 
-    from r3m.bench.cells import _pool, run_cell
+    from r3m.bench.cells import _pool, run_cell  # lazy: torch
 
     torch.set_num_threads(1)
     pool = _pool(config, config.pools[0], None)  # read once per worker process, as the bench
@@ -102,9 +107,6 @@ def run_paired(
 ) -> list[dict[str, Any]]:
     """Part 1: every seed's fits, one row a (seed, method), also written to
     ``out/results.jsonl``."""
-
-    from r3m.bench.pools import load_pool
-    from r3m.runs import write_jsonl
 
     load_pool(config.pool_config(config.pools[0]), progress=True)  # generated once, cached
     seeds = range(config.seed, config.seed + config.seeds)
@@ -125,7 +127,6 @@ def run_paired(
 def paired_table(rows: list[dict[str, Any]], config: BenchConfig = PAIRED) -> str:
     """Part 1 as Markdown: accuracy per method, each minus CE (95% interval, seeds ahead),
     and R^3M's flagged set against the flipped labels."""
-    from r3m.stats import paired, summarize
 
     methods = list(dict.fromkeys(r["method"] for r in rows))
     by = {m: {r["seed"]: r for r in rows if r["method"] == m} for m in methods}
@@ -181,9 +182,6 @@ def run_demo(
 ) -> list[Path]:
     """Run both parts (part 2's runs resumed with ``resume``) and write ``out/figures``;
     returns the written paths."""
-    from r3m.control.report import format_table, load_runs, summarize_groups
-    from r3m.plots import plot_demo
-    from r3m.runs import atomic_write_text, claim_output
 
     configs = demo_configs(base)
     names = ("paired", *configs, "figures")

@@ -42,8 +42,8 @@ def auto_lam(margin: NDArray[np.floating]) -> tuple[float, float]:
     Returns:
         ``(lam, eps)``; lam is clipped to [1e-9, 1 - 1e-9] (thresholds within +-20.7).
     """
-    from scipy.optimize import minimize
-    from scipy.special import expit, log_expit
+    from scipy.optimize import minimize  # lazy: scipy
+    from scipy.special import expit, log_expit  # lazy: scipy
 
     m = np.asarray(margin, dtype=np.float64)
 

@@ -69,8 +69,8 @@ def materialize_smollm2(dest: str | os.PathLike[str]) -> Path:
     folder = Path(spec.origin).parent
     gguf = next(folder.glob("*.gguf")).name
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    import torch
-    from transformers import AutoModelForCausalLM, AutoTokenizer
+    import torch  # lazy: torch
+    from transformers import AutoModelForCausalLM, AutoTokenizer  # lazy: transformers
 
     tokenizer = AutoTokenizer.from_pretrained(str(folder), gguf_file=gguf)
     model = AutoModelForCausalLM.from_pretrained(str(folder), gguf_file=gguf, dtype=torch.float32)

@@ -352,14 +352,15 @@ class ExactFlip(_Base):
         return _flip(previous.labels, flip), previous.kept
 
 
-def order_only_teacher(spec: str) -> NoiseModel:
-    """The teacher ``spec`` names, which must need no true returns (:data:`ORDER_ONLY`):
-    what can corrupt pairs known only by their order, as a preference file's.
+def order_only_teacher(spec: str | NoiseModel) -> NoiseModel:
+    """The teacher ``spec`` names (or is, parsed), which must need no true returns
+    (:data:`ORDER_ONLY`): what can corrupt pairs known only by their order, as a preference
+    file's.
 
     Raises:
         NoiseSpecError: for a bad spec or one that needs returns.
     """
-    model = parse_noise(spec)
+    model = parse_noise(spec) if isinstance(spec, str) else spec
     if model.needs_returns:
         raise NoiseSpecError(
             f"{spec}: needs each pair's true return gap, which pairs known only by their order "
@@ -369,11 +370,12 @@ def order_only_teacher(spec: str) -> NoiseModel:
 
 
 def label_ordered_pairs(
-    spec: str, n: int, rng: np.random.Generator, gaps: Rewards | None = None
+    spec: str | NoiseModel, n: int, rng: np.random.Generator, gaps: Rewards | None = None
 ) -> Labels:
     """A teacher's labels for ``n`` pairs whose true order is known (the first side is the
     better one, as a preference file's chosen response), e.g. a file's pairs before flips
-    are injected. ``gaps``: the true return gaps, where known (``stochastic`` and
+    are injected. ``spec``: a noise spec, or the model it parses to (a config's carried one).
+    ``gaps``: the true return gaps, where known (``stochastic`` and
     ``equal`` need them); without them only the teachers that need no returns are allowed
     (:data:`ORDER_ONLY`). Label 0 means the teacher prefers the second side: the pair is
     swapped.
@@ -381,7 +383,10 @@ def label_ordered_pairs(
     Raises:
         NoiseSpecError: for a bad spec, or one that needs returns when ``gaps`` is None.
     """
-    model = parse_noise(spec) if gaps is not None else order_only_teacher(spec)
+    if gaps is None:
+        model = order_only_teacher(spec)
+    else:
+        model = parse_noise(spec) if isinstance(spec, str) else spec
     first = np.ones((n, 1)) if gaps is None else np.asarray(gaps, dtype=np.float64).reshape(n, 1)
     return model(first, np.zeros((n, 1)), rng)
 

@@ -10,10 +10,20 @@ import math
 import os
 import statistics
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
 
 from r3m.runs import atomic_write_bytes, create_file_bytes
-from r3m.stats import summarize
+from r3m.stats import Paired, summarize
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+    from r3m.bench.report import Comparison
+    from r3m.control.report import ControlRunData
 
 __all__ = [
     "ema",
@@ -34,22 +44,22 @@ __all__ = [
 
 def pyplot() -> Any:
     """``matplotlib.pyplot`` on the Agg backend (no display needed)."""
-    import matplotlib
+    import matplotlib  # lazy: matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib
 
     return plt
 
 
 def save_figure(
-    fig: Any, path: str | os.PathLike[str], tight: bool = True, new_file: bool = False
+    fig: Figure, path: str | os.PathLike[str], tight: bool = True, new_file: bool = False
 ) -> Path:
     """Render ``fig`` in the format of ``path``'s suffix (cropped to its content unless not
     ``tight``), write it atomically, close it; with ``new_file``, only where nothing exists
     at ``path`` when it is written (:func:`r3m.runs.create_file_bytes`)."""
     buffer = io.BytesIO()
-    crop = {"bbox_inches": "tight"} if tight else {}
+    crop: dict[str, Any] = {"bbox_inches": "tight"} if tight else {}
     fig.savefig(buffer, format=Path(path).suffix.lstrip(".") or "png", dpi=120, **crop)
     pyplot().close(fig)
     write = create_file_bytes if new_file else atomic_write_bytes
@@ -61,9 +71,9 @@ def plot_loss_shape(
 ) -> Path:
     """The R^3M loss and its pair weight ``min(sigmoid(-margin), lam)`` against the margin,
     beside the Bradley-Terry loss, for several ``lam`` (docs/losses.md)."""
-    import torch
+    import torch  # lazy: torch
 
-    from r3m.losses import bt_loss, r3m_loss, r3m_threshold
+    from r3m.losses import bt_loss, r3m_loss, r3m_threshold  # lazy: torch
 
     plt = pyplot()
     margin = torch.linspace(-6, 6, 601, dtype=torch.float64, requires_grad=True)
@@ -144,7 +154,7 @@ _COLORS = {"oracle": "black", "ce": "tab:blue", "r3m": "tab:red"}
 _LABELS = {"oracle": "oracle (true reward)", "ce": "CE", "r3m": "R$^3$M"}
 
 
-def plot_control(runs: list[Any], out_dir: str | os.PathLike[str]) -> list[Path]:
+def plot_control(runs: list[ControlRunData], out_dir: str | os.PathLike[str]) -> list[Path]:
     """One figure per (env, noise): learning curves (mean over seeds, EMA alpha = 0.2),
     percentile plot (per-seed average returns, sorted) and outlier-ratio bars (share of
     corrupted labels among pairs with delta > 0 and delta = 0), CE vs R^3M vs oracle.
@@ -154,7 +164,6 @@ def plot_control(runs: list[Any], out_dir: str | os.PathLike[str]) -> list[Path]
             of an env appear on every noise's figure of that env.
         out_dir: folder for ``<env>__<noise>.png``.
     """
-    import numpy as np
 
     plt = pyplot()
     written: list[Path] = []
@@ -196,7 +205,7 @@ def plot_control(runs: list[Any], out_dir: str | os.PathLike[str]) -> list[Path]
 
 def plot_demo(
     rows: list[dict[str, Any]],
-    runs: list[Any],
+    runs: list[ControlRunData],
     path: str | os.PathLike[str],
     labels: dict[str, str],
 ) -> Path:
@@ -204,7 +213,6 @@ def plot_demo(
     methods; the mean and its 95% interval beside), the flagged set's precision and recall
     with 95% intervals, and the one-seed PPO learning curves (EMA 0.2) on R^3M's reward and
     on the true reward."""
-    import numpy as np
 
     plt = pyplot()
     fig, (acc, flags, curves) = plt.subplots(1, 3, figsize=(15, 4.2))
@@ -244,7 +252,7 @@ def plot_demo(
 
 
 def plot_paired_cells(
-    cells: list[tuple[str, Any]], path: str | os.PathLike[str], xlabel: str
+    cells: list[tuple[str, Paired]], path: str | os.PathLike[str], xlabel: str
 ) -> Path:
     """One row per ``(label, Paired)`` cell, top to bottom: the mean paired difference with
     its 95% interval (a dot alone for a single pair), a line at 0, and the pairs where the
@@ -271,7 +279,9 @@ def plot_paired_cells(
     return save_figure(fig, path)
 
 
-def plot_bench_heatmap(comparisons: list[Any], path: str | os.PathLike[str], rule: str) -> Path:
+def plot_bench_heatmap(
+    comparisons: list[Comparison], path: str | os.PathLike[str], rule: str
+) -> Path:
     """``r3m bench``'s heatmap: methods x (pool, noise), colour the mean paired difference
     of test accuracy to CE; a dot marks cells whose 95% interval excludes 0."""
     plt = pyplot()
@@ -304,7 +314,7 @@ def plot_margin_trajectories(rows: list[dict[str, Any]], path: str | os.PathLike
     """Margins of clean and corrupted training pairs over epochs (median and 5-95% band,
     mean over seeds), one panel per (noise, setting), with R^3M's thresholds for lambda 0.1,
     0.5 and 0.9 (``log(1/lam - 1)``: 2.2, 0, -2.2)."""
-    from r3m.losses import r3m_threshold
+    from r3m.losses import r3m_threshold  # lazy: torch
 
     plt = pyplot()
     noises = list(dict.fromkeys(r["noise"] for r in rows))
@@ -346,7 +356,7 @@ Point = tuple[float, float, float]  # x, mean, standard error (NaN: drawn withou
 ScatterGroup = tuple[list[float], list[float], str, str]  # xs, ys, marker, colour
 
 
-def _errorbar(ax: Any, points: list[Point], label: str) -> None:
+def _errorbar(ax: Axes, points: list[Point], label: str) -> None:
     errors = [0.0 if e != e else e for _, _, e in points]
     ax.errorbar([x for x, _, _ in points], [v for _, v, _ in points], errors,
                 marker="o", capsize=3, label=label)  # fmt: skip
@@ -418,7 +428,10 @@ def plot_score_vs_kl(
 
 
 def plot_audit_margins(
-    margin: Any, flagged: Any, threshold: float, path: str | os.PathLike[str]
+    margin: NDArray[np.float64],
+    flagged: NDArray[np.bool_],
+    threshold: float,
+    path: str | os.PathLike[str],
 ) -> Path:
     """Histogram of an audit's held-out margins, its suspects' (``flagged``) margins over
     it, and R^3M's ``threshold`` (``delta_hist.png`` of ``r3m audit``)."""

@@ -102,8 +102,8 @@ class RewardTrainerConfig(CarriesParsed):
     """How to fit a reward on preference pairs."""
 
     loss: str = "r3m"
-    """Loss from the registry of r3m.losses: ce (Bradley-Terry), r3m (robust, l1-perturbed),
-    cdpo, rdpo, ipo, hinge, ropo, drdpo, holder, smallloss."""
+    """Loss, a name of r3m.losses' registry: r3m (robust, l1-perturbed), ce (Bradley-Terry)
+    or any other robust loss (docs/losses.md lists each with its parameter)."""
     lam: float | None = None
     """R^3M's raw l1 weight in (0, 1) (the paper's parameter): pairs with margin below
     log(1/lam - 1) get delta > 0. Unset: R^3M at lam_share."""
@@ -112,8 +112,8 @@ class RewardTrainerConfig(CarriesParsed):
     that quantile of the batch's margins, CE's gradient mass; docs/lam.md). Unset with lam
     unset: 0.2. Give lam or lam_share, not both."""
     loss_param: float | None = None
-    """The parameter of a loss other than R^3M (cdpo/rdpo eps, ipo/hinge target, ropo alpha,
-    drdpo beta_prime, holder power, smallloss drop share); unset: the registry default."""
+    """The parameter of a loss other than R^3M (each loss's parameter, range and default:
+    docs/losses.md); unset: the registry default."""
     epochs: int = 5
     """Passes over all pairs per call of train()."""
     batch_size: int = 64

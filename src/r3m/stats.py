@@ -70,7 +70,7 @@ class Summary:
 
 def summarize(values: Iterable[float | None] | ArrayLike) -> Summary:
     """:class:`Summary` of the finite ``values``."""
-    from scipy.stats import t as student_t
+    from scipy.stats import t as student_t  # lazy: scipy
 
     array = finite(values)
     n = int(array.size)
@@ -232,7 +232,7 @@ def corruption_split(
 
 def auroc(score: ArrayLike, positive: ArrayLike) -> float:
     """Area under the ROC curve of ``score`` for ``positive`` (Mann-Whitney, ties halved)."""
-    from scipy.stats import rankdata
+    from scipy.stats import rankdata  # lazy: scipy
 
     score = np.asarray(score, dtype=np.float64).ravel()
     positive = np.asarray(positive, dtype=bool).ravel()

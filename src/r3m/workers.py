@@ -9,6 +9,8 @@ its work since the last checkpoint.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import multiprocessing
 import os
 import signal
@@ -42,8 +44,6 @@ def _die_with_parent() -> None:
     folder lock still keeps a second writer out)."""
     if not sys.platform.startswith("linux"):
         return
-    import ctypes
-    import ctypes.util
 
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)

@@ -127,3 +127,20 @@ def test_the_heldout_interval_resamples_seeds_within_cells() -> None:
     b = np.array([[10.0], [10.0], [10.0]])
     est = stratified_bootstrap([a, b], lambda ts: float(ts[0].mean() + ts[1].mean()), 2000)
     assert set(np.round(est, 6)) == {11.0, 12.0, 13.0}  # b never varies, a's two seeds do
+
+
+def test_the_committed_design_regenerates_from_the_committed_rows(tmp_path: Path) -> None:
+    """docs/results/lm-default/design.md and design.json are what ``r3m report`` makes of
+    the committed sweep folder now, byte for byte: held-out rows added since change nothing
+    in them (and no summary.json appears before every held-out row is in)."""
+    from r3m.cli import main
+
+    results = Path(__file__).resolve().parents[2] / "docs" / "results" / "lm-default"
+    assert main(["report", str(results / "sweep"), "--out", str(tmp_path / "report")]) == 0
+    for name in ("design.md", "design.json"):
+        assert (tmp_path / "report" / name).read_bytes() == (results / name).read_bytes(), name
+    heldout_complete = (results / "summary.json").exists()
+    assert (tmp_path / "report" / "summary.json").exists() == heldout_complete
+    if heldout_complete:  # the machine-readable answer, also from the committed command
+        summary = (tmp_path / "report" / "summary.json").read_bytes()
+        assert summary == (results / "summary.json").read_bytes()

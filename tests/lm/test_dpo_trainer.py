@@ -116,6 +116,44 @@ def test_cdpo_and_config_validation(tiny_policy: Path, tmp_path: Path) -> None:
         )
 
 
+@pytest.mark.parametrize("which", ["dpo", "reward"])
+def test_trl_configs_validate_their_loss_once_and_carry_it(
+    which: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The configured loss is built and checked in ``__post_init__``; asking again (the
+    trainer does) gives the carried one, checked nowhere. A field set afterwards, as TRL
+    scripts do, is checked once more; a bad one is refused then. Pickled (training_args.bin),
+    a config leaves its closure out and builds its own when loaded."""
+    import pickle
+
+    import r3m.losses
+    from r3m.lm.dpo import R3MDPOConfig
+    from r3m.lm.reward import R3MRewardConfig
+
+    cls = R3MDPOConfig if which == "dpo" else R3MRewardConfig
+    config = cls(output_dir=str(tmp_path), loss="cdpo", loss_param=0.1, use_cpu=True,
+                 report_to=[])  # fmt: skip
+    loss = config.pair_loss()
+    built = []
+    real = r3m.losses.make_loss
+
+    def counted(*args: object, **kwargs: object) -> object:
+        built.append(args)
+        return real(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(r3m.losses, "make_loss", counted)
+    assert config.pair_loss() is loss and config.pair_loss() is loss and not built
+    config.loss_param = 0.2
+    assert config.pair_loss() is not loss and len(built) == 1
+    config.loss_param = 0.7
+    with pytest.raises(ValueError, match=r"eps must lie in \[0, 0.5\), got 0.7"):
+        config.pair_loss()
+    config.loss_param = 0.2
+    loaded = pickle.loads(pickle.dumps(config))
+    assert "_r3m_loss" not in loaded.__dict__ and loaded.to_dict() == config.to_dict()
+    assert loaded.pair_loss().name == "cdpo"
+
+
 def _methods() -> list[str]:
     from r3m.lm.baselines import METHODS
 

@@ -131,7 +131,17 @@ def test_inject_noise_is_a_teacher_spec_and_flips_are_its_shorthand() -> None:
     base = {"model": "m", "data": "d"}
     assert LMRunConfig(**base, inject_flips=0.2).teacher == "flip_exact:0.2"
     assert LMRunConfig(**base, inject_noise="mistake:eps=0.1").teacher == "mistake:eps=0.1"
-    assert LMRunConfig(**base).teacher is None
+    assert LMRunConfig(**base).teacher is None and LMRunConfig(**base).teacher_model is None
+    # the teacher is parsed once and carried: the run uses the parsed model, which gives the
+    # same swaps as its spec; a pickled config (a sweep's worker) parses its own
+    import pickle
+
+    from r3m.noise import RandomFlip
+
+    config = LMRunConfig(**base, inject_noise="flip:eps=0.5")
+    assert config.teacher_model == RandomFlip(eps=0.5)
+    assert with_teacher(pairs, config.teacher_model, 1) == (rows, flipped)
+    assert pickle.loads(pickle.dumps(config)).teacher_model == config.teacher_model
     with pytest.raises(InputError, match="not both"):
         LMRunConfig(**base, inject_flips=0.2, inject_noise="flip:eps=0.1")
     with pytest.raises(InputError, match="needs each pair's true return gap"):

@@ -627,3 +627,16 @@ def test_committed_sweeps_key_their_runs_as_the_code_does(folder: str) -> None:
         if "key" in row
     }
     assert logged <= keys, sorted(logged - keys)
+
+
+def test_dry_run_of_an_lm_sweep_claims_no_cpu_hours(capsys: pytest.CaptureFixture[str]) -> None:
+    """LM runs have no speed model: the dry run counts the unfinished ones as not estimated
+    and prints no CPU-hours for them (it printed "about 0.0 CPU-hours for the rest")."""
+    sweep = COMMITTED_SWEEPS / "lm-default" / "sweep"
+    spec = load_spec(sweep / "spec.yaml")
+    finished = sum((sweep / "runs" / r.key / "summary.json").exists() for r in spec.runs)
+    assert main(["sweep", str(sweep / "spec.yaml"), "--dry-run", "--out", str(sweep)]) == 0
+    head, *rest = capsys.readouterr().out.splitlines()
+    assert head == f"lm-default: {len(spec.runs)} runs ({finished} finished in {sweep}):"
+    left = len(spec.runs) - finished
+    assert not left or rest[0] == f"  {left} LM or bench runs left: no speed model, not estimated"

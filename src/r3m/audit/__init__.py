@@ -11,7 +11,7 @@ __all__ = ["AuditResult", "audit"]
 
 def __getattr__(name: str) -> Any:
     if name in __all__:
-        from r3m.audit import api
+        from r3m.audit import api  # lazy: torch
 
         return getattr(api, name)
     raise AttributeError(f"module 'r3m.audit' has no attribute {name!r}")

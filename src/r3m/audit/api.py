@@ -17,8 +17,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import torch
+
+from r3m.audit.cli import check_cleanlab_installed
 from r3m.audit.config import AuditConfig
-from r3m.audit.export import check_target, clean_rows, write_export
+from r3m.audit.core import detection
+from r3m.audit.export import check_share, check_target, clean_rows, write_export
+from r3m.audit.features import PRESETS, resolve_precision
 from r3m.audit.report import AUDIT_FILES, build_rows, score_pairs, write_outputs
 from r3m.config import MAX_COUNT
 from r3m.data import DataError, Format, Records, TextPair, load_records
@@ -63,7 +68,7 @@ class AuditResult:
         """The rows as a pandas DataFrame, most suspicious first: ``id``, ``rank``,
         ``delta``, ``margin``, ``ce_margin``, ``flagged``, ``injected_flip`` (True only for
         pairs swapped by ``inject_flips``), ``fold``, ``line`` and excerpts of the texts."""
-        import pandas as pd
+        import pandas as pd  # lazy: pandas
 
         return pd.DataFrame(self.rows)
 
@@ -76,7 +81,7 @@ class AuditResult:
             InputError: neither or both of drop / flip, a share outside (0, 0.5], or an
                 audit run with injected flips (its labels are not the data's).
         """
-        import datasets
+        import datasets  # lazy: datasets
 
         kept, _ = clean_rows(self._records_checked(), self.rows, *_mode(drop, flip))
         return datasets.Dataset.from_list(kept)
@@ -126,8 +131,6 @@ class AuditResult:
 
 
 def _mode(drop: float | None, flip: float | None) -> tuple[str, float]:
-    from r3m.audit.export import check_share
-
     if (drop is None) == (flip is None):
         raise InputError("give exactly one of drop=SHARE or flip=SHARE")
     mode, share = ("drop", drop) if drop is not None else ("flip", flip)
@@ -137,8 +140,6 @@ def _mode(drop: float | None, flip: float | None) -> tuple[str, float]:
 
 
 def _encoder_choice(preset: str | None, encoder: str | None) -> tuple[str | None, str]:
-    from r3m.audit.features import PRESETS
-
     if preset is not None and encoder is not None:
         raise InputError("preset names an encoder; give preset or encoder, not both")
     if encoder is not None:
@@ -214,13 +215,10 @@ def audit(
         InputError: bad data (naming the source, line or row and field) or bad options;
             nothing is written.
     """
-    import torch
 
     config = _config(options)
     preset, encoder = _encoder_choice(preset, encoder)
     if config.scorer == "cleanlab":
-        from r3m.audit.cli import check_cleanlab_installed
-
         check_cleanlab_installed()
     if (policy is None) != (reference is None):
         raise InputError("policy and reference go together (a DPO policy and its reference)")
@@ -228,7 +226,6 @@ def audit(
         threads = usable_cores()
     if isinstance(threads, bool) or not isinstance(threads, int) or not 1 <= threads <= MAX_COUNT:
         raise InputError(f"threads must be an integer in [1, {MAX_COUNT}], got {threads!r}")
-    from r3m.audit.features import resolve_precision
 
     precision = resolve_precision(precision)
     if not (isinstance(beta, (int, float)) and math.isfinite(beta) and beta > 0):
@@ -262,8 +259,6 @@ def audit(
         "seconds": time.perf_counter() - start,
     }
     if scores.injected.size:
-        from r3m.audit.core import detection
-
         summary["detection"] = detection(scores)
     sha, sha_of = records.sha256()
     provenance = {

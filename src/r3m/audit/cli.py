@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib.util
 from pathlib import Path
 from typing import Any
 
+from r3m.audit.config import AuditConfig
+from r3m.audit.export import check_export
 from r3m.config import (
     UsageError,
     add_config_arguments,
@@ -32,24 +35,15 @@ def check_cleanlab_installed() -> None:
     Raises:
         InputError: naming the extra that installs it.
     """
-    import importlib.util
 
     if importlib.util.find_spec("cleanlab") is None:
         raise UsageError("--scorer cleanlab needs cleanlab: pip install 'r3m-rlhf[audit]'")
 
 
-def _audit_config_class() -> type:
-    from r3m.audit.config import AuditConfig
-
-    return AuditConfig
-
-
 def _cmd_audit(args: argparse.Namespace) -> int:
-    from transformers.utils import logging as hf_logging
+    from transformers.utils import logging as hf_logging  # lazy: transformers
 
-    from r3m.audit.api import audit, run_audit_folder_check
-    from r3m.audit.config import AuditConfig
-    from r3m.audit.export import check_export
+    from r3m.audit.api import audit, run_audit_folder_check  # lazy: torch
 
     hf_logging.disable_progress_bar()  # type: ignore[no-untyped-call]  # weight-loading bar
     config = config_from_args(AuditConfig, args)
@@ -180,6 +174,6 @@ def add_parser(sub: Any) -> None:
         metavar="SHARE",
         help="with --export-clean: flip this top share's labels, in (0, 0.5]",
     )
-    add_config_arguments(audit, _audit_config_class())
-    add_config_file(audit, (_audit_config_class(), ""))
+    add_config_arguments(audit, AuditConfig)
+    add_config_file(audit, (AuditConfig, ""))
     audit.set_defaults(handler=_cmd_audit)

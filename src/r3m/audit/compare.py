@@ -85,7 +85,7 @@ def compare_rankings(
     """
     if config.inject_flips <= 0:
         raise InputError("comparing rankings needs injected flips (inject_flips > 0)")
-    from cleanlab.rank import get_label_quality_scores
+    from cleanlab.rank import get_label_quality_scores  # lazy: cleanlab
 
     result = audit_features(chosen, rejected, config)
     truth = result.injected

@@ -30,7 +30,7 @@ from r3m.lam import auto_lam
 from r3m.losses import r3m_delta
 from r3m.noise import label_ordered_pairs
 from r3m.reward import RewardMLP, RewardTrainer, RewardTrainerConfig
-from r3m.seeding import generator
+from r3m.seeding import audit_member_seed, generator
 from r3m.stats import auroc, corruption_split
 
 __all__ = [
@@ -120,8 +120,8 @@ def _fit_margins(
     hidden = (64, 64) if config.head == "mlp" else ()
     margins = np.zeros(len(test))
     for member in range(config.ensemble):
-        torch.manual_seed(seed * 1000 + member)
-        rng = generator(seed * 1000 + member)
+        torch.manual_seed(audit_member_seed(seed, member))
+        rng = generator(audit_member_seed(seed, member))
         store = PairStore(first.shape[1:])
         store.add(first[train], second[train], np.ones(len(train)))
         model = RewardMLP(first.shape[-1], hidden=hidden)
@@ -225,8 +225,8 @@ def cleanlab_result(
     """The audit's result with confident learning as the scorer: held-out CE probabilities
     (:func:`oriented_probabilities`) ranked by cleanlab's self-confidence (lowest first) and
     flagged by its ``find_label_issues``; margin and delta are the CE ones."""
-    from cleanlab.filter import find_label_issues
-    from cleanlab.rank import get_label_quality_scores
+    from cleanlab.filter import find_label_issues  # lazy: cleanlab
+    from cleanlab.rank import get_label_quality_scores  # lazy: cleanlab
 
     labels, probabilities = oriented_probabilities(ce_margin, config.seed)
     quality = get_label_quality_scores(labels, probabilities, method="self_confidence")

@@ -22,6 +22,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+from r3m import __version__
 from r3m.data import Records
 from r3m.errors import InputError
 from r3m.runs import (
@@ -170,8 +171,8 @@ def _jsonl(rows: list[dict[str, Any]]) -> bytes:
 
 
 def _parquet(rows: list[dict[str, Any]]) -> bytes:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+    import pyarrow as pa  # lazy: pyarrow
+    import pyarrow.parquet as pq  # lazy: pyarrow
 
     try:
         table = pa.Table.from_pylist(rows)
@@ -187,7 +188,7 @@ def _parquet(rows: list[dict[str, Any]]) -> bytes:
 def _save_folder(target: Path, rows: list[dict[str, Any]]) -> None:
     """``rows`` saved with ``save_to_disk`` into the new folder ``target`` (created here, so
     a failure removes only what r3m made); ``load_from_disk`` reads it back."""
-    import datasets
+    import datasets  # lazy: datasets
 
     record_output(target)
     target.mkdir(parents=True)  # fails if anything appeared there meanwhile
@@ -245,7 +246,6 @@ def dataset_card(
 ) -> str:
     """The cleaned data set's ``README.md``: Hub YAML front matter (with ``configs`` naming
     ``data_files`` for a file; a ``save_to_disk`` folder has none) and the provenance."""
-    from r3m import __version__
 
     source = provenance.get("source", summary["data"])
     done = counts.get("dropped", counts.get("flipped", 0))

@@ -31,6 +31,7 @@ from tqdm.auto import tqdm
 from r3m.console import show_progress
 from r3m.data import TextPair
 from r3m.errors import InputError, first_line
+from r3m.models import materialize_smollm2
 from r3m.runs import atomic_write_bytes
 
 __all__ = [
@@ -69,7 +70,7 @@ CPUs with AVX-512 bf16 or AMX); int8 dynamic quantization of the linear layers
 
 def bf16_supported() -> bool:
     """Whether this CPU runs bfloat16 matrix products natively (oneDNN's test)."""
-    import torch
+    import torch  # lazy: torch
 
     check = getattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", None)
     return bool(check()) if check is not None else False
@@ -95,8 +96,8 @@ def _quantized(model: Any) -> Any:
     """``model`` with int8 dynamically quantized linear layers (weights int8, activations
     quantized per batch). torch.ao's eager API warns that it is deprecated: a warning about
     r3m's call, which the command line does not show (:data:`r3m.console.KNOWN_WARNINGS`)."""
-    import torch
-    from torch.ao.quantization import quantize_dynamic
+    import torch  # lazy: torch
+    from torch.ao.quantization import quantize_dynamic  # lazy: torch
 
     return quantize_dynamic(model, {torch.nn.Linear}, dtype=torch.qint8)  # type: ignore[no-untyped-call]
 
@@ -194,7 +195,7 @@ class TextEncoder:
         """
         self.precision = resolve_precision(precision)
         os.environ.setdefault("HF_HUB_OFFLINE", "1")
-        from transformers import AutoModel, AutoTokenizer
+        from transformers import AutoModel, AutoTokenizer  # lazy: transformers
 
         path = Path(model_path)
         self.tokenizer = AutoTokenizer.from_pretrained(str(path), truncation_side="left")
@@ -232,7 +233,7 @@ class TextEncoder:
 
     def arithmetic(self) -> contextlib.AbstractContextManager[Any]:
         """The context of a forward pass: bfloat16 autocast, or nothing."""
-        import torch
+        import torch  # lazy: torch
 
         if self.precision == "bfloat16":
             return torch.autocast("cpu", dtype=torch.bfloat16)
@@ -253,7 +254,7 @@ class TextEncoder:
     @staticmethod
     def mean_pool(hidden: Any, mask: Any) -> Any:
         """Mean over real tokens, then unit norm (the sentence-transformers recipe)."""
-        import torch
+        import torch  # lazy: torch
 
         weights = mask.unsqueeze(-1).to(hidden.dtype)
         pooled = (hidden * weights).sum(1) / weights.sum(1).clamp_min(1e-9)
@@ -334,7 +335,7 @@ def encode_jointly(
     Returns:
         One ``(len(texts), encoder.dim)`` array per encoder.
     """
-    import torch
+    import torch  # lazy: torch
 
     lead = encoders[0]
     key_of = [{t: enc.cache_key(t) for t in texts} for enc in encoders]  # hashed once per text
@@ -453,7 +454,7 @@ class DecoderEncoder(TextEncoder):
 
     def pool(self, hidden: Any, mask: Any) -> Any:
         """``[unit(mean over tokens), unit(last real token)]``."""
-        import torch
+        import torch  # lazy: torch
 
         normalize = torch.nn.functional.normalize
         lengths = mask.sum(1) - 1  # right padding: the last real token of every row
@@ -508,8 +509,6 @@ def encoder_for(
             raise InputError(f"--encoder {name!r}: the layer after @ must be an integer")
         layer = int(layer_text)
     if base == "smollm2":
-        from r3m.models import materialize_smollm2
-
         path = materialize_smollm2(Path(model_dir) / "smollm2-135m-instruct")
         return DecoderEncoder(path, cache_dir=cache_dir, layer=layer, precision=precision)
     if Path(base).is_dir():
@@ -562,7 +561,7 @@ def _packed(
         indexes each side's window (context then own tokens) in its row, right-padded, with
         ``gather_mask`` marking the real entries.
     """
-    import torch
+    import torch  # lazy: torch
 
     width = max(len(c) + len(a) + len(b) for _, c, a, b in chunk)
     rows = len(chunk)
@@ -625,7 +624,7 @@ def encode_pairs_jointly(
     Returns:
         One ``(len(pairs), 4, encoder.dim)`` array per encoder, in :func:`pair_texts` order.
     """
-    import torch
+    import torch  # lazy: torch
 
     lead = encoders[0]
     alone = encode_jointly(

@@ -19,8 +19,12 @@ import numpy as np
 
 from r3m.audit.config import AuditConfig
 from r3m.audit.core import PairScores, audit_features, audit_margins
+from r3m.audit.features import encoder_for, pair_features
 from r3m.audit.html import HTML_ROWS, render_html
+from r3m.audit.scorers import implicit_reward_margins, reward_model_margins
 from r3m.data import TextPair
+from r3m.losses import r3m_threshold
+from r3m.plots import plot_audit_margins
 from r3m.runs import (
     atomic_write_json,
     atomic_write_text,
@@ -166,9 +170,6 @@ def _markdown(summary: dict[str, Any], rows: list[dict[str, Any]], top: int) -> 
 
 
 def _histogram(result: PairScores, path: Path) -> None:
-    from r3m.losses import r3m_threshold
-    from r3m.plots import plot_audit_margins
-
     plot_audit_margins(result.margin, result.flagged, r3m_threshold(result.lam), path)
 
 
@@ -185,19 +186,14 @@ def score_pairs(
     """The audit result and a description of the features it used: an external reward model,
     a DPO policy's implicit reward, or cross-fitted heads on encoder features."""
     if reward_model is not None:
-        from r3m.audit.scorers import reward_model_margins
-
         result = audit_margins(reward_model_margins(reward_model, pairs), config)
         return result, f"the reward model {reward_model} (no head trained, no cross-fitting)"
     if dpo_pair is not None:
-        from r3m.audit.scorers import implicit_reward_margins
-
         margins = implicit_reward_margins(dpo_pair[0], dpo_pair[1], pairs, beta)
         policy, reference = dpo_pair
         return audit_margins(margins, config), (
             f"the implicit reward of policy {policy} vs reference {reference}"
         )
-    from r3m.audit.features import encoder_for, pair_features
 
     cache = cache_dir if cache_dir is not None else default_cache_dir()
     cache.mkdir(parents=True, exist_ok=True)  # a cache the system refuses: found before the work

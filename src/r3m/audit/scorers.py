@@ -28,8 +28,8 @@ def reward_model_margins(
 ) -> NDArray[np.float64]:
     """``r(prompt + chosen) - r(prompt + rejected)`` from a sequence-classification reward
     model (logit 0), texts truncated on the left so the response stays in the window."""
-    import torch
-    from transformers import AutoModelForSequenceClassification, AutoTokenizer
+    import torch  # lazy: torch
+    from transformers import AutoModelForSequenceClassification, AutoTokenizer  # lazy: transformers
 
     path = _check(model_path)
     tokenizer = AutoTokenizer.from_pretrained(path, truncation_side="left")
@@ -60,8 +60,8 @@ def reward_model_margins(
 
 
 def _response_logps(model_path: str, pairs: Sequence[TextPair], side: str) -> NDArray[np.float64]:
-    import torch
-    from transformers import AutoModelForCausalLM, AutoTokenizer
+    import torch  # lazy: torch
+    from transformers import AutoModelForCausalLM, AutoTokenizer  # lazy: transformers
 
     tokenizer = AutoTokenizer.from_pretrained(model_path)
     model = AutoModelForCausalLM.from_pretrained(model_path)

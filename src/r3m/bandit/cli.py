@@ -8,6 +8,7 @@ from typing import Any
 
 from r3m.config import add_config_arguments, add_config_file, add_overwrite, config_from_args
 from r3m.errors import InputError
+from r3m.runs import RunDir, claim_output, remove_own
 
 __all__ = ["COMMANDS", "add_parser"]
 
@@ -19,7 +20,7 @@ COMMANDS = {
 
 
 def _bandit_config_class() -> type:
-    from r3m.bandit.config import BanditConfig
+    from r3m.bandit.config import BanditConfig  # lazy: numpy
 
     return BanditConfig
 
@@ -39,10 +40,9 @@ QUICK_BANDIT = {"sizes": (250, 1000, 4000), "seeds": 2, "theorem_max_n": 1000}
 
 
 def _cmd_bandit(args: argparse.Namespace) -> int:
-    from r3m.bandit.config import BanditConfig
-    from r3m.bandit.experiment import run_experiment, summarize
-    from r3m.bandit.report import format_table, read_results, write_results
-    from r3m.runs import RunDir, claim_output, remove_own
+    from r3m.bandit.config import BanditConfig  # lazy: numpy
+    from r3m.bandit.experiment import run_experiment, summarize  # lazy: torch
+    from r3m.bandit.report import format_table, read_results, write_results  # lazy: numpy
 
     if args.from_results is not None:
         config, rows = read_results(args.from_results)

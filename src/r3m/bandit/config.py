@@ -86,7 +86,7 @@ class BanditConfig:
             raise InputError(f"seeds must be at most {MAX_SEEDS:,}, got {self.seeds}")
         for level in self.levels:
             outlier_count(10, level)
-        from r3m.losses import check_lam  # imports torch: on first use, not with the parser
+        from r3m.losses import check_lam  # lazy: torch
 
         for lam in self.lams:
             check_lam(lam)

@@ -12,6 +12,7 @@ from typing import Any
 from r3m.bandit.config import BanditConfig
 from r3m.config import check_row
 from r3m.errors import InputError
+from r3m.plots import plot_bandit_rates
 from r3m.runs import atomic_write_json, atomic_write_text, config_to_dict
 
 __all__ = ["format_table", "read_results", "summary_rows", "write_results"]
@@ -123,7 +124,6 @@ def write_results(
 ) -> list[Path]:
     """Write results.json (config, every row, summary), table.md, results.csv and
     rates.png."""
-    from r3m.plots import plot_bandit_rates
 
     flat = summary_rows(summary)
     buffer = io.StringIO()

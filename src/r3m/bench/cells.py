@@ -29,10 +29,12 @@ from typing import Any
 
 import numpy as np
 import torch
+from tqdm.auto import tqdm
 
 from r3m.bench.batched import LossGroup, StackedRewardMLP, stacked_margins, train_stacked
 from r3m.bench.config import BenchConfig
 from r3m.bench.pools import Pool, load_pool
+from r3m.console import show_progress
 from r3m.control.segments import Segments, sample_pair_indices
 from r3m.errors import InputError
 from r3m.losses import loss_info, make_loss
@@ -122,7 +124,7 @@ def _accuracy(margins: torch.Tensor, labels: np.ndarray) -> np.ndarray:
 
 
 def _rank(values: np.ndarray) -> np.ndarray:
-    from scipy.stats import rankdata
+    from scipy.stats import rankdata  # lazy: scipy
 
     return np.asarray(rankdata(values, axis=-1), np.float64)
 
@@ -291,10 +293,6 @@ def _finished(out: Path) -> set[str]:
 
 
 def _progress(total: int, done: int) -> Generator[None, None, None]:
-    from tqdm.auto import tqdm
-
-    from r3m.console import show_progress
-
     bar = tqdm(total=total, initial=done, desc="bench cells", unit="cell",
                disable=not show_progress(True))  # fmt: skip
     try:

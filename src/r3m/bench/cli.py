@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import shlex
 from pathlib import Path
 from typing import Any
@@ -14,6 +15,7 @@ from r3m.config import (
     add_overwrite,
     config_from_args,
 )
+from r3m.runs import claim_output
 
 __all__ = ["COMMANDS", "add_parser"]
 
@@ -26,9 +28,8 @@ COMMANDS = {
 
 def _command(config: Any, args: argparse.Namespace) -> str:
     """The command line that remakes ``config``: ``--quick`` and the fields that differ."""
-    import dataclasses
 
-    from r3m.bench.config import BenchConfig, quick_config
+    from r3m.bench.config import BenchConfig, quick_config  # lazy: numpy
 
     base = quick_config() if args.quick else BenchConfig()
     parts = ["r3m", "bench", *(["--quick"] if args.quick else [])]
@@ -42,17 +43,14 @@ def _command(config: Any, args: argparse.Namespace) -> str:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    import dataclasses
-
-    from r3m.bench.cells import fits_of, run_bench
-    from r3m.bench.config import BenchConfig, quick_config
-    from r3m.bench.report import console_lines, write_bench_report
+    from r3m.bench.cells import fits_of, run_bench  # lazy: torch
+    from r3m.bench.config import BenchConfig, quick_config  # lazy: numpy
+    from r3m.bench.report import console_lines, write_bench_report  # lazy: numpy
 
     if args.out is None and not (args.dry_run or args.pools_only):
         raise UsageError("--out is required unless --dry-run or --pools-only")
     if args.from_rows is not None:
-        from r3m.bench.report import read_rows
-        from r3m.runs import claim_output
+        from r3m.bench.report import read_rows  # lazy: numpy
 
         rows = read_rows(args.from_rows)
         claim_output(args.out, "bench-report", overwrite=args.overwrite,
@@ -78,7 +76,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
               f"({fits * len(cells)} fits, {len(config.epochs)} epoch counts each)")  # fmt: skip
         return 0
     if args.pools_only:
-        from r3m.bench.pools import load_pool, pool_summary
+        from r3m.bench.pools import load_pool, pool_summary  # lazy: numpy
 
         for env in config.pools:
             pool = load_pool(config.pool_config(env), args.cache, progress=True)
@@ -95,7 +93,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def add_parser(sub: Any) -> None:
     """Add ``bench`` to the top-level subparsers ``sub``."""
-    from r3m.bench.config import BenchConfig
+    from r3m.bench.config import BenchConfig  # lazy: numpy
 
     bench = sub.add_parser(
         "bench",

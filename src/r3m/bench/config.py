@@ -86,7 +86,7 @@ class BenchConfig(CarriesParsed):
             if len(set(value)) != len(value):
                 raise InputError(f"{name} has duplicates: {list(value)}")
             object.__setattr__(self, name, value)
-        from r3m.losses import loss_info  # imports torch: on first use, not with the parser
+        from r3m.losses import loss_info  # lazy: torch
 
         for method in self.methods:
             loss_info(method)

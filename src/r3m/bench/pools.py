@@ -37,7 +37,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from r3m.config import check_positive_ints, check_seed
+from r3m.console import show_progress
+from r3m.control.config import ControlConfig
 from r3m.control.segments import Segments, cut_segments
+from r3m.data import DataError, load_pairs, load_records
 from r3m.errors import InputError
 from r3m.runs import (
     atomic_write_bytes,
@@ -48,7 +51,7 @@ from r3m.runs import (
     read_json,
     to_jsonable,
 )
-from r3m.seeding import generator
+from r3m.seeding import generator, pool_policy_seed, pool_split_seed
 
 __all__ = ["Pool", "PoolConfig", "default_cache", "load_pool", "pool_folder", "pool_summary"]
 
@@ -94,8 +97,6 @@ class PoolConfig:
             raise InputError(f"pool budgets must increase strictly, got {self.budgets!r}")
         object.__setattr__(self, "budgets", budgets)
         if self.env == "text":
-            from r3m.data import DataError, load_records
-
             if not self.data:
                 raise InputError("text pool: data must name a preference source (text:DATA)")
             try:
@@ -103,11 +104,11 @@ class PoolConfig:
             except DataError as err:
                 raise InputError(f"text pool: data must be preference data ({err})") from None
             object.__setattr__(self, "_data_sha256", sha)  # what identity() names it by
-            from r3m.audit.features import resolve_precision
+            from r3m.audit.features import resolve_precision  # lazy: tqdm
 
             object.__setattr__(self, "precision", resolve_precision(self.precision))
         elif self.env != "linear":
-            from r3m.control.envs import check_env_id
+            from r3m.control.envs import check_env_id  # lazy: gymnasium
 
             check_env_id(self.env)
 
@@ -231,9 +232,9 @@ def _rollouts(
 def _mujoco(
     config: PoolConfig, progress: bool
 ) -> tuple[list[NDArray[np.float32]], list[NDArray[np.float64]], list[int]]:
-    import torch
+    import torch  # lazy: torch
 
-    from r3m.control.envs import route_mujoco_warnings
+    from r3m.control.envs import route_mujoco_warnings  # lazy: gymnasium
 
     route_mujoco_warnings()
     threads = torch.get_num_threads()
@@ -247,13 +248,11 @@ def _mujoco(
 def _mujoco_rollouts(
     config: PoolConfig, progress: bool
 ) -> tuple[list[NDArray[np.float32]], list[NDArray[np.float64]], list[int]]:
-    import gymnasium as gym
-    from tqdm.auto import tqdm
+    import gymnasium as gym  # lazy: gymnasium
+    from tqdm.auto import tqdm  # lazy: tqdm
 
-    from r3m.console import show_progress
-    from r3m.control.config import ControlConfig
-    from r3m.control.envs import make_vec_env
-    from r3m.control.loop import build_ppo
+    from r3m.control.envs import make_vec_env  # lazy: gymnasium
+    from r3m.control.loop import build_ppo  # lazy: torch
 
     env = gym.make(config.env)
     env.action_space.seed(config.seed)
@@ -278,7 +277,8 @@ def _mujoco_rollouts(
             clipped: NDArray[np.floating] = np.clip(action, space.low, space.high)
             return clipped
 
-        f, r = _rollouts(env, act, config.steps, config.max_steps, config.seed + 1000 * index)
+        first = pool_policy_seed(config.seed, index)
+        f, r = _rollouts(env, act, config.steps, config.max_steps, first)
         feats += f
         rewards += r
         policies += [index] * len(f)
@@ -291,8 +291,7 @@ def _mujoco_rollouts(
 def _text(
     config: PoolConfig,
 ) -> tuple[list[NDArray[np.float32]], list[NDArray[np.float64]], list[int]]:
-    from r3m.audit.features import encoder_for, pair_features
-    from r3m.data import load_pairs
+    from r3m.audit.features import encoder_for, pair_features  # lazy: tqdm
 
     pairs = load_pairs(config.data)
     cache = default_cache_dir()
@@ -316,7 +315,7 @@ def _generate(config: PoolConfig, progress: bool) -> dict[str, NDArray[Any]]:
         "rewards": np.concatenate(rewards).astype(np.float64),
         "starts": np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
         "policy": policy,
-        "split": _split(policy, generator(config.seed + 7)),
+        "split": _split(policy, generator(pool_split_seed(config.seed))),
     }
 
 

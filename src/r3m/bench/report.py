@@ -10,6 +10,8 @@ picked by the same rule. The picked fits' test metric is compared with CE's seed
 
 from __future__ import annotations
 
+import gzip
+import json
 import math
 import os
 from collections import defaultdict
@@ -20,6 +22,9 @@ from typing import Any
 import numpy as np
 
 from r3m.config import check_row
+from r3m.errors import InputError
+from r3m.plots import plot_bench_heatmap
+from r3m.runs import atomic_write_text
 from r3m.stats import Paired, paired, summarize
 
 __all__ = ["RULES", "Comparison", "compare", "read_rows", "select", "write_bench_report"]
@@ -42,10 +47,6 @@ def read_rows(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
     Raises:
         InputError: a missing file, or a line that is not a bench row (named by file:line).
     """
-    import gzip
-    import json
-
-    from r3m.errors import InputError
 
     target = Path(path)
     if not target.is_file():
@@ -165,7 +166,7 @@ def _tally(comparisons: list[Comparison]) -> list[str]:
     by_cell: dict[tuple[str, str], list[Comparison]] = defaultdict(list)
     for c in comparisons:
         by_cell[(c.pool, c.noise)].append(c)
-    from scipy.stats import rankdata
+    from scipy.stats import rankdata  # lazy: scipy
 
     for cells in by_cell.values():
         names = ["ce", *[c.method for c in cells]]
@@ -269,8 +270,6 @@ def write_bench_report(
     rows: list[dict[str, Any]], out: str | os.PathLike[str], command: str = ""
 ) -> list[Path]:
     """``table.md`` and ``heatmap.png`` (and ``heatmap-noisy.png``) into ``out``."""
-    from r3m.plots import plot_bench_heatmap
-    from r3m.runs import atomic_write_text
 
     folder = Path(out)
     lines = ["# r3m bench", ""]

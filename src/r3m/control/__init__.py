@@ -7,6 +7,7 @@ folder learned (imported on first use, so importing a submodule stays light)."""
 
 from __future__ import annotations
 
+import importlib
 from typing import Any
 
 __all__ = [
@@ -31,6 +32,5 @@ _HOMES = {
 def __getattr__(name: str) -> Any:
     if name not in _HOMES:
         raise AttributeError(f"module 'r3m.control' has no attribute {name!r}")
-    import importlib
 
     return getattr(importlib.import_module(_HOMES[name]), name)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -24,14 +25,14 @@ COMMANDS = {
 
 
 def _control_config_classes() -> tuple[type, type]:
-    from r3m.control.config import ControlConfig, PPOConfig
+    from r3m.control.config import ControlConfig, PPOConfig  # lazy: numpy
 
     return ControlConfig, PPOConfig
 
 
 def _cmd_control(args: argparse.Namespace) -> int:
-    from r3m.control.config import ControlConfig, PPOConfig
-    from r3m.control.loop import train_control
+    from r3m.control.config import ControlConfig, PPOConfig  # lazy: numpy
+    from r3m.control.loop import train_control  # lazy: torch
 
     ppo = config_from_args(PPOConfig, args, prefix="ppo")
     config = config_from_args(ControlConfig, args, ppo=ppo, oracle=args.oracle_run)
@@ -45,9 +46,7 @@ def _cmd_control(args: argparse.Namespace) -> int:
 
 
 def _cmd_control_demo(args: argparse.Namespace) -> int:
-    import dataclasses
-
-    from r3m.demo import DEMO, run_demo
+    from r3m.demo import DEMO, run_demo  # lazy: tqdm
 
     base = dataclasses.replace(DEMO, timesteps=args.timesteps, seed=args.seed)
     check_count_flag("--workers", args.workers)

@@ -122,8 +122,8 @@ class ControlConfig(CarriesParsed):
     noise: str = "stochastic:tau=1.0"
     """Label-noise spec, e.g. stochastic:tau=2.0, myopic:gamma=0.5, irrational:p=1/2."""
     loss: str = "r3m"
-    """Reward loss from the registry of r3m.losses: ce (Bradley-Terry cross-entropy), r3m
-    (robust), or cdpo, rdpo, ipo, hinge, ropo, drdpo, holder, smallloss."""
+    """Reward loss, a name of r3m.losses' registry: r3m (robust), ce (Bradley-Terry
+    cross-entropy) or any other robust loss (docs/losses.md lists each with its parameter)."""
     lam: float | Literal["auto"] | None = None
     """R^3M's raw l1 weight in (0, 1) (the paper's parameter; ignored by other losses), or
     auto: before each refit, set from the corruption rate fitted to the new pairs' margins
@@ -212,7 +212,7 @@ class ControlConfig(CarriesParsed):
                     f"environment (ppo n_steps {self.ppo.n_steps}); no pair could be cut"
                 )
         if self.lam == "auto":
-            from r3m.losses import check_lam_choice, loss_info  # imports torch
+            from r3m.losses import check_lam_choice, loss_info  # lazy: torch
 
             check_lam_choice(self.lam, self.lam_share)
             if self.loss != "r3m":  # the loop refits R^3M itself at the lambda it estimates
@@ -228,7 +228,7 @@ class ControlConfig(CarriesParsed):
             raise InputError(f"preset must be 'none' or 'paper', got {self.preset!r}")
         # raises NoiseSpecError (an InputError) naming the bad part
         carry(self, "_noise_model", parse_noise(self.noise))
-        from r3m.reward import RewardTrainerConfig  # imports torch: on first use
+        from r3m.reward import RewardTrainerConfig  # lazy: torch
 
         # the loss fields are validated here, once, by the reward trainer's own config
         carry(self, "_reward_config", RewardTrainerConfig(
@@ -310,7 +310,7 @@ def resolve_preset(config: ControlConfig) -> ControlConfig:
     """
     if config.preset != "paper" or config.oracle:
         return config
-    from r3m.presets import paper_reward_config
+    from r3m.presets import paper_reward_config  # lazy: torch
 
     name, rate = noise_name_and_rate(config.noise_model)
     row = paper_reward_config(config.env_id, name, rate, config.loss)

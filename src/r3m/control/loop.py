@@ -67,7 +67,7 @@ from r3m.runs import (
     to_jsonable,
     write_jsonl,
 )
-from r3m.seeding import generator
+from r3m.seeding import eval_env_seed, eval_episode_base, generator
 from r3m.stats import pearson
 from r3m.tracking import open_wandb
 
@@ -229,8 +229,8 @@ class ControlRun:
         ppo = config.ppo
         self.buffer = TransitionBuffer(ppo.n_envs)
         self.venv = make_vec_env(config.env_id, ppo.n_envs, config.seed)
-        self.eval_venv = make_vec_env(config.env_id, config.eval_envs, config.seed + 10_000)
-        self.eval_seed_base = 1_000_000 + 1000 * (config.seed % 1_000_000)
+        self.eval_venv = make_vec_env(config.env_id, config.eval_envs, eval_env_seed(config.seed))
+        self.eval_seed_base = eval_episode_base(config.seed)
         obs_shape = self.venv.observation_space.shape or ()
         act_shape = self.venv.action_space.shape or ()
         feature_dim = int(np.prod(obs_shape) + np.prod(act_shape))

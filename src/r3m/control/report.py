@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from r3m.config import check_row
 from r3m.errors import InputError
-from r3m.runs import Timing, read_json, read_metrics, read_timing
+from r3m.runs import Timing, atomic_write_text, read_json, read_metrics, read_timing
 from r3m.stats import summarize
 
 __all__ = [
@@ -253,7 +253,6 @@ def format_table(groups: list[GroupSummary]) -> str:
 
 def write_tables(run: Path) -> None:
     """``evals.csv`` and ``stages.csv`` of a run folder, from its metrics.jsonl (atomically)."""
-    from r3m.runs import atomic_write_text
 
     rows = read_metrics(run / "metrics.jsonl")
     for kind in ("eval", "stage"):

@@ -12,8 +12,8 @@
 | ``kto`` | TRL ``KTOTrainer`` on the pairs made unpaired (chosen desirable, rejected not) |
 | ``filter`` | DPO, then a fresh DPO from the reference on the pairs whose implicit |
 | | reward margin under the first exceeds ``filter_threshold`` (twice the cost) |
-| every other name of :mod:`r3m.losses` (``ce``, ``hinge``, ``ropo``, ``drdpo``, ``holder``, |
-| | ``smallloss``, ...) | r3m's trainer with that loss at ``loss_param`` (its default if unset) |
+| every other name of :mod:`r3m.losses` (``ce``, ``ropo``, ...: docs/losses.md) | r3m's |
+| | trainer with that loss at ``loss_param`` (its default if unset) |
 
 Every loss of the registry of :mod:`r3m.losses` is a method here (``ipo`` and ``rdpo`` run
 TRL's own implementation of the same formula).
@@ -66,8 +66,8 @@ class DPOSettings:
     unset: 0.2. Give lam or lam_share, not both."""
     loss_param: float | None = None
     """The parameter of the method's loss (cdpo's label smoothing and the flip rate rdpo is
-    told, both eps in [0, 0.5); ropo alpha, drdpo beta_prime, holder power, smallloss drop,
-    hinge target); unset: the registry default (eps 0.1)."""
+    told, both eps in [0, 0.5); the others' in docs/losses.md); unset: the registry default
+    (eps 0.1)."""
     filter_threshold: float = 0.0
     """Keep pairs whose implicit reward margin exceeds this (method filter)."""
     epochs: float = 1.0
@@ -119,7 +119,7 @@ def _common(settings: DPOSettings, out: Path) -> dict[str, Any]:
 def _peft(settings: DPOSettings, model: Any) -> Any:
     if not settings.lora:
         return None
-    from peft import LoraConfig
+    from peft import LoraConfig  # lazy: peft
 
     layers = None
     if settings.lora_top_layers:
@@ -131,9 +131,9 @@ def _peft(settings: DPOSettings, model: Any) -> Any:
 def _kto(model: Any, tokenizer: Any, rows: list[dict[str, Any]], common: dict[str, Any],
          settings: DPOSettings) -> Any:  # fmt: skip
     """TRL's KTO on the pairs made unpaired (chosen desirable, rejected not)."""
-    from datasets import Dataset
-    from trl.trainer.kto_config import KTOConfig
-    from trl.trainer.kto_trainer import KTOTrainer
+    from datasets import Dataset  # lazy: datasets
+    from trl.trainer.kto_config import KTOConfig  # lazy: trl
+    from trl.trainer.kto_trainer import KTOTrainer  # lazy: trl
 
     unpaired = [
         {"id": r["id"], "prompt": r["prompt"], "completion": r[side], "label": side == "chosen"}
@@ -154,9 +154,9 @@ def _robust(loss: str) -> Builder:
 
     def build(model: Any, tokenizer: Any, rows: list[dict[str, Any]], common: dict[str, Any],
               settings: DPOSettings) -> Any:  # fmt: skip
-        from datasets import Dataset
+        from datasets import Dataset  # lazy: datasets
 
-        from r3m.lm.dpo import R3MDPOConfig, R3MDPOTrainer
+        from r3m.lm.dpo import R3MDPOConfig, R3MDPOTrainer  # lazy: trl
 
         config = R3MDPOConfig(
             **common,
@@ -182,9 +182,9 @@ def _trl_dpo(**options: Any) -> Builder:
 
     def build(model: Any, tokenizer: Any, rows: list[dict[str, Any]], common: dict[str, Any],
               settings: DPOSettings) -> Any:  # fmt: skip
-        from datasets import Dataset
-        from trl.trainer.dpo_config import DPOConfig
-        from trl.trainer.dpo_trainer import DPOTrainer
+        from datasets import Dataset  # lazy: datasets
+        from trl.trainer.dpo_config import DPOConfig  # lazy: trl
+        from trl.trainer.dpo_trainer import DPOTrainer  # lazy: trl
 
         extra = {k: v(settings) if callable(v) else v for k, v in options.items()}
         return DPOTrainer(
@@ -252,7 +252,7 @@ registry's."""
 def _fit(
     method: str, model_path: Path, rows: list[dict[str, Any]], out: Path, settings: DPOSettings
 ) -> Any:
-    from transformers import AutoModelForCausalLM, AutoTokenizer
+    from transformers import AutoModelForCausalLM, AutoTokenizer  # lazy: transformers
 
     tokenizer = AutoTokenizer.from_pretrained(model_path)
     if tokenizer.pad_token is None:

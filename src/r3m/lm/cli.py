@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +19,13 @@ from r3m.config import (
     check_count_flag,
     config_from_args,
 )
-from r3m.data import FORMATS, SOURCE_HELP
+from r3m.data import FORMATS, SOURCE_HELP, load_pairs
+from r3m.lm.generate import generate
+from r3m.lm.judges import GoldJudge, HTTPJudge, LocalHFJudge, agreement_by_delta, win_rate
+from r3m.lm.local import HF_WRITES, check_device_available
+from r3m.lm.sentiment import gold_reward
+from r3m.models import check_model_folder
+from r3m.runs import atomic_write_json, claim_output, read_json, write_jsonl
 
 __all__ = ["COMMANDS", "add_parser"]
 
@@ -30,16 +37,10 @@ COMMANDS = {
 
 
 def _cmd_lm_reward(args: argparse.Namespace) -> int:
-    import os
-
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    from r3m.data import load_pairs
-    from r3m.lm.deltas import read_delta_file
-    from r3m.lm.local import HF_WRITES, check_device_available
-    from r3m.lm.reward import train_reward_model
-    from r3m.lm.settings import RewardSettings
-    from r3m.models import check_model_folder
-    from r3m.runs import claim_output
+    from r3m.lm.deltas import read_delta_file  # lazy: torch
+    from r3m.lm.reward import train_reward_model  # lazy: torch
+    from r3m.lm.settings import RewardSettings  # lazy: torch
 
     settings = config_from_args(RewardSettings, args)
     check_device_available(settings.device)
@@ -55,14 +56,14 @@ def _cmd_lm_reward(args: argparse.Namespace) -> int:
 
 
 def _dpo_settings_class() -> type:
-    from r3m.lm.baselines import DPOSettings
+    from r3m.lm.baselines import DPOSettings  # lazy: torch
 
     return DPOSettings
 
 
 def _cmd_lm_dpo(args: argparse.Namespace) -> int:
-    from r3m.lm.baselines import DPOSettings
-    from r3m.lm.training import LMRunConfig, train_lm_run
+    from r3m.lm.baselines import DPOSettings  # lazy: torch
+    from r3m.lm.training import LMRunConfig, train_lm_run  # lazy: torch
 
     settings = config_from_args(DPOSettings, args)
     if not 0.0 <= args.inject_flips < 0.5:
@@ -84,13 +85,10 @@ def _cmd_lm_dpo(args: argparse.Namespace) -> int:
 
 def _make_judge(args: argparse.Namespace) -> Any:
     """The judge named by ``--judge`` (http, local or vader)."""
-    from r3m.lm.judges import GoldJudge, HTTPJudge, LocalHFJudge
 
     if args.judge == "http":
         return HTTPJudge(args.task, args.out / "judge-cache")
     if args.judge == "vader":
-        from r3m.lm.sentiment import gold_reward
-
         return GoldJudge(lambda prompt, response: float(gold_reward([response])[0]))
     if args.judge_model is None:
         raise UsageError("--judge local needs --judge-model PATH")
@@ -104,11 +102,8 @@ def _judge_name(args: argparse.Namespace, judge: Any) -> str:
 
 
 def _cmd_lm_agreement(args: argparse.Namespace) -> int:
-    from r3m.data import load_pairs
-    from r3m.lm.deltas import read_delta_file
-    from r3m.lm.judges import agreement_by_delta
-    from r3m.lm.training import RUN_CONFIG, read_flipped
-    from r3m.runs import atomic_write_json, claim_output, read_json
+    from r3m.lm.deltas import read_delta_file  # lazy: torch
+    from r3m.lm.training import RUN_CONFIG, read_flipped  # lazy: torch
 
     run = args.run
     check_count_flag("--pairs", args.pairs)
@@ -158,12 +153,6 @@ def _add_judge_arguments(parser: Any) -> None:
 
 
 def _cmd_lm_eval(args: argparse.Namespace) -> int:
-    from r3m.data import load_pairs
-    from r3m.lm.generate import generate
-    from r3m.lm.judges import win_rate
-    from r3m.models import check_model_folder
-    from r3m.runs import atomic_write_json, claim_output, write_jsonl
-
     if not (1 <= args.prompts <= MAX_INT and 1 <= args.max_new_tokens <= MAX_INT):
         raise UsageError(
             f"--prompts and --max-new-tokens must be >= 1 and at most 2**53, got "
@@ -203,12 +192,8 @@ def _cmd_lm_eval(args: argparse.Namespace) -> int:
 
 
 def _cmd_lm_sft(args: argparse.Namespace) -> int:
-    from r3m.data import load_pairs
-    from r3m.lm.local import HF_WRITES, check_device_available
-    from r3m.lm.settings import SFTSettings
-    from r3m.lm.sft import train_sft
-    from r3m.models import check_model_folder
-    from r3m.runs import claim_output
+    from r3m.lm.settings import SFTSettings  # lazy: torch
+    from r3m.lm.sft import train_sft  # lazy: torch
 
     settings = config_from_args(SFTSettings, args)
     check_device_available(settings.device)
@@ -245,7 +230,7 @@ def _add_reward(lm_sub: Any) -> None:
     reward.add_argument("--format", choices=FORMATS, default="auto")
     reward.add_argument("--out", type=Path, required=True, help="output folder")
     add_overwrite(reward)
-    from r3m.lm.settings import RewardSettings
+    from r3m.lm.settings import RewardSettings  # lazy: torch
 
     add_config_arguments(reward, RewardSettings)
     add_config_file(reward, (RewardSettings, ""))
@@ -262,7 +247,7 @@ def _add_sft(lm_sub: Any) -> None:
     sft.add_argument("--format", choices=FORMATS, default="auto")
     sft.add_argument("--out", type=Path, required=True)
     add_overwrite(sft)
-    from r3m.lm.settings import SFTSettings
+    from r3m.lm.settings import SFTSettings  # lazy: torch
 
     add_config_arguments(sft, SFTSettings)
     add_config_file(sft, (SFTSettings, ""))
@@ -271,12 +256,12 @@ def _add_sft(lm_sub: Any) -> None:
 
 def _add_dpo(lm_sub: Any) -> None:
     """``lm dpo``: R^3M-DPO or a baseline."""
-    from r3m.lm.baselines import METHODS
+    from r3m.lm.baselines import METHODS  # lazy: torch
 
     dpo = lm_sub.add_parser(
         "dpo",
-        help="align a policy with R^3M-DPO or a baseline (dpo, ipo, slic, kto, dropout, "
-        "filter, rdpo, cdpo)",
+        help="align a policy with R^3M-DPO or a baseline (--method: any registry loss, or "
+        "dpo, slic, kto, dropout, filter)",
         description="Train from a local reference policy on preference pairs; optional injected "
         "label noise (the swapped pairs' ids recorded in OUT/flipped.jsonl).",
     )
@@ -307,7 +292,7 @@ def _add_dpo(lm_sub: Any) -> None:
     )
     dpo.add_argument("--inject-seed", type=int, default=0, help="seed of the injected noise")
     add_config_arguments(dpo, _dpo_settings_class())
-    from r3m.lm.training import LMRunConfig
+    from r3m.lm.training import LMRunConfig  # lazy: torch
 
     # an lm dpo run's run.json: LMRunConfig's fields, the trainer's under "settings"
     add_config_file(dpo, (LMRunConfig, ""), (_dpo_settings_class(), "settings"),

@@ -19,6 +19,7 @@ import numpy as np
 
 from r3m.losses import LAM_SHARE_DEFAULT
 from r3m.runs import atomic_write_json, atomic_write_text
+from r3m.stats import paired, stratified_bootstrap
 
 __all__ = [
     "CANDIDATES",
@@ -227,7 +228,6 @@ def heldout_summary(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
     ``ci`` (95% percentile interval, :data:`RESAMPLES` resamples of the seeds within each
     cell, paired), ``cells``, ``below_dpo`` (cells whose paired 95% t interval of default -
     DPO lies below 0), and per cell the paired differences to DPO, IPO and rDPO."""
-    from r3m.stats import paired, stratified_bootstrap
 
     shares = design_shares(rows)
     if shares is None:

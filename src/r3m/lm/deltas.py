@@ -14,7 +14,40 @@ from r3m.errors import InputError
 from r3m.losses import PairLoss
 from r3m.runs import write_jsonl
 
-__all__ = ["BatchMetrics", "read_delta_file", "write_delta_file"]
+__all__ = ["BatchMetrics", "CarriesLoss", "read_delta_file", "write_delta_file"]
+
+
+class CarriesLoss:
+    """A mixin for r3m's TRL configs (mutable ``TrainingArguments``): :meth:`pair_loss` is
+    the configured loss, built and validated once from the fields it reads (in
+    ``__post_init__``) and carried; the trainer takes it from there. A field changed after
+    construction (TRL scripts set some) is validated once more, when the loss is next asked
+    for. The carried loss is a closure: pickling (``training_args.bin``) leaves it out, and
+    the loaded config builds its own."""
+
+    def _loss_fields(self) -> tuple[Any, ...]:
+        """The field values the loss is built from."""
+        raise NotImplementedError
+
+    def _build_loss(self) -> PairLoss:
+        """Build and validate the loss (raises ``InputError``)."""
+        raise NotImplementedError
+
+    def pair_loss(self) -> PairLoss:
+        """The configured loss (the carried one while its fields are unchanged)."""
+        key = self._loss_fields()
+        carried = self.__dict__.get("_r3m_loss")
+        if carried is None or carried[0] != key:
+            carried = (key, self._build_loss())
+            self.__dict__["_r3m_loss"] = carried
+        loss: PairLoss = carried[1]
+        return loss
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items() if k != "_r3m_loss"}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
 
 
 class BatchMetrics:

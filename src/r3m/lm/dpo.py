@@ -35,7 +35,7 @@ from trl.trainer.dpo_config import DPOConfig
 from trl.trainer.dpo_trainer import DPOTrainer
 
 from r3m.errors import InputError
-from r3m.lm.deltas import BatchMetrics, write_delta_file
+from r3m.lm.deltas import BatchMetrics, CarriesLoss, write_delta_file
 from r3m.lm.local import lam_field, lam_share_field
 from r3m.losses import PairLoss, configured_loss
 
@@ -76,21 +76,21 @@ def f_divergence_scores(logratio: torch.Tensor, kind: str, alpha: float) -> torc
 
 
 @dataclass
-class R3MDPOConfig(DPOConfig):
+class R3MDPOConfig(CarriesLoss, DPOConfig):
     """TRL's ``DPOConfig`` plus the robust losses."""
 
     loss: str | None = field(
         default=None,
-        metadata={"help": "A loss of r3m.losses (r3m, ce, cdpo, rdpo, ipo, hinge, ropo, drdpo, "
-                  "holder, smallloss, sympo, repo, ...). Unset: r3m (R^3M-DPO), or the loss "
-                  "TRL's loss_type names (hinge, robust)."},
+        metadata={"help": "A loss of r3m.losses' registry (docs/losses.md lists each with its "
+                  "parameter). Unset: r3m (R^3M-DPO), or the loss TRL's loss_type names "
+                  "(hinge, robust)."},
     )  # fmt: skip
     lam: float | None = lam_field()
     lam_share: float | None = lam_share_field()
     loss_param: float | None = field(
         default=None,
-        metadata={"help": "The parameter of loss other than r3m (cdpo/rdpo eps, ipo/hinge "
-                  "target, ropo alpha, drdpo beta_prime, holder power, smallloss drop)."},
+        metadata={"help": "The parameter of a loss other than r3m (each loss's parameter, "
+                  "range and default: docs/losses.md); unset: the registry default."},
     )  # fmt: skip
 
     def __post_init__(self) -> None:
@@ -132,7 +132,11 @@ class R3MDPOConfig(DPOConfig):
             )
         return named
 
-    def pair_loss(self) -> PairLoss:
+    def _loss_fields(self) -> tuple[Any, ...]:
+        types = tuple(self.loss_type)
+        return (self.loss, self.lam, self.lam_share, self.loss_param, types, self.label_smoothing)
+
+    def _build_loss(self) -> PairLoss:
         """The loss this config names, with its parameter (``loss_param``; rdpo's under
         ``loss_type='robust'`` is ``label_smoothing``, hinge's under ``loss_type=
         'hinge'`` is 1, unless ``loss_param`` is given)."""

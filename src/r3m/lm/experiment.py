@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import shutil
 import time
 from dataclasses import dataclass
@@ -27,9 +28,14 @@ from typing import Any, Literal
 import numpy as np
 
 from r3m.config import check_positive_floats, check_positive_ints, check_seed, is_number
+from r3m.data import load_pairs
 from r3m.errors import InputError
+from r3m.lm import sentiment
 from r3m.models import materialize_smollm2
+from r3m.noise import label_ordered_pairs
+from r3m.runs import atomic_write_json, atomic_write_text, default_cache_dir, write_jsonl
 from r3m.seeding import generator
+from r3m.stats import auroc, corruption_split
 
 __all__ = [
     "DEFAULT_BETA",
@@ -92,7 +98,7 @@ class SentimentRun:
     """One run of the experiment."""
 
     method: str = "dpo"
-    """dpo, r3m, ipo, slic, rdpo, cdpo, filter (r3m.lm.baselines)."""
+    """A method of ``r3m lm dpo --method`` (``r3m.lm.baselines.METHODS``)."""
     flip: float = 0.0
     """Share of the training labels swapped at random, in [0, 0.5)."""
     tau: float | None = None
@@ -113,7 +119,7 @@ class SentimentRun:
     top suspects as the audit's estimated corruption rate says."""
 
     def __post_init__(self) -> None:
-        from r3m.lm.baselines import METHODS
+        from r3m.lm.baselines import METHODS  # lazy: torch
 
         if self.method not in METHODS:
             raise InputError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
@@ -295,10 +301,7 @@ def plan(name: str) -> list[str]:
 def build_data(folder: Path, model: Path, task: SentimentTask, device: str = "cpu") -> Path:
     """The task's pairs (``pairs.jsonl``) and the reference's held-out samples
     (``eval.jsonl``) in ``folder``, made once (``done`` marks them complete)."""
-    from transformers import AutoModelForCausalLM, AutoTokenizer
-
-    from r3m.lm import sentiment
-    from r3m.runs import atomic_write_text, write_jsonl
+    from transformers import AutoModelForCausalLM, AutoTokenizer  # lazy: transformers
 
     if (folder / "done").exists():
         return folder
@@ -324,8 +327,6 @@ def stochastic_labels(data: Path, tau: float, seed: int) -> tuple[Path, list[int
     """The pairs relabelled by a stochastic teacher: each keeps the gold order with
     probability ``sigmoid(gold_gap / tau)``, else it is swapped; returns the file and the
     swapped ids (written once per ``(tau, seed)``)."""
-    from r3m.noise import label_ordered_pairs
-    from r3m.runs import write_jsonl
 
     path = data / f"stochastic-tau{tau:g}-s{seed}.jsonl"
     rows = [json.loads(x) for x in (data / "pairs.jsonl").read_text().splitlines()]
@@ -350,13 +351,10 @@ def audit_and_clean(
     the top suspects dropped or flipped back (``mode``), as many as the audit's estimated
     corruption rate (capped at 0.5), all in ``work``; returns the cleaned file, the injected
     flips' ids, and the audit's numbers on those flips."""
-    import torch
+    import torch  # lazy: torch
 
-    from r3m.audit.api import audit
-    from r3m.data import load_pairs
-    from r3m.lm.training import with_flips
-    from r3m.runs import atomic_write_text, write_jsonl
-    from r3m.stats import auroc
+    from r3m.audit.api import audit  # lazy: torch
+    from r3m.lm.training import with_flips  # lazy: torch
 
     rows, flipped = with_flips(load_pairs(pairs_file, fmt="trl"), rate, seed)
     if work.exists():
@@ -392,9 +390,8 @@ def audit_and_clean(
 
 def flip_identification(run: Path) -> dict[str, float]:
     """Flipped share among pairs with delta > 0 and with delta = 0 (R^3M runs)."""
-    from r3m.lm.deltas import read_delta_file
-    from r3m.lm.training import read_flipped
-    from r3m.stats import corruption_split
+    from r3m.lm.deltas import read_delta_file  # lazy: torch
+    from r3m.lm.training import read_flipped  # lazy: torch
 
     flipped = read_flipped(run)
     rows = read_delta_file(run / "delta.jsonl")
@@ -446,14 +443,11 @@ def run_sentiment(config: SentimentConfig, folder: Path, data_root: Path) -> dic
     in ``audit-clean/``), on the task's data under ``data_root`` (built there once); writes
     the results row as ``folder/summary.json``, last, and returns it. An unfinished folder
     restarts from scratch."""
-    import os
 
-    import torch
+    import torch  # lazy: torch
 
-    from r3m.lm import sentiment
-    from r3m.lm.baselines import DPOSettings
-    from r3m.lm.training import LMRunConfig, train_lm_run, write_flipped
-    from r3m.runs import atomic_write_json, default_cache_dir, write_jsonl
+    from r3m.lm.baselines import DPOSettings  # lazy: torch
+    from r3m.lm.training import LMRunConfig, train_lm_run, write_flipped  # lazy: torch
 
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # every model is a local folder
     torch.set_num_threads(config.threads)

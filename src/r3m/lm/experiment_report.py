@@ -15,7 +15,13 @@ from typing import Any
 import numpy as np
 
 from r3m.lm.experiment import DEFAULT_BETA, DEFAULT_LR, LAM
-from r3m.plots import Point, ScatterGroup
+from r3m.plots import (
+    Point,
+    ScatterGroup,
+    plot_lam_sensitivity,
+    plot_score_vs_flips,
+    plot_score_vs_kl,
+)
 from r3m.runs import atomic_write_text, write_jsonl
 from r3m.stats import bootstrap, summarize
 
@@ -219,7 +225,6 @@ def write_sentiment_report(
     """``table.md``, ``results.jsonl`` (``rows``, in order) and three figures (winning score
     vs flip rate, with R^3M-DPO at ``figure_lam``; lambda sensitivity at 30% flips; winning
     score vs KL at 0 and 30% flips) in ``dest``; returns the written paths."""
-    from r3m.plots import plot_lam_sensitivity, plot_score_vs_flips, plot_score_vs_kl
 
     dest.mkdir(parents=True, exist_ok=True)
     write_jsonl(dest / "results.jsonl", rows)

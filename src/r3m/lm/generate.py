@@ -22,8 +22,8 @@ def generate(
         ValueError: for a path that is not a local model folder (no hub downloads).
     """
     check_model_folder(model_path, "model")
-    import torch
-    from transformers import AutoModelForCausalLM, AutoTokenizer
+    import torch  # lazy: torch
+    from transformers import AutoModelForCausalLM, AutoTokenizer  # lazy: transformers
 
     tokenizer = AutoTokenizer.from_pretrained(str(model_path), padding_side="left")
     if tokenizer.pad_token is None:

@@ -7,7 +7,6 @@ does not end in the expected ``Preferred:`` / ``More helpful:`` line is counted 
 and reported, never guessed (its comparison is a tie).
 
 A judge is one class with ``compare(prompt, a, b) -> "A" | "B" | None``:
-
 - :class:`HTTPJudge`: any OpenAI-compatible chat-completions endpoint; base URL, model and
   key from ``R3M_JUDGE_BASE_URL``, ``R3M_JUDGE_MODEL``, ``R3M_JUDGE_API_KEY`` (the key is never
   logged or shown); retries with exponential backoff; replies cached on disk by the hash of
@@ -254,7 +253,7 @@ class LocalHFJudge:
     ) -> None:
         """Load the model (offline); ``gguf_file`` for a GGUF checkpoint in ``model_path``."""
         os.environ.setdefault("HF_HUB_OFFLINE", "1")
-        from transformers import AutoModelForCausalLM, AutoTokenizer
+        from transformers import AutoModelForCausalLM, AutoTokenizer  # lazy: transformers
 
         kwargs = {"gguf_file": gguf_file} if gguf_file else {}
         self.tokenizer = AutoTokenizer.from_pretrained(str(model_path), **kwargs)
@@ -266,7 +265,7 @@ class LocalHFJudge:
 
     def compare(self, prompt: str, a: str, b: str) -> Verdict:
         """Generate a judgment and parse it."""
-        import torch
+        import torch  # lazy: torch
 
         inputs = self.tokenizer(judge_prompt(self.task, prompt, a, b), return_tensors="pt")
         with torch.no_grad():

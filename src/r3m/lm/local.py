@@ -6,11 +6,14 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import re
 from pathlib import Path
 from typing import Any
 
+from r3m.console import quiet
 from r3m.errors import InputError
 from r3m.runs import record_output, remove_own
+from r3m.tracking import wandb_report_to
 
 __all__ = ["HF_WRITES", "save_trained_model", "trainer_options"]
 
@@ -58,9 +61,8 @@ def _os_error(err: Exception, out: Path) -> Exception:
     """The OS error inside safetensors' own error type (a full disk while the weights are
     written: ``I/O error: No space left on device (os error 28)``) as an ``OSError`` naming
     the folder, which the CLI reports in one line; any other error as it is."""
-    import re
 
-    from safetensors import SafetensorError
+    from safetensors import SafetensorError  # lazy: safetensors
 
     found = re.search(r"os error (\d+)", str(err)) if isinstance(err, SafetensorError) else None
     if found is None:
@@ -94,7 +96,7 @@ def check_device_available(device: str) -> None:
     Raises:
         InputError: naming torch's build.
     """
-    import torch
+    import torch  # lazy: torch
 
     if device == "cuda" and not torch.cuda.is_available():
         raise InputError(
@@ -112,8 +114,6 @@ def trainer_options(out: str | os.PathLike[str], settings: Any) -> dict[str, Any
     Raises:
         InputError: see :func:`check_device_available`.
     """
-    from r3m.console import quiet
-    from r3m.tracking import wandb_report_to
 
     check_device_available(settings.device)
 

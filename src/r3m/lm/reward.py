@@ -24,16 +24,17 @@ from trl.trainer.reward_config import RewardConfig
 from trl.trainer.reward_trainer import RewardTrainer
 
 from r3m.data import TextPair
-from r3m.lm.deltas import BatchMetrics, write_delta_file
-from r3m.lm.local import lam_field, lam_share_field
+from r3m.lm.deltas import BatchMetrics, CarriesLoss, write_delta_file
+from r3m.lm.local import lam_field, lam_share_field, save_trained_model, trainer_options
 from r3m.lm.settings import RewardSettings
-from r3m.losses import configured_loss
+from r3m.losses import PairLoss, configured_loss
+from r3m.models import check_model_folder
 
 __all__ = ["R3MRewardConfig", "R3MRewardTrainer", "train_reward_model"]
 
 
 @dataclass
-class R3MRewardConfig(RewardConfig):
+class R3MRewardConfig(CarriesLoss, RewardConfig):
     """TRL's ``RewardConfig`` plus the robust loss."""
 
     loss: str = field(
@@ -47,7 +48,13 @@ class R3MRewardConfig(RewardConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()  # type: ignore[no-untyped-call]
-        configured_loss(self.loss, self.lam, self.loss_param, self.lam_share)
+        self.pair_loss()
+
+    def _loss_fields(self) -> tuple[Any, ...]:
+        return (self.loss, self.lam, self.lam_share, self.loss_param)
+
+    def _build_loss(self) -> PairLoss:
+        return configured_loss(self.loss, self.lam, self.loss_param, self.lam_share)
 
 
 class R3MRewardTrainer(BatchMetrics, RewardTrainer):
@@ -60,9 +67,7 @@ class R3MRewardTrainer(BatchMetrics, RewardTrainer):
         super().__init__(*args, **kwargs)
         if not isinstance(self.args, R3MRewardConfig):
             raise ValueError("R3MRewardTrainer needs args=R3MRewardConfig(...)")
-        self.pair_loss = configured_loss(
-            self.args.loss, self.args.lam, self.args.loss_param, self.args.lam_share
-        )
+        self.pair_loss = self.args.pair_loss()
 
     def _margins(self, model: Any, inputs: dict[str, Any]) -> tuple[torch.Tensor, Any]:
         offset = inputs.pop("margin", None)
@@ -119,11 +124,8 @@ def train_reward_model(
 ) -> Path:
     """Train a sequence-classification reward model from the local ``model_path`` on
     ``pairs`` into ``out`` (``r3m lm reward``); returns the path of its ``delta.jsonl``."""
-    from datasets import Dataset
-    from transformers import AutoModelForSequenceClassification, AutoTokenizer
-
-    from r3m.lm.local import save_trained_model, trainer_options
-    from r3m.models import check_model_folder
+    from datasets import Dataset  # lazy: datasets
+    from transformers import AutoModelForSequenceClassification, AutoTokenizer  # lazy: transformers
 
     check_model_folder(model_path)
     rows = [

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from r3m.errors import InputError
+from r3m.seeding import sampling_seed
 
 __all__ = [
     "GoldEval",
@@ -81,7 +82,7 @@ def make_prompts(rng: np.random.Generator) -> list[str]:
 
 def gold_reward(responses: Sequence[str]) -> np.ndarray:
     """VADER compound sentiment of each response, shape ``(n,)``, in [-1, 1]."""
-    from vaderSentiment.vaderSentiment import SentimentIntensityAnalyzer
+    from vaderSentiment.vaderSentiment import SentimentIntensityAnalyzer  # lazy: vaderSentiment
 
     analyzer = SentimentIntensityAnalyzer()
     return np.array([analyzer.polarity_scores(r)["compound"] for r in responses], dtype=float)
@@ -90,11 +91,11 @@ def gold_reward(responses: Sequence[str]) -> np.ndarray:
 def _load(
     model_path: str | os.PathLike[str], adapter: str | os.PathLike[str] | None, device: str
 ) -> Any:
-    from transformers import AutoModelForCausalLM
+    from transformers import AutoModelForCausalLM  # lazy: transformers
 
     model: Any = AutoModelForCausalLM.from_pretrained(str(model_path))
     if adapter is not None:
-        from peft import PeftModel
+        from peft import PeftModel  # lazy: peft
 
         model = PeftModel.from_pretrained(model, str(adapter)).merge_and_unload()
     model.eval()
@@ -111,12 +112,12 @@ def sample(
 ) -> list[str]:
     """One temperature-1 completion per prompt (special tokens dropped). ``seed`` seeds torch
     before each batch, so a prompt list gives the same samples from the same model."""
-    import torch
+    import torch  # lazy: torch
 
     tokenizer.padding_side = "left"
     outputs: list[str] = []
     for start in range(0, len(prompts), batch_size):
-        torch.manual_seed(seed * 100_003 + start)
+        torch.manual_seed(sampling_seed(seed, start))
         batch = tokenizer(
             list(prompts[start : start + batch_size]),
             return_tensors="pt",
@@ -192,7 +193,7 @@ class GoldEval:
 def _sequence_logprobs(
     model: Any, tokenizer: Any, prompts: Sequence[str], responses: Sequence[str]
 ) -> np.ndarray:
-    import torch
+    import torch  # lazy: torch
 
     tokenizer.padding_side = "right"
     out = []
@@ -223,7 +224,7 @@ def gold_evaluate(
     """Sample the policy (``model_path`` plus ``adapter``, or a full model folder as
     ``model_path`` with ``adapter=None``) on ``prompts`` and compare with the reference's
     responses by gold reward; returns the summary and the policy's responses."""
-    from transformers import AutoTokenizer
+    from transformers import AutoTokenizer  # lazy: transformers
 
     tokenizer = AutoTokenizer.from_pretrained(str(model_path))
     policy = _load(model_path, adapter, device)

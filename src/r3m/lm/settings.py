@@ -56,8 +56,8 @@ class RewardSettings:
     """A text reward model (sequence classifier) trained with R^3M or CE."""
 
     loss: str = "r3m"
-    """Loss from r3m.losses: r3m (robust), ce (Bradley-Terry), cdpo, rdpo, ipo, hinge, ropo,
-    drdpo, holder, smallloss."""
+    """Loss, a name of r3m.losses' registry: r3m (robust), ce (Bradley-Terry) or any other
+    robust loss (docs/losses.md lists each with its parameter)."""
     lam: float | None = None
     """R^3M's raw lambda in (0, 1) (the paper's parameter). Unset: R^3M at lam_share."""
     lam_share: float | None = None

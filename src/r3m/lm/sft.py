@@ -29,10 +29,10 @@ def train_sft(
     """
     settings = settings or SFTSettings()
     check_model_folder(model_path)
-    from datasets import Dataset
-    from transformers import AutoModelForCausalLM, AutoTokenizer
-    from trl.trainer.sft_config import SFTConfig
-    from trl.trainer.sft_trainer import SFTTrainer
+    from datasets import Dataset  # lazy: datasets
+    from transformers import AutoModelForCausalLM, AutoTokenizer  # lazy: transformers
+    from trl.trainer.sft_config import SFTConfig  # lazy: trl
+    from trl.trainer.sft_trainer import SFTTrainer  # lazy: trl
 
     tokenizer = AutoTokenizer.from_pretrained(str(model_path))
     if tokenizer.pad_token is None:
@@ -41,7 +41,7 @@ def train_sft(
     config = SFTConfig(**trainer_options(out, settings))
     peft_config = None
     if settings.lora:
-        from peft import LoraConfig
+        from peft import LoraConfig  # lazy: peft
 
         peft_config = LoraConfig(r=64, lora_alpha=16, task_type="CAUSAL_LM")
     trainer = SFTTrainer(

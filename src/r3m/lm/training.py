@@ -9,12 +9,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from r3m.config import check_seed, is_number
-from r3m.data import FORMATS, TextPair, id_order
+import numpy as np
+
+from r3m.config import CarriesParsed, carry, check_seed, is_number
+from r3m.data import FORMATS, TextPair, id_order, load_pairs
 from r3m.errors import InputError, first_line
-from r3m.lm.baselines import METHODS, REGISTRY, DPOSettings
+from r3m.lm.baselines import METHODS, REGISTRY, DPOSettings, train_dpo
+from r3m.lm.local import HF_WRITES, check_device_available
 from r3m.losses import configured_loss
-from r3m.noise import order_only_teacher
+from r3m.models import check_model_folder
+from r3m.noise import NoiseModel, label_ordered_pairs, order_only_teacher
+from r3m.runs import RunDir, claim_locked, write_jsonl
 from r3m.seeding import generator
 
 __all__ = [
@@ -28,7 +33,7 @@ __all__ = [
 
 
 @dataclass(frozen=True)
-class LMRunConfig:
+class LMRunConfig(CarriesParsed):
     """An ``r3m lm dpo`` run."""
 
     model: str = ""
@@ -38,7 +43,8 @@ class LMRunConfig:
     format: str = "auto"
     """auto, trl, hh or tldr."""
     method: str = "r3m"
-    """r3m, dpo, ipo, slic, kto, dropout, filter, rdpo or cdpo."""
+    """A method of ``r3m lm dpo --method`` (``r3m.lm.baselines.METHODS``: every registry
+    loss, and TRL's dpo, slic, kto, dropout and filter)."""
     inject_flips: float = 0.0
     """Swap exactly this share of the pairs first, drawn at random, in [0, 0.5) (the teacher
     ``flip_exact:share=EPS``)."""
@@ -77,10 +83,11 @@ class LMRunConfig:
                 raise InputError(f"inject_noise must be a noise spec, got {self.inject_noise!r}")
             if self.inject_flips:
                 raise InputError("give inject_flips or inject_noise, not both")
-            try:
-                order_only_teacher(self.inject_noise)
-            except InputError as err:
-                raise InputError(f"inject_noise: {err}") from None
+        teacher = self.teacher
+        try:
+            carry(self, "_teacher", None if teacher is None else order_only_teacher(teacher))
+        except InputError as err:
+            raise InputError(f"inject_noise: {err}") from None
 
     @property
     def teacher(self) -> str | None:
@@ -89,10 +96,15 @@ class LMRunConfig:
             return self.inject_noise
         return f"flip_exact:{self.inject_flips!r}" if self.inject_flips else None
 
+    @property
+    def teacher_model(self) -> NoiseModel | None:
+        """:attr:`teacher`, parsed once in ``__post_init__`` (None: no noise)."""
+        model: NoiseModel | None = self.__dict__["_teacher"]
+        return model
+
 
 def write_flipped(out: Path, ids: Sequence[int | str]) -> None:
     """Record the ids of the pairs whose labels were swapped (``out/flipped.jsonl``)."""
-    from r3m.runs import write_jsonl
 
     write_jsonl(out / "flipped.jsonl", ({"id": i} for i in ids))
 
@@ -129,22 +141,16 @@ def train_lm_run(config: LMRunConfig, out: Path, overwrite: bool = False) -> dic
         InputError: for a model path that is not a local model folder, bad data, or an
             --out that is not an lm-dpo folder (without ``overwrite``); before writing.
     """
-    from r3m.data import load_pairs
-    from r3m.lm.baselines import train_dpo
-    from r3m.lm.local import HF_WRITES
-    from r3m.models import check_model_folder
-    from r3m.runs import RunDir, claim_locked
 
     check_model_folder(config.model)
     pairs = load_pairs(config.data, fmt=config.format)  # type: ignore[arg-type]
-    from r3m.lm.local import check_device_available
 
     check_device_available(config.settings.device)
     check_prompts_fit(config.model, pairs, config.settings.max_length)
     claim = {"overwrite": overwrite, "writes": (*HF_WRITES, RUN_CONFIG)}
     folder, lock = claim_locked(out, "lm-dpo", "DPO run", **claim)
     with lock:
-        rows, flipped = with_teacher(pairs, config.teacher, config.inject_seed)
+        rows, flipped = with_teacher(pairs, config.teacher_model, config.inject_seed)
         RunDir(folder).save_config(config, RUN_CONFIG)
         if flipped:
             write_flipped(folder, flipped)
@@ -159,7 +165,7 @@ def check_prompts_fit(model: str, pairs: Sequence[TextPair], max_length: int) ->
     Raises:
         InputError: naming ``--max-length`` and the shortest prompt's length in tokens.
     """
-    from transformers import AutoTokenizer
+    from transformers import AutoTokenizer  # lazy: transformers
 
     if not pairs:
         return
@@ -180,18 +186,15 @@ def check_prompts_fit(model: str, pairs: Sequence[TextPair], max_length: int) ->
 
 
 def with_teacher(
-    pairs: Sequence[TextPair], spec: str | None, seed: int
+    pairs: Sequence[TextPair], spec: str | NoiseModel | None, seed: int
 ) -> tuple[list[dict[str, Any]], list[int | str]]:
     """TRL rows (id, prompt, chosen, rejected) of ``pairs`` with the pairs the teacher
-    ``spec`` (one that needs no true returns; None: no noise) mislabels swapped, drawn by
-    ``seed``, and the sorted ids of the swapped ones.
+    ``spec`` (a spec or its parsed model, one that needs no true returns; None: no noise)
+    mislabels swapped, drawn by ``seed``, and the sorted ids of the swapped ones.
 
     Raises:
         NoiseSpecError: for a spec that is bad or needs true returns.
     """
-    import numpy as np
-
-    from r3m.noise import label_ordered_pairs
 
     flipped: set[int] = set()
     if spec is not None:

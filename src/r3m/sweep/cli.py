@@ -22,8 +22,8 @@ COMMANDS = {
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from r3m.sweep.grid import load_spec
-    from r3m.sweep.runner import estimate_cost, run_sweep, sweep_status
+    from r3m.sweep.grid import load_spec  # lazy: torch
+    from r3m.sweep.runner import estimate_cost, run_sweep, sweep_status  # lazy: torch
 
     check_count_flag("--workers", args.workers)
     spec = load_spec(args.spec)
@@ -31,12 +31,15 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.dry_run:
         cost = estimate_cost(spec, out)
         workers = args.workers or usable_cores()
-        print(
-            f"{spec.name}: {cost['runs']} runs ({cost['finished']} finished in {out}), "
-            f"about {cost['cpu_hours']:.1f} CPU-hours for the rest (about "
-            f"{cost['cpu_hours'] / workers:.1f} h with {workers} worker"
-            f"{'s' if workers > 1 else ''}):"
-        )
+        head = f"{spec.name}: {cost['runs']} runs ({cost['finished']} finished in {out})"
+        left = cost["control_left"]
+        if left or not cost["lm_runs_not_estimated"]:
+            head += (
+                f", about {cost['cpu_hours']:.1f} CPU-hours for the {left} control run"
+                f"{'' if left == 1 else 's'} left (about {cost['cpu_hours'] / workers:.1f} h "
+                f"with {workers} worker{'s' if workers > 1 else ''})"
+            )
+        print(head + ":")
         if cost["runs_from_twins"]:
             print(
                 f"  {cost['runs_from_twins']} runs at the median CPU time of their finished "
@@ -53,7 +56,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                 f"{cost['recorded_cpu_hours']:.1f} CPU-hours (their timing.json)"
             )
         if cost["lm_runs_not_estimated"]:
-            print(f"  ({cost['lm_runs_not_estimated']} LM runs: no speed model, not estimated)")
+            print(
+                f"  {cost['lm_runs_not_estimated']} LM or bench runs left: no speed model, "
+                "not estimated"
+            )
         for env, speed in cost["speeds"].items():
             print(
                 f"  {env}: {speed['ppo_steps_per_s']} PPO steps/s, "
@@ -88,7 +94,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from r3m.sweep.report import write_report
+    from r3m.sweep.report import write_report  # lazy: torch
 
     markdown, written = write_report(args.sweep_dir, args.out, overwrite=args.overwrite)
     print(markdown)

@@ -28,14 +28,19 @@ import os
 import re
 from collections.abc import Callable
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from r3m.bench.config import BenchConfig
 from r3m.config import DISPLAY_ONLY, read_yaml
 from r3m.control.config import ControlConfig, control_config_from_dict, resolve_preset
 from r3m.errors import InputError
+from r3m.lm.baselines import DPOSettings
+from r3m.lm.experiment import sentiment_config
+from r3m.lm.training import LMRunConfig
 from r3m.losses import loss_info
 from r3m.models import check_model_folder
 from r3m.runs import to_jsonable
@@ -139,9 +144,6 @@ def _build(values: dict[str, Any], where: str) -> ControlConfig:
 
 
 def _build_lm(values: dict[str, Any], where: str) -> Any:
-    from r3m.lm.baselines import DPOSettings
-    from r3m.lm.training import LMRunConfig
-
     run_fields = {f.name for f in dataclasses.fields(LMRunConfig)} - {"settings"}
     setting_fields = {f.name for f in dataclasses.fields(DPOSettings)}
     unknown = sorted(set(values) - run_fields - setting_fields)
@@ -163,7 +165,6 @@ def _build_lm(values: dict[str, Any], where: str) -> Any:
 def _build_sentiment(values: dict[str, Any], where: str) -> Any:
     """A :class:`~r3m.lm.experiment.SentimentConfig` from a grid point (``spec`` strings
     and/or run fields, task fields)."""
-    from r3m.lm.experiment import sentiment_config
 
     try:
         return sentiment_config(values)
@@ -175,7 +176,6 @@ def _build_bench(values: dict[str, Any], where: str) -> Any:
     """A :class:`~r3m.bench.cells.BenchConfig` from a grid point; a scalar given to a tuple
     field (``pools: HalfCheetah-v5``) is a one-value tuple, a list is the tuple itself
     (``pools: [[HalfCheetah-v5, Hopper-v5]]`` is one run over both)."""
-    from r3m.bench.config import BenchConfig
 
     fields = {f.name: f for f in dataclasses.fields(BenchConfig)}
     unknown = sorted(set(values) - set(fields))
@@ -287,7 +287,7 @@ def expand(spec: dict[str, Any], where: str = "sweep") -> SweepSpec:
             key = run_key(config)
             runs.setdefault(key, SweepRun(key, config))
     if pipeline == "control":
-        from r3m.control.envs import check_env_id
+        from r3m.control.envs import check_env_id  # lazy: gymnasium
 
         for env_id in sorted({run.config.env_id for run in runs.values()}):
             try:
@@ -306,8 +306,6 @@ def load_spec(path: str | os.PathLike[str]) -> SweepSpec:
     """
     path = Path(path)
     if not path.exists():
-        from importlib import resources
-
         shipped = resources.files("r3m.presets").joinpath(f"{path.stem}.yaml")
         if (path.parent == Path(".") or path.parent.name == "presets") and shipped.is_file():
             text = shipped.read_text("utf-8")

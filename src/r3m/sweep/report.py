@@ -22,9 +22,14 @@ import numpy as np
 from r3m.control.config import noise_name_and_rate
 from r3m.control.report import ControlRunData, GroupSummary, load_runs, summarize_groups
 from r3m.errors import InputError
+from r3m.lm.default_choice import write_design, write_summary
+from r3m.lm.experiment import SentimentConfig
+from r3m.lm.experiment_report import figure_lam, write_sentiment_report
 from r3m.losses import LAM_SHARE_DEFAULT
+from r3m.plots import plot_control, plot_paired_cells
 from r3m.runs import atomic_write_text, claim_output, read_json
 from r3m.stats import Paired, paired, summarize
+from r3m.sweep.grid import load_spec
 from r3m.sweep.runner import INVOCATIONS, Invocation, cost_key, read_invocations
 
 __all__ = ["Selection", "select", "write_report"]
@@ -115,9 +120,6 @@ def _sentiment_rows(sweep_dir: Path) -> list[dict[str, Any]] | None:
         )
         keys = [str(r["key"]) for r in runs] if runs and sentiment else []
     elif spec.exists():  # a committed sweep folder: its spec and rows, no status file
-        from r3m.lm.experiment import SentimentConfig
-        from r3m.sweep.grid import load_spec
-
         expanded = load_spec(spec).runs
         keys = [r.key for r in expanded if isinstance(r.config, SentimentConfig)]
         keys = keys if len(keys) == len(expanded) else []
@@ -437,14 +439,10 @@ def write_report(
         InputError: for a folder without control runs, a torn sweep.json, or an --out that
             is not a report folder (without ``overwrite``).
     """
-    from r3m.plots import plot_control, plot_paired_cells
 
     out = out or sweep_dir / "report"
     sentiment = _sentiment_rows(sweep_dir)
     if sentiment is not None:  # the gold-judged LM experiment: its own table and figures
-        from r3m.lm.default_choice import write_design, write_summary
-        from r3m.lm.experiment_report import figure_lam, write_sentiment_report
-
         claim_output(out, "report", overwrite=overwrite)
         written = write_sentiment_report(sentiment, out, figure_lam(sentiment))
         # the lm-default plan's choice and held-out summary, once their rows are in

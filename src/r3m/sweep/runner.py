@@ -14,18 +14,25 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import json
+import secrets
 import statistics
+import sys
 import time
 import traceback
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
+import torch
 from tqdm.auto import tqdm
 
+from r3m.bench.cells import run_bench
+from r3m.bench.config import BenchConfig
 from r3m.console import show_progress
 from r3m.control.config import ControlConfig
 from r3m.errors import InputError
+from r3m.lm.experiment import SentimentConfig, run_sentiment
+from r3m.lm.training import train_lm_run  # restarts from the reference: no TRL checkpoints
 from r3m.runs import (
     append_jsonl,
     atomic_write_json,
@@ -97,23 +104,16 @@ def read_invocations(out: Path) -> list[Invocation]:
 
 
 def _train(config: Any, path: Path) -> None:
-    from r3m.bench.config import BenchConfig
-
     if isinstance(config, ControlConfig):
-        from r3m.control.loop import train_control
+        from r3m.control.loop import train_control  # lazy: gymnasium
 
         train_control(config, path, resume=True)
     elif isinstance(config, BenchConfig):  # resumes cell by cell; summary.json when done
-        from r3m.bench.cells import run_bench
-
         run_bench(config, path)
     else:
-        from r3m.lm.experiment import SentimentConfig, run_sentiment
-
         if isinstance(config, SentimentConfig):  # data shared: the sweep's data/ beside runs/
             run_sentiment(config, path, path.parent.parent / "data")
             return
-        from r3m.lm.training import train_lm_run  # restarts from the reference: no TRL checkpoints
 
         train_lm_run(config, path)
 
@@ -172,7 +172,7 @@ catches those anyway and counts them against the sweep's ``retries``."""
 def _on_node(config: Any, folder: str, retries: int, board: Any) -> dict[str, Any]:
     """A Ray task: tell the board which node runs it, then :func:`execute` (resuming from the
     run's last checkpoint when Ray reschedules it after a lost node)."""
-    import ray
+    import ray  # lazy: ray
 
     node = ray.get_runtime_context().get_node_id()
     board.started.remote(folder, node)
@@ -195,7 +195,7 @@ class _Board:
 def _visible_here(folder: str, token: str) -> str | None:
     """On a node: None where the sweep folder's probe file holds ``token``, else the node's
     address (a node that does not see the driver's folder)."""
-    import ray
+    import ray  # lazy: ray
 
     probe = Path(folder) / RUNS / f".r3m-probe-{token}"
     try:
@@ -213,9 +213,8 @@ def _check_shared_folder(ray: Any, out: Path) -> None:
     Raises:
         InputError: naming the nodes and what to do.
     """
-    import secrets
 
-    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy  # lazy: ray
 
     token = secrets.token_hex(8)
     probe = out / RUNS / f".r3m-probe-{token}"
@@ -240,7 +239,6 @@ def _check_shared_folder(ray: Any, out: Path) -> None:
 
 def _say(line: str) -> None:
     """One line on stderr, above the progress bar (tqdm.write keeps the bar whole)."""
-    import sys
 
     tqdm.write(f"r3m sweep: {line}", file=sys.stderr)
 
@@ -260,8 +258,8 @@ def _ray(
         import ray
     except ImportError:
         raise InputError("--ray needs Ray: pip install 'r3m-rlhf[sweep]'") from None
-    from ray.exceptions import RayError
-    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+    from ray.exceptions import RayError  # lazy: ray
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy  # lazy: ray
 
     started_here = not ray.is_initialized()
     if started_here:
@@ -308,7 +306,7 @@ def _ray(
 
 def _running_on(ray: Any, board: Any) -> dict[str, str]:
     """The board's run folder -> node map; empty while the board restarts."""
-    from ray.exceptions import RayError
+    from ray.exceptions import RayError  # lazy: ray
 
     try:
         return dict(ray.get(board.snapshot.remote(), timeout=10))
@@ -459,13 +457,12 @@ def _brief(result: dict[str, Any]) -> dict[str, Any]:
 
 def _measure(env_id: str) -> tuple[float, float, int]:
     """(PPO timesteps/s, evaluation steps/s, max episode steps) of ``env_id``, one thread."""
-    import gymnasium as gym
-    import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import DummyVecEnv
+    import gymnasium as gym  # lazy: gymnasium
+    from stable_baselines3 import PPO  # lazy: stable_baselines3
+    from stable_baselines3.common.vec_env import DummyVecEnv  # lazy: stable_baselines3
 
-    from r3m.control.envs import make_vec_env
-    from r3m.control.loop import silent_logger
+    from r3m.control.envs import make_vec_env  # lazy: gymnasium
+    from r3m.control.loop import silent_logger  # lazy: gymnasium
 
     torch.set_num_threads(1)
     venv = make_vec_env(env_id, 4, 0)
@@ -495,8 +492,9 @@ def cost_key(config: Mapping[str, Any]) -> tuple[Any, ...]:
 
 
 def estimate_cost(spec: SweepSpec, out: Path | None = None) -> dict[str, Any]:
-    """Number of runs and CPU-hours for the unfinished ones, and the CPU-hours the finished
-    runs recorded in their timing.json.
+    """Number of runs and CPU-hours for the unfinished control runs, the unfinished runs of
+    other pipelines (not estimated), and the CPU-hours the finished runs recorded in their
+    timing.json.
 
     An unfinished run whose twins (same task, method and budget) finished with a full
     timing.json is counted at their median CPU time; any other at the speeds measured here
@@ -533,7 +531,10 @@ def estimate_cost(spec: SweepSpec, out: Path | None = None) -> dict[str, Any]:
         seconds += evals * cfg.eval_episodes * episode / eval_sps
     return {
         "runs": len(spec.runs),
-        "lm_runs_not_estimated": len(spec.runs) - len(control),
+        "control_left": len(rest),
+        "lm_runs_not_estimated": sum(
+            1 for r in spec.runs if not isinstance(r.config, ControlConfig) and r.key not in done
+        ),
         "finished": len(done),
         "cpu_hours": (seconds + from_twins) / 3600,
         "runs_from_twins": len(rest) - len(modelled),

@@ -46,9 +46,6 @@ class CarriesLoss:
     def __getstate__(self) -> dict[str, Any]:
         return {k: v for k, v in self.__dict__.items() if k != "_r3m_loss"}
 
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
-
 
 class BatchMetrics:
     """A mixin for Hugging Face trainers: per-batch metrics recorded with :meth:`record`

@@ -120,8 +120,9 @@ def _fit_margins(
     hidden = (64, 64) if config.head == "mlp" else ()
     margins = np.zeros(len(test))
     for member in range(config.ensemble):
-        torch.manual_seed(audit_member_seed(seed, member))
-        rng = generator(audit_member_seed(seed, member))
+        member_seed = audit_member_seed(seed, member)
+        torch.manual_seed(member_seed)
+        rng = generator(member_seed)
         store = PairStore(first.shape[1:])
         store.add(first[train], second[train], np.ones(len(train)))
         model = RewardMLP(first.shape[-1], hidden=hidden)
